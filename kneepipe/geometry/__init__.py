@@ -1,0 +1,1 @@
+"""Pure geometry: rigid transforms, fits, projections, mesh queries (no file I/O)."""
