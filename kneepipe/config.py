@@ -72,7 +72,9 @@ class ImagingConfig:
 @dataclass(frozen=True)
 class PoseSpec:
     role: str = _f("evaluation", "calibration | evaluation | ignore")
-    nominal_flexion_deg: float = _f(0.0, "nominal TF flexion of the pose (deg); models use the measured one")
+    nominal_flexion_deg: float = _f(
+        0.0, "nominal TF flexion of the pose (deg); models use the measured one"
+    )
 
 
 def _default_poses() -> dict[str, PoseSpec]:
@@ -88,9 +90,13 @@ def _default_poses() -> dict[str, PoseSpec]:
 @dataclass(frozen=True)
 class SubjectsConfig:
     root: Path = _f(doc="folder holding one folder per subject (input layout: README)")
-    ids: tuple[str, ...] | None = _f(None, "subject ids to use; omit or 'all' for every folder under root")
+    ids: tuple[str, ...] | None = _f(
+        None, "subject ids to use; omit or 'all' for every folder under root"
+    )
     side: str = _f("right", "default knee side: right | left")
-    side_overrides: dict[str, str] = _f(default_factory=dict, doc="per-subject side, e.g. {S03: left}")
+    side_overrides: dict[str, str] = _f(
+        default_factory=dict, doc="per-subject side, e.g. {S03: left}"
+    )
 
 
 @dataclass(frozen=True)
@@ -100,8 +106,12 @@ class ImportSettings:
         default_factory=lambda: {"femur": 1, "tibia": 2, "patella": 3},
         doc="bone -> label value in MRI label volumes",
     )
-    smoothing_iterations: int = _f(0, "Taubin (volume-preserving) smoothing passes for label-volume surfaces")
-    mask_pixel_mm: float | None = _f(None, "pixel size of outline mask images (mm); default imaging pixel_mm")
+    smoothing_iterations: int = _f(
+        0, "Taubin (volume-preserving) smoothing passes for label-volume surfaces"
+    )
+    mask_pixel_mm: float | None = _f(
+        None, "pixel size of outline mask images (mm); default imaging pixel_mm"
+    )
 
 
 @dataclass(frozen=True)
@@ -117,7 +127,9 @@ class RegistrationSettings:
 
 @dataclass(frozen=True)
 class TrochleaSettings:
-    gap_margin_mm: float = _f(2.5, "select femoral vertices within (smallest gap + margin) of the facing bone (mm)")
+    gap_margin_mm: float = _f(
+        2.5, "select femoral vertices within (smallest gap + margin) of the facing bone (mm)"
+    )
     min_points: int = _f(30, "fewest points a facet patch may have")
     robust: bool = _f(True, "down-weight outliers (Huber) in the cylinder fits")
     axis_sd_warn_deg: float = _f(5.0, "warn when the fitted axis direction SD exceeds this (deg)")
@@ -125,16 +137,24 @@ class TrochleaSettings:
 
 @dataclass(frozen=True)
 class ModelSettings:
-    ids: tuple[str, ...] = _f(PAPER_MODELS, "models to build, '<tf>-<pf>' (tf: hinge|ma|int; pf: hinge|ma)")
-    moving_axis_offset: str = _f("interpolate", "interpolate (exact at 0 and 90) | fixed (exact at 0 only)")
-    curve_range_deg: tuple[float, float] = _f((-10.0, 120.0), "TF flexion range of predict/curves.csv (deg)")
+    ids: tuple[str, ...] = _f(
+        PAPER_MODELS, "models to build, '<tf>-<pf>' (tf: hinge|ma|int; pf: hinge|ma)"
+    )
+    moving_axis_offset: str = _f(
+        "interpolate", "interpolate (exact at 0 and 90) | fixed (exact at 0 only)"
+    )
+    curve_range_deg: tuple[float, float] = _f(
+        (-10.0, 120.0), "TF flexion range of predict/curves.csv (deg)"
+    )
     curve_step_deg: float = _f(1.0, "TF flexion step of predict/curves.csv (deg)")
 
 
 @dataclass(frozen=True)
 class StatsSettings:
     alpha: float = _f(0.05, "family-wise significance level")
-    family: int = _f(18, "number of ANOVAs in the family (Bonferroni divisor: 6 measures x 3 poses)")
+    family: int = _f(
+        18, "number of ANOVAs in the family (Bonferroni divisor: 6 measures x 3 poses)"
+    )
     reference: str = _f("EOS", "source the models are compared with")
 
 
@@ -153,13 +173,21 @@ class StudyConfig:
     subjects: SubjectsConfig = _f(doc="where the subject folders are")
     output: Path = _f(doc="output folder (must not be inside an input folder)")
     imaging: ImagingConfig = _f(default_factory=ImagingConfig, doc="geometry per view")
-    poses: dict[str, PoseSpec] = _f(default_factory=_default_poses, doc="pose name -> role and nominal flexion")
-    import_: ImportSettings = _f(default_factory=ImportSettings, doc="import stage settings (key: import)")
-    registration: RegistrationSettings = _f(default_factory=RegistrationSettings, doc="register stage")
+    poses: dict[str, PoseSpec] = _f(
+        default_factory=_default_poses, doc="pose name -> role and nominal flexion"
+    )
+    import_: ImportSettings = _f(
+        default_factory=ImportSettings, doc="import stage settings (key: import)"
+    )
+    registration: RegistrationSettings = _f(
+        default_factory=RegistrationSettings, doc="register stage"
+    )
     trochlea: TrochleaSettings = _f(default_factory=TrochleaSettings, doc="trochlea stage")
     models: ModelSettings = _f(default_factory=ModelSettings, doc="calibrate and predict stages")
     stats: StatsSettings = _f(default_factory=StatsSettings, doc="evaluate stage")
-    executor: ExecutorSettings = _f(default_factory=ExecutorSettings, doc="how kneepipe run executes units")
+    executor: ExecutorSettings = _f(
+        default_factory=ExecutorSettings, doc="how kneepipe run executes units"
+    )
     config_path: Path | None = field(default=None, compare=False)
     raw: dict = field(default_factory=dict, compare=False, repr=False)
 
@@ -231,7 +259,11 @@ def _did_you_mean(key: str, options: list[str]) -> str:
 
 def _yaml_keys(cls: type) -> list[str]:
     inv = {v: k for k, v in _SECTION_KEY.items()}
-    return [inv.get(f.name, f.name) for f in dataclasses.fields(cls) if f.name not in ("config_path", "raw")]
+    return [
+        inv.get(f.name, f.name)
+        for f in dataclasses.fields(cls)
+        if f.name not in ("config_path", "raw")
+    ]
 
 
 def _check_type(value: Any, kind: str, key: str, probs: _Problems) -> Any:
@@ -284,7 +316,9 @@ def _build_simple(cls: type, raw: Any, key: str, probs: _Problems, **overrides: 
             if got is not None:
                 values[k] = got
         elif kind == "pair":
-            if not (isinstance(v, list) and len(v) == 2 and all(isinstance(x, (int, float)) for x in v)):
+            if not (
+                isinstance(v, list) and len(v) == 2 and all(isinstance(x, (int, float)) for x in v)
+            ):
                 probs.add(f"{key}.{k}", f"expected a list of two numbers, got {v!r}")
             else:
                 values[k] = (float(v[0]), float(v[1]))
@@ -296,7 +330,10 @@ def _build_simple(cls: type, raw: Any, key: str, probs: _Problems, **overrides: 
             else:
                 values[k] = tuple(v)
         elif kind == "intmap":
-            if not (isinstance(v, dict) and all(isinstance(x, int) and not isinstance(x, bool) for x in v.values())):
+            if not (
+                isinstance(v, dict)
+                and all(isinstance(x, int) and not isinstance(x, bool) for x in v.values())
+            ):
                 probs.add(f"{key}.{k}", f"expected a mapping of names to integers, got {v!r}")
             else:
                 values[k] = {str(a): int(b) for a, b in v.items()}
@@ -329,7 +366,9 @@ def _resolve(base: Path, value: str) -> Path:
     return (p if p.is_absolute() else base / p).resolve()
 
 
-def config_from_dict(raw: Any, path: str | Path = "<study.yaml>", check_files: bool = True) -> StudyConfig:
+def config_from_dict(
+    raw: Any, path: str | Path = "<study.yaml>", check_files: bool = True
+) -> StudyConfig:
     """Validate a parsed YAML mapping; raise ConfigError listing every problem.
 
     Parameters
@@ -345,7 +384,9 @@ def config_from_dict(raw: Any, path: str | Path = "<study.yaml>", check_files: b
     probs = _Problems(path)
     base = path.parent.resolve() if path.name != "<study.yaml>" else Path.cwd()
     if not isinstance(raw, dict):
-        raise ConfigError(path, [f"{path}: expected a YAML mapping at the top level, got {type(raw).__name__}"])
+        raise ConfigError(
+            path, [f"{path}: expected a YAML mapping at the top level, got {type(raw).__name__}"]
+        )
 
     known_top = _yaml_keys(StudyConfig)
     for k in raw:
@@ -374,7 +415,9 @@ def config_from_dict(raw: Any, path: str | Path = "<study.yaml>", check_files: b
     imaging = _parse_imaging(raw.get("imaging"), probs)
     poses = _parse_poses(raw.get("poses"), probs)
     import_ = _build_simple(ImportSettings, raw.get("import"), "import", probs)
-    registration = _build_simple(RegistrationSettings, raw.get("registration"), "registration", probs)
+    registration = _build_simple(
+        RegistrationSettings, raw.get("registration"), "registration", probs
+    )
     trochlea = _build_simple(TrochleaSettings, raw.get("trochlea"), "trochlea", probs)
     models = _build_simple(ModelSettings, raw.get("models"), "models", probs)
     stats = _build_simple(StatsSettings, raw.get("stats"), "stats", probs)
@@ -382,9 +425,18 @@ def config_from_dict(raw: Any, path: str | Path = "<study.yaml>", check_files: b
 
     _check_values(probs, registration, models, stats, executor, import_)
     cfg = StudyConfig(
-        study=study, subjects=subjects, output=output_path, imaging=imaging, poses=poses,
-        import_=import_, registration=registration, trochlea=trochlea, models=models,
-        stats=stats, executor=executor, config_path=path if path.name != "<study.yaml>" else None,
+        study=study,
+        subjects=subjects,
+        output=output_path,
+        imaging=imaging,
+        poses=poses,
+        import_=import_,
+        registration=registration,
+        trochlea=trochlea,
+        models=models,
+        stats=stats,
+        executor=executor,
+        config_path=path if path.name != "<study.yaml>" else None,
         raw=raw,
     )
     if check_files:
@@ -396,7 +448,9 @@ def config_from_dict(raw: Any, path: str | Path = "<study.yaml>", check_files: b
 
 def _parse_subjects(raw: Any, base: Path, probs: _Problems) -> SubjectsConfig:
     if raw is None:
-        probs.add("subjects", "missing: give 'subjects: {root: <folder with one folder per subject>}'")
+        probs.add(
+            "subjects", "missing: give 'subjects: {root: <folder with one folder per subject>}'"
+        )
         return SubjectsConfig(root=base)
     if isinstance(raw, str):
         raw = {"root": raw}
@@ -434,7 +488,10 @@ def _parse_subjects(raw: Any, base: Path, probs: _Problems) -> SubjectsConfig:
     overrides_raw = raw.get("side_overrides", {}) or {}
     overrides: dict[str, str] = {}
     if not isinstance(overrides_raw, dict):
-        probs.add("subjects.side_overrides", f"expected a mapping subject -> right|left, got {overrides_raw!r}")
+        probs.add(
+            "subjects.side_overrides",
+            f"expected a mapping subject -> right|left, got {overrides_raw!r}",
+        )
     else:
         for sid, sd in overrides_raw.items():
             if sd not in SIDES:
@@ -458,11 +515,17 @@ def _parse_imaging(raw: Any, probs: _Problems) -> ImagingConfig:
     for view in VIEWS:
         base_view: ViewGeometry = getattr(default, view)
         geo = _build_simple(
-            ViewGeometry, raw.get(view), f"imaging.{view}", probs,
+            ViewGeometry,
+            raw.get(view),
+            f"imaging.{view}",
+            probs,
             source_isocentre_mm=base_view.source_isocentre_mm,
         )
         if geo.projection not in PROJECTIONS:
-            probs.add(f"imaging.{view}.projection", f"expected one of {', '.join(PROJECTIONS)}, got {geo.projection!r}")
+            probs.add(
+                f"imaging.{view}.projection",
+                f"expected one of {', '.join(PROJECTIONS)}, got {geo.projection!r}",
+            )
         if geo.source_isocentre_mm <= 0 or geo.source_detector_mm <= geo.source_isocentre_mm:
             probs.add(
                 f"imaging.{view}",
@@ -470,7 +533,9 @@ def _parse_imaging(raw: Any, probs: _Problems) -> ImagingConfig:
                 f"(got {geo.source_isocentre_mm} and {geo.source_detector_mm})",
             )
         if geo.pixel_mm <= 0:
-            probs.add(f"imaging.{view}.pixel_mm", f"expected a positive pixel size, got {geo.pixel_mm}")
+            probs.add(
+                f"imaging.{view}.pixel_mm", f"expected a positive pixel size, got {geo.pixel_mm}"
+            )
         views[view] = geo
     return ImagingConfig(**views)
 
@@ -479,13 +544,17 @@ def _parse_poses(raw: Any, probs: _Problems) -> dict[str, PoseSpec]:
     if raw is None:
         return _default_poses()
     if not isinstance(raw, dict) or not raw:
-        probs.add("poses", f"expected a mapping pose name -> {{role, nominal_flexion_deg}}, got {raw!r}")
+        probs.add(
+            "poses", f"expected a mapping pose name -> {{role, nominal_flexion_deg}}, got {raw!r}"
+        )
         return _default_poses()
     poses: dict[str, PoseSpec] = {}
     for name, spec in raw.items():
         key = f"poses.{name}"
         if not isinstance(spec, dict):
-            probs.add(key, f"expected a mapping with 'role' and 'nominal_flexion_deg', got {spec!r}")
+            probs.add(
+                key, f"expected a mapping with 'role' and 'nominal_flexion_deg', got {spec!r}"
+            )
             continue
         if "role" not in spec:
             probs.add(f"{key}.role", f"missing: give a role ({' | '.join(POSE_ROLES)})")
@@ -493,28 +562,50 @@ def _parse_poses(raw: Any, probs: _Problems) -> dict[str, PoseSpec]:
         if pose.role not in POSE_ROLES:
             probs.add(f"{key}.role", f"expected one of {', '.join(POSE_ROLES)}, got {pose.role!r}")
         if "nominal_flexion_deg" not in spec:
-            probs.add(f"{key}.nominal_flexion_deg", "missing: give the nominal TF flexion in degrees")
+            probs.add(
+                f"{key}.nominal_flexion_deg", "missing: give the nominal TF flexion in degrees"
+            )
         poses[str(name)] = pose
     n_cal = sum(p.role == "calibration" for p in poses.values())
     if n_cal == 0:
-        probs.add("poses", "no calibration pose: mark the extension and flexion poses 'role: calibration'")
+        probs.add(
+            "poses", "no calibration pose: mark the extension and flexion poses 'role: calibration'"
+        )
     elif n_cal != 2:
-        probs.add("poses", f"the paper's moving-axis models need exactly 2 calibration poses, got {n_cal}")
+        probs.add(
+            "poses", f"the paper's moving-axis models need exactly 2 calibration poses, got {n_cal}"
+        )
     return poses
 
 
-def _check_values(probs: _Problems, reg: RegistrationSettings, models: ModelSettings,
-                  stats: StatsSettings, executor: ExecutorSettings, imp: ImportSettings) -> None:
+def _check_values(
+    probs: _Problems,
+    reg: RegistrationSettings,
+    models: ModelSettings,
+    stats: StatsSettings,
+    executor: ExecutorSettings,
+    imp: ImportSettings,
+) -> None:
     for mid in models.ids:
         tf, _, pf = mid.partition("-")
         if tf not in TF_MODELS or pf not in PF_MODELS:
-            probs.add("models.ids", f"unknown model '{mid}': use '<tf>-<pf>' with tf in "
-                      f"{'|'.join(TF_MODELS)} and pf in {'|'.join(PF_MODELS)}" + _did_you_mean(mid, list(PAPER_MODELS)))
+            probs.add(
+                "models.ids",
+                f"unknown model '{mid}': use '<tf>-<pf>' with tf in "
+                f"{'|'.join(TF_MODELS)} and pf in {'|'.join(PF_MODELS)}"
+                + _did_you_mean(mid, list(PAPER_MODELS)),
+            )
     if models.moving_axis_offset not in ("interpolate", "fixed"):
-        probs.add("models.moving_axis_offset", f"expected interpolate or fixed, got {models.moving_axis_offset!r}")
+        probs.add(
+            "models.moving_axis_offset",
+            f"expected interpolate or fixed, got {models.moving_axis_offset!r}",
+        )
     lo, hi = models.curve_range_deg
     if not lo < hi or models.curve_step_deg <= 0:
-        probs.add("models.curve_range_deg", f"expected [low, high] with low < high and a positive step, got {[lo, hi]}")
+        probs.add(
+            "models.curve_range_deg",
+            f"expected [low, high] with low < high and a positive step, got {[lo, hi]}",
+        )
     if not 0 < stats.alpha < 1:
         probs.add("stats.alpha", f"expected 0 < alpha < 1, got {stats.alpha}")
     if stats.family < 1:
@@ -526,9 +617,14 @@ def _check_values(probs: _Problems, reg: RegistrationSettings, models: ModelSett
     if reg.init not in ("auto", "file"):
         probs.add("registration.init", f"expected auto or file, got {reg.init!r}")
     if reg.max_iterations < 1:
-        probs.add("registration.max_iterations", f"expected a positive integer, got {reg.max_iterations}")
+        probs.add(
+            "registration.max_iterations", f"expected a positive integer, got {reg.max_iterations}"
+        )
     if imp.outline_spacing_mm <= 0:
-        probs.add("import.outline_spacing_mm", f"expected a positive spacing, got {imp.outline_spacing_mm}")
+        probs.add(
+            "import.outline_spacing_mm",
+            f"expected a positive spacing, got {imp.outline_spacing_mm}",
+        )
     for bone in imp.label_map:
         if bone not in BONES:
             probs.add(f"import.label_map.{bone}", "unknown bone" + _did_you_mean(bone, list(BONES)))
@@ -547,9 +643,15 @@ def _check_files(cfg: StudyConfig, probs: _Problems) -> None:
     out = cfg.output
     for inp in [root]:
         if out == inp or inp in out.parents:
-            probs.add("output", f"output folder {out} is inside the input folder {inp}: choose a folder beside it")
+            probs.add(
+                "output",
+                f"output folder {out} is inside the input folder {inp}: choose a folder beside it",
+            )
         if inp != out and out in inp.parents:
-            probs.add("output", f"input folder {inp} is inside the output folder {out}: choose a separate folder")
+            probs.add(
+                "output",
+                f"input folder {inp} is inside the output folder {out}: choose a separate folder",
+            )
 
 
 def load_config(path: str | Path, check_files: bool = True) -> StudyConfig:
@@ -562,7 +664,9 @@ def load_config(path: str | Path, check_files: bool = True) -> StudyConfig:
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        raise ConfigError(path, [f"{path}: not valid YAML{where}: {getattr(exc, 'problem', exc)}"]) from None
+        raise ConfigError(
+            path, [f"{path}: not valid YAML{where}: {getattr(exc, 'problem', exc)}"]
+        ) from None
     except UnicodeDecodeError:
         raise ConfigError(path, [f"{path}: not a UTF-8 text file"]) from None
     return config_from_dict(raw, path.resolve(), check_files=check_files)
@@ -570,7 +674,9 @@ def load_config(path: str | Path, check_files: bool = True) -> StudyConfig:
 
 def config_hash(cfg: StudyConfig) -> str:
     """SHA-256 of the whole validated config (recorded in manifest.json)."""
-    return hashlib.sha256(json.dumps(_jsonable(cfg), sort_keys=True, default=str).encode()).hexdigest()
+    return hashlib.sha256(
+        json.dumps(_jsonable(cfg), sort_keys=True, default=str).encode()
+    ).hexdigest()
 
 
 def schema_reference() -> list[tuple[str, str, str]]:
@@ -587,7 +693,13 @@ def schema_reference() -> list[tuple[str, str, str]]:
             if dataclasses.is_dataclass(val):
                 walk(type(val), key + ".", val)
             else:
-                shown = "required" if val is None and f.default is dataclasses.MISSING and "default_factory" not in repr(f) else repr(_jsonable(val))
+                shown = (
+                    "required"
+                    if val is None
+                    and f.default is dataclasses.MISSING
+                    and "default_factory" not in repr(f)
+                    else repr(_jsonable(val))
+                )
                 rows.append((key, shown, f.metadata.get("doc", "")))
 
     example = StudyConfig(study="", subjects=SubjectsConfig(root=Path(".")), output=Path("."))

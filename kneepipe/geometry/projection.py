@@ -179,7 +179,7 @@ class Projection:
 
 
 def projection_from_geometry(view: str, geometry: object) -> Projection:
-    """Build a :class:`Projection` from a ``config.ViewGeometry`` (or any object with its fields)."""
+    """Build a :class:`Projection` from a ``config.ViewGeometry`` (or an object with its fields)."""
     return Projection(
         view=view,
         kind=geometry.projection,

@@ -1,0 +1,42 @@
+"""Pipeline stages, one module each, in the order of :data:`STAGE_ORDER`.
+
+Every stage module exposes ``STAGE``, ``PER_SUBJECT``, ``settings(cfg)``, ``inputs(...)``,
+``outputs(...)`` and ``run(...)`` (docs/CONTRACTS.md). :func:`load_stage` returns None for a stage
+that is not built yet, so the CLI and the runner can say so instead of faking output.
+"""
+
+from __future__ import annotations
+
+import importlib
+from types import ModuleType
+
+STAGE_ORDER = ("import", "register", "trochlea", "calibrate", "predict", "evaluate", "report")
+SUBJECT_STAGES = ("import", "register", "trochlea", "calibrate", "predict")
+STUDY_STAGES = ("gather", "evaluate", "report")
+_MODULES = {
+    "import": "import_",
+    "register": "register",
+    "trochlea": "trochlea",
+    "calibrate": "calibrate",
+    "predict": "predict",
+    "evaluate": "evaluate",
+    "report": "report",
+}
+
+
+def load_stage(name: str) -> ModuleType | None:
+    """Import the module of stage ``name``; None when that stage is not built yet."""
+    if name not in _MODULES:
+        raise ValueError(f"unknown stage {name!r}; stages: {', '.join(STAGE_ORDER)}")
+    try:
+        module = importlib.import_module(f"{__name__}.{_MODULES[name]}")
+    except ModuleNotFoundError as exc:
+        if exc.name == f"{__name__}.{_MODULES[name]}":
+            return None
+        raise
+    return module if hasattr(module, "run") else None
+
+
+def built_stages() -> dict[str, bool]:
+    """Stage name -> whether it is built."""
+    return {name: load_stage(name) is not None for name in STAGE_ORDER}

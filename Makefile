@@ -1,0 +1,51 @@
+# kneepipe developer tasks. Every target sets up .venv itself: on a fresh machine with only
+# Python 3.11+, `make demo` and `make test` are the whole set-up.
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+COHORT := build/cohort10
+PYTEST_ARGS ?=
+
+.PHONY: demo test test-all tables bench lint golden clean venv
+
+venv: $(STAMP)
+
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e ".[dev,dask,dicom]"
+	touch $(STAMP)
+
+## Run the whole pipeline on the committed sample study (data-samples/).
+demo: $(STAMP)
+	$(BIN)/kneepipe run configs/sample-study.yaml
+
+## The test suite (what CI runs). Slow tests run too when they fit the ~10 min budget.
+test: $(STAMP)
+	$(BIN)/python -m pytest -q -n 2 $(PYTEST_ARGS)
+
+## Everything, including tests marked slow.
+test-all: $(STAMP)
+	$(BIN)/python -m pytest -q -n 2 -m "slow or not slow"
+
+## Generate the 10-subject synthetic cohort, run the whole pipeline and write the paper's tables.
+tables: $(STAMP)
+	$(BIN)/kneepipe synth --subjects 10 --seed 2019 $(COHORT)
+	$(BIN)/kneepipe run $(COHORT)/study.yaml --keep-going
+	@echo "report: $(COHORT)-output/report (table1.md ... figure3.png)"
+	@cat $(COHORT)-output/report/table1.md 2>/dev/null || true
+
+## Benchmarks: speed and accuracy figures, printed (not timed tests).
+bench: $(STAMP)
+	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done
+
+lint: $(STAMP)
+	$(BIN)/ruff check kneepipe tests benchmarks
+
+## Regenerate the regression golden files from data-samples/ (review the diff before committing).
+golden: $(STAMP)
+	$(BIN)/python tests/golden/make_golden.py
+
+clean:
+	rm -rf build out .pytest_cache

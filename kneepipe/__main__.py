@@ -1,0 +1,5 @@
+"""``python -m kneepipe`` is the ``kneepipe`` command."""
+
+from .cli import main
+
+main()

@@ -1,0 +1,543 @@
+"""The ``kneepipe`` command line: one command per stage, plus run, synth and validate.
+
+The CLI parses options, calls the stages through :mod:`kneepipe.stages.runner`, prints a summary
+and sets the exit code: 0 success, 1 a user-fixable failure (bad input, bad config, failed units),
+2 a stage that is not built yet (nothing is written for it).
+"""
+
+from __future__ import annotations
+
+import functools
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import click
+
+from . import __version__
+from .errors import KneepipeError
+from .log import get_logger, progress_enabled, setup_logging
+
+log = get_logger("cli")
+
+STAGE_HELP = {
+    "import": (
+        "subject folders: MRI meshes (STL/PLY/OBJ/OFF) or label volumes (NIfTI/NRRD), EOS "
+        "outlines (CSV/JSON) or masks (PNG/TIFF), landmarks",
+        "import/<subject>/: canonical meshes (<bone>.ply, mm, right-knee frame), outlines.json, "
+        "landmarks.json, import_report.json",
+    ),
+    "register": (
+        "import/<subject>/ meshes and outlines + imaging geometry from study.yaml",
+        "register/<subject>/<pose>.json (4x4 pose per bone, residuals, flags), "
+        "register/<subject>/qc/<pose>_<view>.png, register/summary.csv",
+    ),
+    "trochlea": (
+        "import/<subject>/ meshes and landmarks + register/<subject>/<pose>.json",
+        "trochlea/<subject>/fits.json (cylinder fits, hinge/EFC/FFC and condylar axes), "
+        "selections.json, qc.png",
+    ),
+    "calibrate": (
+        "register/, trochlea/ and import/ landmarks of each subject",
+        "calibrate/<subject>/models.json (parameters of every model in study.yaml models.ids)",
+    ),
+    "predict": (
+        "calibrate/<subject>/models.json + measured TF flexion of each pose",
+        "predict/<subject>/kinematics.csv, predict/kinematics.csv (tidy: subject, source, pose, "
+        "tf_flexion_deg, measure, value), predict/curves.csv",
+    ),
+}
+
+
+def _common(func: Callable) -> Callable:
+    """Options every stage command takes."""
+
+    @click.option(
+        "--subject",
+        "subjects",
+        multiple=True,
+        metavar="ID",
+        help="Only this subject (repeatable). Default: every subject of the study.",
+    )
+    @click.option(
+        "--force", is_flag=True, help="Re-run even when inputs and settings are unchanged."
+    )
+    @click.option(
+        "--workers",
+        type=click.IntRange(min=1),
+        default=None,
+        help="Worker processes (default: study.yaml executor.workers, else the number of cores).",
+    )
+    @click.option(
+        "--quiet/--verbose",
+        "quiet",
+        default=None,
+        help="Less output (warnings only) or more (debug messages).",
+    )
+    @click.option(
+        "--log-file",
+        type=click.Path(dir_okay=False, path_type=Path),
+        default=None,
+        help="Also write a full debug log to this file.",
+    )
+    @functools.wraps(func)
+    def wrapper(*args: Any, quiet: bool | None, log_file: Path | None, **kwargs: Any) -> Any:
+        setup_logging({True: -1, None: 0, False: 1}[quiet], log_file)
+        kwargs["quiet"] = bool(quiet)
+        try:
+            return func(*args, **kwargs)
+        except KneepipeError as exc:
+            click.echo(f"error: {exc}", err=True)
+            sys.exit(exc.exit_code)
+
+    return wrapper
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
+@click.version_option(__version__, prog_name="kneepipe")
+def main() -> None:
+    """kneepipe: MRI bone meshes + biplanar EOS outlines of a lunge -> knee-model evaluation tables.
+
+    Implements Dzialo et al. (2019) Med Eng Phys 73:85-91. Every stage reads and writes files
+    under the study's output folder; `kneepipe run study.yaml` runs them all, skipping what is
+    up to date.
+    """
+
+
+def _load(study: Path) -> Any:
+    from .config import load_config
+
+    return load_config(study)
+
+
+# ------------------------------------------------------------------------------------------
+# run and the per-subject stages
+# ------------------------------------------------------------------------------------------
+def _execute(
+    study: Path,
+    stages: tuple[str, ...],
+    subjects: tuple[str, ...],
+    force: bool,
+    workers: int | None,
+    quiet: bool,
+    from_stage: str | None = None,
+    dry_run: bool = False,
+    keep_going: bool = False,
+    executor: str | None = None,
+    scheduler: str | None = None,
+) -> None:
+    from .stages.runner import RunOptions, summarise
+
+    cfg = _load(study)
+    unknown = [s for s in subjects if s not in cfg.subject_ids()]
+    if unknown:
+        raise KneepipeError(
+            f"{study}: unknown subject(s) {', '.join(unknown)}; "
+            f"the study has {', '.join(cfg.subject_ids()) or 'no subjects'}"
+        )
+    opts = RunOptions(
+        stages=stages,
+        subjects=subjects or None,
+        force=force,
+        from_stage=from_stage,
+        dry_run=dry_run,
+        workers=workers,
+        executor=executor,
+        scheduler=scheduler,
+    )
+    t0 = time.perf_counter()
+    results = _run_with_progress(cfg, opts, quiet)
+    summary = summarise(results)
+    _print_summary(results, summary, time.perf_counter() - t0, dry_run)
+    if summary["not_built"]:
+        click.echo(
+            f"error: stage(s) not built yet: {', '.join(summary['not_built'])}; "
+            "nothing was written for them",
+            err=True,
+        )
+        sys.exit(2)
+    if summary["failed"] or summary["counts"]["failed"]:
+        if not keep_going:
+            sys.exit(1)
+
+
+def _run_with_progress(cfg: Any, opts: Any, quiet: bool) -> list:
+    from .stages.runner import run_study
+
+    def line(res: Any) -> None:
+        if res.status == "failed":
+            first = res.error.splitlines()[0] if res.error else ""
+            log.error(f"FAILED {res.stage} {res.subject}: {first}")
+        elif res.status in ("ok", "would_run"):
+            verb = "ran" if res.status == "ok" else "would run"
+            msg = res.summary.get("summary") if isinstance(res.summary, dict) else None
+            log.info(
+                f"{verb:>9} {res.stage:<9} {res.subject:<10} {res.reason}"
+                + (f"  [{res.seconds:.1f} s]" if res.status == "ok" else "")
+                + (f"  {msg}" if msg else "")
+            )
+        else:
+            log.debug(f"{res.status:>9} {res.stage:<9} {res.subject:<10} {res.reason}")
+
+    if not progress_enabled(quiet):
+        return run_study(cfg, opts, on_result=line)
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    n_subjects = len(opts.subjects or cfg.subject_ids())
+    total = n_subjects * len(
+        [s for s in opts.stages if s not in ("gather", "evaluate", "report")]
+    ) + len([s for s in opts.stages if s in ("gather", "evaluate", "report")])
+    with Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        transient=True,
+    ) as progress:
+        task = progress.add_task("kneepipe", total=total)
+
+        def tick(res: Any) -> None:
+            line(res)
+            progress.update(task, advance=1, description=f"{res.stage} {res.subject}")
+
+        return run_study(cfg, opts, on_result=tick)
+
+
+def _print_summary(results: list, summary: dict, seconds: float, dry_run: bool) -> None:
+    c = summary["counts"]
+    head = "dry run" if dry_run else "done"
+    click.echo(
+        f"{head}: {summary['subjects']} subject(s); units ok {c['ok']}, skipped (up to date) "
+        f"{c['skipped']}, failed {c['failed']}, blocked {c['blocked']}, not built {c['not_built']}"
+        + (f", would run {c['would_run']}" if dry_run else "")
+        + f"; {seconds:.1f} s",
+        err=True,
+    )
+    if summary["seconds_per_stage"] and not dry_run:
+        per = ", ".join(f"{k} {v:.1f} s" for k, v in summary["seconds_per_stage"].items())
+        click.echo(f"time per stage: {per}", err=True)
+    for r in results:
+        if r.status == "failed":
+            where = f" ({r.error_file})" if r.error_file else ""
+            click.echo(
+                f"  failed: {r.stage} {r.subject}{where}: {r.error.splitlines()[0]}", err=True
+            )
+
+
+@main.command()
+@click.argument("study", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.option(
+    "--from",
+    "from_stage",
+    type=click.Choice(
+        ["import", "register", "trochlea", "calibrate", "predict", "gather", "evaluate", "report"]
+    ),
+    default=None,
+    help="Re-run this stage and every later one.",
+)
+@click.option("--dry-run", is_flag=True, help="List what would run and why; run nothing.")
+@click.option(
+    "--keep-going", is_flag=True, help="Exit 0 even if some units failed (they are reported)."
+)
+@click.option(
+    "--executor",
+    type=click.Choice(["local", "dask"]),
+    default=None,
+    help="Where units run (default: study.yaml executor.kind).",
+)
+@click.option(
+    "--scheduler",
+    default=None,
+    metavar="ADDRESS",
+    help="dask.distributed scheduler address (with --executor dask); default: a LocalCluster.",
+)
+@_common
+def run(
+    study: Path,
+    from_stage: str | None,
+    dry_run: bool,
+    keep_going: bool,
+    executor: str | None,
+    scheduler: str | None,
+    subjects: tuple[str, ...],
+    force: bool,
+    workers: int | None,
+    quiet: bool,
+) -> None:
+    """Run the whole pipeline on STUDY (study.yaml), redoing only what changed.
+
+    Reads the subject folders named in STUDY and writes every stage's outputs, manifest.json and
+    the report under the study's output folder.
+    """
+    from .stages.runner import ALL_UNITS
+
+    _execute(
+        study,
+        ALL_UNITS,
+        subjects,
+        force,
+        workers,
+        quiet,
+        from_stage=from_stage,
+        dry_run=dry_run,
+        keep_going=keep_going,
+        executor=executor,
+        scheduler=scheduler,
+    )
+
+
+def _make_stage_command(stage: str) -> None:
+    reads, writes = STAGE_HELP[stage]
+
+    @click.argument("study", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+    @_common
+    def command(
+        study: Path, subjects: tuple[str, ...], force: bool, workers: int | None, quiet: bool
+    ) -> None:
+        _execute(study, (stage,), subjects, force, workers, quiet)
+
+    command.__doc__ = (
+        f"Run the {stage} stage of STUDY (study.yaml).\n\nReads: {reads}.\n\nWrites: {writes}."
+    )
+    main.command(name=stage)(command)
+
+
+for _stage in ("import", "register", "trochlea", "calibrate", "predict"):
+    _make_stage_command(_stage)
+
+
+# ------------------------------------------------------------------------------------------
+# evaluate and report: with a study.yaml, or standalone on any tidy kinematics table
+# ------------------------------------------------------------------------------------------
+@main.command()
+@click.argument(
+    "study", required=False, type=click.Path(exists=True, dir_okay=False, path_type=Path)
+)
+@click.option(
+    "--kinematics",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    help="A tidy kinematics CSV (subject, source, pose, tf_flexion_deg, measure, value), "
+    "e.g. exported from AnyBody or OpenSim. Use with --out instead of STUDY.",
+)
+@click.option(
+    "--out",
+    type=click.Path(file_okay=False, path_type=Path),
+    help="Output folder (with --kinematics).",
+)
+@click.option("--reference", default=None, help="Reference source (default EOS).")
+@click.option(
+    "--poses", default=None, help="Comma-separated evaluation poses (default EOS_20,EOS_45,EOS_60)."
+)
+@click.option("--alpha", type=float, default=None, help="Family-wise alpha (default 0.05).")
+@click.option("--family", type=int, default=None, help="Bonferroni family size (default 18).")
+@_common
+def evaluate(
+    study: Path | None,
+    kinematics: Path | None,
+    out: Path | None,
+    reference: str | None,
+    poses: str | None,
+    alpha: float | None,
+    family: int | None,
+    subjects: tuple[str, ...],
+    force: bool,
+    workers: int | None,
+    quiet: bool,
+) -> None:
+    """Compute the paper's statistics from a kinematics table.
+
+    Reads predict/kinematics.csv of STUDY (or --kinematics FILE). Writes evaluate/rmse.csv,
+    mean_diff.csv, predictive.csv, normality.csv, anova.csv, posthoc.csv, descriptives.csv and
+    meta.json (or the same under --out).
+    """
+    if kinematics is None:
+        if study is None:
+            raise click.UsageError("give STUDY, or --kinematics FILE --out DIR")
+        _execute(study, ("gather", "evaluate"), subjects, force, workers, quiet)
+        return
+    if out is None:
+        raise click.UsageError("--kinematics needs --out DIR")
+    mod = _require_stage("evaluate")
+    cfg = _load(study) if study else None
+    written = mod.evaluate_file(
+        kinematics,
+        out,
+        reference=reference or (cfg.stats.reference if cfg else "EOS"),
+        evaluation_poses=poses.split(",") if poses else (cfg.evaluation_poses if cfg else None),
+        alpha=alpha if alpha is not None else (cfg.stats.alpha if cfg else 0.05),
+        family=family if family is not None else (cfg.stats.family if cfg else 18),
+    )
+    click.echo(f"wrote {len(written)} file(s) to {out}", err=True)
+
+
+@main.command()
+@click.argument(
+    "study", required=False, type=click.Path(exists=True, dir_okay=False, path_type=Path)
+)
+@click.option(
+    "--evaluation",
+    type=click.Path(exists=True, file_okay=False, path_type=Path),
+    help="An evaluate output folder. Use with --out instead of STUDY.",
+)
+@click.option(
+    "--out",
+    type=click.Path(file_okay=False, path_type=Path),
+    help="Output folder (with --evaluation).",
+)
+@click.option(
+    "--kinematics",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    help="Kinematics CSV for Figure 3's measured points (with --evaluation).",
+)
+@click.option(
+    "--curves",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    help="Curves CSV for Figure 3's lines (with --evaluation).",
+)
+@click.option("--compare-paper", is_flag=True, help="Also write our values beside the paper's.")
+@_common
+def report(
+    study: Path | None,
+    evaluation: Path | None,
+    out: Path | None,
+    kinematics: Path | None,
+    curves: Path | None,
+    compare_paper: bool,
+    subjects: tuple[str, ...],
+    force: bool,
+    workers: int | None,
+    quiet: bool,
+) -> None:
+    """Write the paper's tables (CSV, Markdown, LaTeX) and Figure 3.
+
+    Reads evaluate/ of STUDY (or --evaluation DIR). Writes report/table1..table3,
+    supp_table1..supp_table9 (.csv/.md/.tex) and figure3.png/.svg (or the same under --out).
+    """
+    if evaluation is None:
+        if study is None:
+            raise click.UsageError("give STUDY, or --evaluation DIR --out DIR")
+        _execute(study, ("report",), subjects, force, workers, quiet)
+        return
+    if out is None:
+        raise click.UsageError("--evaluation needs --out DIR")
+    mod = _require_stage("report")
+    written = mod.report_from_dir(
+        evaluation, out, kinematics_csv=kinematics, curves_csv=curves, compare_paper=compare_paper
+    )
+    click.echo(f"wrote {len(written)} file(s) to {out}", err=True)
+
+
+def _require_stage(stage: str) -> Any:
+    from .errors import StageNotBuilt
+    from .stages import load_stage
+
+    mod = load_stage(stage)
+    if mod is None:
+        raise StageNotBuilt(f"the {stage} stage is not built yet; nothing was written")
+    return mod
+
+
+# ------------------------------------------------------------------------------------------
+# synth and validate
+# ------------------------------------------------------------------------------------------
+@main.command()
+@click.argument("out", type=click.Path(file_okay=False, path_type=Path))
+@click.option(
+    "--subjects",
+    "n_subjects",
+    type=click.IntRange(min=1),
+    default=3,
+    show_default=True,
+    help="Number of synthetic subjects.",
+)
+@click.option(
+    "--seed",
+    type=int,
+    default=0,
+    show_default=True,
+    help="Random seed (same seed: identical files).",
+)
+@click.option(
+    "--projection",
+    type=click.Choice(["eos", "pinhole", "parallel"]),
+    default="eos",
+    show_default=True,
+    help="Projection model of the rendered outlines.",
+)
+@click.option("--masks", is_flag=True, help="Also write binary outline masks (PNG).")
+@click.option("--quiet/--verbose", "quiet", default=None, help="Less or more output.")
+def synth(
+    out: Path, n_subjects: int, seed: int, projection: str, masks: bool, quiet: bool | None
+) -> None:
+    """Generate a synthetic lunge cohort with ground truth in OUT.
+
+    Writes OUT/subjects/<id>/ in the input layout `kneepipe import` reads (ground truth kept
+    apart in each subject's truth/ folder, which no stage reads) and OUT/study.yaml, so that
+    `kneepipe synth OUT && kneepipe run OUT/study.yaml` is the whole end-to-end test.
+    """
+    setup_logging({True: -1, None: 0, False: 1}[quiet])
+    try:
+        from .synth import generate_cohort
+    except ImportError:
+        click.echo("error: the synth command is not built yet; nothing was written", err=True)
+        sys.exit(2)
+    try:
+        folders = generate_cohort(out, n_subjects, seed, projection=projection, write_masks=masks)
+    except KneepipeError as exc:
+        click.echo(f"error: {exc}", err=True)
+        sys.exit(exc.exit_code)
+    click.echo(f"wrote {len(folders)} subject(s) and {out / 'study.yaml'}", err=True)
+
+
+@main.command()
+@click.argument("study", type=click.Path(dir_okay=False, path_type=Path))
+def validate(study: Path) -> None:
+    """Check STUDY (study.yaml) and list EVERY problem with the file and key; exit 1 if any.
+
+    Reads STUDY and looks at the subject folders it names; writes nothing.
+    """
+    from .config import load_config
+    from .errors import ConfigError
+    from .stages import built_stages
+
+    try:
+        cfg = load_config(study)
+    except ConfigError as exc:
+        click.echo(str(exc), err=True)
+        sys.exit(1)
+    subjects = cfg.subject_ids()
+    click.echo(f"{study}: valid")
+    click.echo(f"  study      {cfg.study}")
+    click.echo(
+        f"  subjects   {len(subjects)} under {cfg.subjects.root}: "
+        f"{', '.join(subjects[:8])}{' ...' if len(subjects) > 8 else ''}"
+    )
+    lefts = [s for s in subjects if cfg.side_of(s) == "left"]
+    click.echo(
+        f"  side       {cfg.subjects.side}" + (f" (left: {', '.join(lefts)})" if lefts else "")
+    )
+    click.echo(
+        "  poses      "
+        + ", ".join(f"{p} ({s.role}, {s.nominal_flexion_deg:g} deg)" for p, s in cfg.poses.items())
+    )
+    for view in ("frontal", "lateral"):
+        g = getattr(cfg.imaging, view)
+        click.echo(
+            f"  {view:<10} {g.projection}, f = {g.source_isocentre_mm:g} mm, "
+            f"D = {g.source_detector_mm:g} mm, pixel {g.pixel_mm:g} mm"
+        )
+    click.echo(f"  models     {', '.join(cfg.models.ids)}")
+    click.echo(
+        f"  stats      reference {cfg.stats.reference}, alpha {cfg.stats.alpha:g} / "
+        f"family {cfg.stats.family}"
+    )
+    click.echo(f"  output     {cfg.output}")
+    missing = [s for s, ok in built_stages().items() if not ok]
+    if missing:
+        click.echo(f"  note       stage(s) not built yet: {', '.join(missing)}")
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

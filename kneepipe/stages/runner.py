@@ -1,0 +1,501 @@
+"""The stage graph, incremental execution, fault isolation and executors of ``kneepipe run``.
+
+Units of work
+-------------
+Per subject, in order: ``import``, ``register``, ``trochlea``, ``calibrate``, ``predict``. Per
+study, after every subject: ``gather`` (the subjects' kinematics into ``predict/kinematics.csv``),
+``evaluate``, ``report``. A subject's chain runs in one worker (so results do not depend on the
+number of workers); subjects run in parallel on a process pool or a dask.distributed cluster.
+
+Caching
+-------
+A unit is skipped when its record (``<output>/.kneepipe/units/<stage>/<subject>.json``) says it
+succeeded with the same kneepipe version, the same hash of the settings the stage reads and the same
+SHA-256 of every input file, and every output it wrote still has the recorded hash. Records are
+written atomically the moment a unit finishes, so a run killed at any point (Ctrl-C, kill -9)
+resumes without redoing finished units. ``manifest.json`` is assembled from the records.
+
+Faults
+------
+A unit that raises is recorded as failed (stage, subject, error, file); the rest of that subject's
+chain is blocked, the subject is left out of the study-level units, and the report warns. Other
+subjects go on.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import platform
+import time
+import traceback
+from collections.abc import Callable, Iterable
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+from .. import __version__
+from ..config import StudyConfig, config_hash
+from ..errors import KneepipeError
+from ..io.atomic import write_json
+from ..log import get_logger
+from ..paths import StudyPaths
+from . import STAGE_ORDER, SUBJECT_STAGES, load_stage
+
+log = get_logger("run")
+STUDY_UNITS = ("gather", "evaluate", "report")
+ALL_UNITS = (*SUBJECT_STAGES, *STUDY_UNITS)
+STUDY_SUBJECT = "_study"
+
+
+@dataclass
+class UnitResult:
+    """What happened to one unit of work."""
+
+    stage: str
+    subject: str
+    status: str  # ok | skipped | failed | blocked | not_built | would_run
+    reason: str = ""
+    seconds: float = 0.0
+    error: str = ""
+    error_file: str = ""
+    inputs: dict[str, str] = field(default_factory=dict)
+    outputs: dict[str, str] = field(default_factory=dict)
+    settings_hash: str = ""
+    version: str = __version__
+    summary: dict[str, Any] = field(default_factory=dict)
+    finished: str = ""
+
+
+@dataclass
+class RunOptions:
+    """Options of one run (CLI flags)."""
+
+    stages: tuple[str, ...] = ALL_UNITS
+    subjects: tuple[str, ...] | None = None
+    force: bool = False
+    from_stage: str | None = None
+    dry_run: bool = False
+    workers: int | None = None
+    executor: str | None = None  # local | dask (None: study.yaml)
+    scheduler: str | None = None
+
+
+# ------------------------------------------------------------------------------------------
+# Hashing and records
+# ------------------------------------------------------------------------------------------
+def file_sha256(path: Path, _cache: dict[tuple[str, int, int], str] | None = None) -> str:
+    """SHA-256 of a file's content ('' when it does not exist)."""
+    try:
+        st = path.stat()
+    except FileNotFoundError:
+        return ""
+    key = (str(path), st.st_size, st.st_mtime_ns)
+    if _cache is not None and key in _cache:
+        return _cache[key]
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    digest = h.hexdigest()
+    if _cache is not None:
+        _cache[key] = digest
+    return digest
+
+
+def settings_hash(settings: dict) -> str:
+    return hashlib.sha256(json.dumps(settings, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def unit_record_path(paths: StudyPaths, stage: str, subject: str) -> Path:
+    return paths.output / ".kneepipe" / "units" / stage / f"{subject}.json"
+
+
+def read_record(paths: StudyPaths, stage: str, subject: str) -> dict | None:
+    try:
+        return json.loads(unit_record_path(paths, stage, subject).read_text())
+    except (FileNotFoundError, json.JSONDecodeError):
+        return None
+
+
+def _stage_api(stage: str) -> tuple[Any, Callable, Callable, Callable, Callable] | None:
+    """(module, settings, inputs, outputs, run) of a unit, or None when not built."""
+    if stage == "gather":
+        mod = load_stage("predict")
+        if mod is None or not hasattr(mod, "gather"):
+            return None
+        return (mod, mod.settings, _gather_inputs, _gather_outputs, mod.gather)
+    mod = load_stage(stage)
+    if mod is None:
+        return None
+    return (mod, mod.settings, mod.inputs, mod.outputs, mod.run)
+
+
+def _gather_inputs(cfg: StudyConfig, paths: StudyPaths, subjects: list[str]) -> list[Path]:
+    return [p for s in subjects for p in (paths.subject_kinematics(s), paths.subject_curves(s))]
+
+
+def _gather_outputs(cfg: StudyConfig, paths: StudyPaths, subjects: list[str]) -> list[Path]:
+    return [paths.kinematics, paths.curves]
+
+
+def _why_run(record: dict | None, s_hash: str, inputs: dict[str, str], paths: StudyPaths) -> str:
+    """'' when the unit is up to date, else the reason it must run."""
+    if record is None:
+        return "never run"
+    if record.get("status") != "ok":
+        return f"last run {record.get('status')}"
+    if record.get("version") != __version__:
+        return f"kneepipe version changed ({record.get('version')} -> {__version__})"
+    if record.get("settings_hash") != s_hash:
+        return "settings changed"
+    old = record.get("inputs", {})
+    if set(old) != set(inputs):
+        return "input files added or removed"
+    changed = [p for p, h in inputs.items() if old.get(p) != h]
+    if changed:
+        return f"input changed: {Path(changed[0]).name}" + (
+            f" (+{len(changed) - 1})" if len(changed) > 1 else ""
+        )
+    for p, h in record.get("outputs", {}).items():
+        if file_sha256(Path(p)) != h:
+            return f"output missing or modified: {Path(p).name}"
+    return ""
+
+
+# ------------------------------------------------------------------------------------------
+# Running units
+# ------------------------------------------------------------------------------------------
+def run_unit(
+    cfg: StudyConfig,
+    paths: StudyPaths,
+    stage: str,
+    subject: str,
+    force: bool = False,
+    dry_run: bool = False,
+    study_subjects: list[str] | None = None,
+) -> UnitResult:
+    """Run (or skip) one unit; never raises for a user error: the result says failed."""
+    api = _stage_api(stage)
+    if api is None:
+        return UnitResult(stage, subject, "not_built", reason=f"stage '{stage}' is not built yet")
+    _, settings_fn, inputs_fn, outputs_fn, run_fn = api
+    target: Any = study_subjects if subject == STUDY_SUBJECT else subject
+    hash_cache: dict = {}
+    try:
+        s_hash = settings_hash({"stage": stage, **settings_fn(cfg)})
+        input_paths = [Path(p) for p in inputs_fn(cfg, paths, target)]
+    except KneepipeError as exc:
+        return UnitResult(
+            stage, subject, "failed", error=str(exc), error_file=str(getattr(exc, "path", "") or "")
+        )
+    inputs = {str(p): file_sha256(p, hash_cache) for p in input_paths}
+    if stage == "gather":
+        inputs["subjects"] = ",".join(study_subjects or [])
+    reason = (
+        "forced" if force else _why_run(read_record(paths, stage, subject), s_hash, inputs, paths)
+    )
+    if not reason:
+        rec = read_record(paths, stage, subject) or {}
+        return UnitResult(
+            stage,
+            subject,
+            "skipped",
+            reason="up to date",
+            summary=rec.get("summary", {}),
+            inputs=inputs,
+            settings_hash=s_hash,
+        )
+    if dry_run:
+        return UnitResult(stage, subject, "would_run", reason=reason)
+    t0 = time.perf_counter()
+    result = UnitResult(stage, subject, "ok", reason=reason, inputs=inputs, settings_hash=s_hash)
+    try:
+        summary = run_fn(cfg, paths, target) or {}
+        result.summary = json.loads(json.dumps(summary, default=str))
+        result.outputs = {str(p): file_sha256(Path(p)) for p in outputs_fn(cfg, paths, target)}
+    except KneepipeError as exc:
+        result.status, result.error = "failed", str(exc)
+        result.error_file = str(getattr(exc, "path", "") or "")
+    except Exception as exc:  # a bug in kneepipe: keep the traceback for the report
+        result.status = "failed"
+        result.error = f"internal error {type(exc).__name__}: {exc}\n{traceback.format_exc()}"
+    result.seconds = time.perf_counter() - t0
+    result.finished = datetime.now(UTC).isoformat(timespec="seconds")
+    write_json(unit_record_path(paths, stage, subject), asdict(result))
+    return result
+
+
+def run_subject_chain(
+    cfg: StudyConfig,
+    stages: tuple[str, ...],
+    subject: str,
+    force_stages: tuple[str, ...] = (),
+    dry_run: bool = False,
+) -> list[UnitResult]:
+    """Run one subject's per-subject stages in order (the unit of parallel work)."""
+    paths = StudyPaths.from_config(cfg)
+    results: list[UnitResult] = []
+    blocked_by = ""
+    for stage in SUBJECT_STAGES:
+        if stage not in stages:
+            continue
+        if blocked_by:
+            results.append(
+                UnitResult(stage, subject, "blocked", reason=f"{blocked_by} did not succeed")
+            )
+            continue
+        res = run_unit(cfg, paths, stage, subject, force=stage in force_stages, dry_run=dry_run)
+        results.append(res)
+        if res.status in ("failed", "not_built"):
+            blocked_by = stage
+        elif res.status == "would_run":
+            # downstream inputs will change: they would run too
+            force_stages = (*force_stages, *SUBJECT_STAGES[SUBJECT_STAGES.index(stage) + 1 :])
+    return results
+
+
+def _forced(opts: RunOptions) -> tuple[str, ...]:
+    if opts.force:
+        return ALL_UNITS
+    if opts.from_stage:
+        order = list(ALL_UNITS)
+        start = order.index(opts.from_stage if opts.from_stage != "predict" else "predict")
+        return tuple(order[start:])
+    return ()
+
+
+def run_study(
+    cfg: StudyConfig, opts: RunOptions, on_result: Callable[[UnitResult], None] | None = None
+) -> list[UnitResult]:
+    """Run the requested stages for the study; returns every unit result in order."""
+    paths = StudyPaths.from_config(cfg)
+    paths.output.mkdir(parents=True, exist_ok=True)
+    subjects = list(opts.subjects) if opts.subjects else cfg.subject_ids()
+    forced = _forced(opts)
+    subject_stages = tuple(s for s in opts.stages if s in SUBJECT_STAGES)
+    results: list[UnitResult] = []
+
+    def note(res: UnitResult) -> None:
+        results.append(res)
+        if on_result:
+            on_result(res)
+
+    if subject_stages:
+        for res_list in _map_subjects(cfg, subject_stages, subjects, forced, opts):
+            for res in res_list:
+                note(res)
+
+    study_stages = [s for s in opts.stages if s in STUDY_UNITS]
+    if study_stages:
+        ok_subjects, excluded = _subjects_for_study(paths, subjects, results)
+        write_json(paths.output / "excluded_subjects.json", {"excluded": excluded})
+        blocked = ""
+        for stage in study_stages:
+            if blocked:
+                note(
+                    UnitResult(stage, STUDY_SUBJECT, "blocked", reason=f"{blocked} did not succeed")
+                )
+                continue
+            if not ok_subjects:
+                note(
+                    UnitResult(
+                        stage, STUDY_SUBJECT, "blocked", reason="no subject completed predict"
+                    )
+                )
+                blocked = stage
+                continue
+            force = stage in forced
+            res = run_unit(
+                cfg,
+                paths,
+                stage,
+                STUDY_SUBJECT,
+                force=force,
+                dry_run=opts.dry_run,
+                study_subjects=ok_subjects,
+            )
+            note(res)
+            if res.status in ("failed", "not_built"):
+                blocked = stage
+            elif res.status == "would_run":
+                forced = (*forced, *STUDY_UNITS)
+    if not opts.dry_run:
+        write_manifest(cfg, paths)
+    return results
+
+
+def _subjects_for_study(
+    paths: StudyPaths, subjects: list[str], results: list[UnitResult]
+) -> tuple[list[str], dict[str, str]]:
+    """Subjects whose predict unit is ok now (or recorded ok); the others with the reason."""
+    ok: list[str] = []
+    excluded: dict[str, str] = {}
+    latest = {(r.stage, r.subject): r for r in results}
+    for s in subjects:
+        bad = [
+            r for r in results if r.subject == s and r.status in ("failed", "blocked", "not_built")
+        ]
+        if bad:
+            first = bad[0]
+            excluded[s] = (
+                f"{first.stage} {first.status}: {(first.error or first.reason).splitlines()[0]}"
+            )
+            continue
+        rec = latest.get(("predict", s))
+        if rec is None:
+            disk = read_record(paths, "predict", s)
+            if not disk or disk.get("status") != "ok":
+                excluded[s] = "predict has not run"
+                continue
+        ok.append(s)
+    return ok, excluded
+
+
+def _map_subjects(
+    cfg: StudyConfig,
+    stages: tuple[str, ...],
+    subjects: list[str],
+    forced: tuple[str, ...],
+    opts: RunOptions,
+) -> Iterable[list[UnitResult]]:
+    """Run subject chains on the chosen executor, yielding results as chains finish."""
+    kind = opts.executor or cfg.executor.kind
+    workers = opts.workers or cfg.executor.workers or os.cpu_count() or 1
+    if opts.dry_run or len(subjects) <= 1 or (kind == "local" and workers == 1):
+        for s in subjects:
+            yield run_subject_chain(cfg, stages, s, forced, opts.dry_run)
+        return
+    if kind == "dask":
+        yield from _map_dask(
+            cfg, stages, subjects, forced, opts.scheduler or cfg.executor.scheduler
+        )
+        return
+    with ProcessPoolExecutor(max_workers=min(workers, len(subjects))) as pool:
+        futures = {pool.submit(run_subject_chain, cfg, stages, s, forced): s for s in subjects}
+        done: dict[str, list[UnitResult]] = {}
+        for fut in as_completed(futures):
+            done[futures[fut]] = fut.result()
+            yield done[futures[fut]]
+
+
+def _map_dask(
+    cfg: StudyConfig,
+    stages: tuple[str, ...],
+    subjects: list[str],
+    forced: tuple[str, ...],
+    scheduler: str | None,
+) -> Iterable[list[UnitResult]]:
+    try:
+        from distributed import Client, LocalCluster
+        from distributed import as_completed as dask_completed
+    except ImportError as exc:  # pragma: no cover - depends on the install
+        raise KneepipeError(
+            "the dask executor needs dask.distributed: pip install 'kneepipe[dask]'"
+        ) from exc
+    if scheduler:
+        client = Client(scheduler)
+        cluster = None
+    else:
+        cluster = LocalCluster(n_workers=os.cpu_count() or 1, threads_per_worker=1, processes=True)
+        client = Client(cluster)
+    try:
+        futures = [
+            client.submit(run_subject_chain, cfg, stages, s, forced, pure=False) for s in subjects
+        ]
+        for fut in dask_completed(futures):
+            yield fut.result()
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+def write_manifest(cfg: StudyConfig, paths: StudyPaths) -> Path:
+    """Assemble ``manifest.json`` from the unit records on disk."""
+    units_dir = paths.output / ".kneepipe" / "units"
+    stages: dict[str, dict[str, Any]] = {}
+    for stage in ALL_UNITS:
+        folder = units_dir / stage
+        if not folder.is_dir():
+            continue
+        for rec_path in sorted(folder.glob("*.json")):
+            try:
+                rec = json.loads(rec_path.read_text())
+            except json.JSONDecodeError:
+                continue
+            stages.setdefault(stage, {})[rec_path.stem] = {
+                k: rec.get(k)
+                for k in (
+                    "status",
+                    "seconds",
+                    "finished",
+                    "version",
+                    "settings_hash",
+                    "inputs",
+                    "outputs",
+                    "error",
+                )
+            }
+    manifest = {
+        "kneepipe_version": __version__,
+        "config": str(cfg.config_path) if cfg.config_path else None,
+        "config_hash": config_hash(cfg),
+        "written": datetime.now(UTC).isoformat(timespec="seconds"),
+        "platform": {
+            "python": platform.python_version(),
+            "system": platform.platform(),
+            "cpu_count": os.cpu_count(),
+        },
+        "stages": stages,
+    }
+    return write_json(paths.manifest, manifest)
+
+
+def summarise(results: list[UnitResult]) -> dict[str, Any]:
+    """Counts per status, subjects ok/failed, seconds per stage."""
+    per_stage: dict[str, float] = {}
+    for r in results:
+        per_stage[r.stage] = per_stage.get(r.stage, 0.0) + r.seconds
+    subjects = sorted({r.subject for r in results if r.subject != STUDY_SUBJECT})
+    failed = sorted(
+        {r.subject for r in results if r.status == "failed" and r.subject != STUDY_SUBJECT}
+    )
+    blocked = sorted(
+        {
+            r.subject
+            for r in results
+            if r.status in ("blocked", "not_built") and r.subject != STUDY_SUBJECT
+        }
+        - set(failed)
+    )
+    ran = sorted({r.subject for r in results if r.status == "ok" and r.subject != STUDY_SUBJECT})
+    return {
+        "subjects": len(subjects),
+        "failed": failed,
+        "incomplete": blocked,
+        "ran": ran,
+        "counts": {
+            s: sum(r.status == s for r in results)
+            for s in ("ok", "skipped", "failed", "blocked", "not_built", "would_run")
+        },
+        "seconds_per_stage": {s: round(per_stage[s], 3) for s in ALL_UNITS if s in per_stage},
+        "not_built": sorted(
+            {r.stage for r in results if r.status == "not_built"}, key=lambda s: ALL_UNITS.index(s)
+        ),
+    }
+
+
+__all__ = [
+    "ALL_UNITS",
+    "STAGE_ORDER",
+    "RunOptions",
+    "UnitResult",
+    "run_study",
+    "run_unit",
+    "summarise",
+    "write_manifest",
+]

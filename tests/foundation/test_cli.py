@@ -1,0 +1,45 @@
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import yaml
+from click.testing import CliRunner
+
+from kneepipe import __version__
+from kneepipe.cli import main
+
+COMMANDS = ["run", "import", "register", "trochlea", "calibrate", "predict", "evaluate", "report",
+            "synth", "validate"]
+
+
+def test_version() -> None:
+    res = CliRunner().invoke(main, ["--version"])
+    assert res.exit_code == 0 and __version__ in res.output
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+def test_every_command_has_help_saying_what_it_reads_and_writes(command: str) -> None:
+    res = CliRunner().invoke(main, [command, "--help"])
+    assert res.exit_code == 0, res.output
+    text = res.output.lower()
+    assert "read" in text and "write" in text
+
+
+def test_validate_good_and_bad(study_dir: Path) -> None:
+    res = CliRunner().invoke(main, ["validate", str(study_dir / "study.yaml")])
+    assert res.exit_code == 0, res.output
+    assert "valid" in res.output and "S01, S02" in res.output
+    bad = study_dir / "bad.yaml"
+    bad.write_text(yaml.safe_dump({"study": "t", "subjects": {"root": "nowhere"}, "output": "o",
+                                   "stats": {"famly": 3}}))
+    res = CliRunner().invoke(main, ["validate", str(bad)])
+    assert res.exit_code == 1
+    assert "subjects.root: folder" in res.output and "does not exist" in res.output
+    assert "stats.famly: unknown key (did you mean 'family'?)" in res.output
+
+
+def test_unknown_subject_is_an_error(study_dir: Path) -> None:
+    res = CliRunner().invoke(main, ["register", str(study_dir / "study.yaml"), "--subject", "S99"])
+    assert res.exit_code == 1
+    assert "unknown subject(s) S99" in res.output
