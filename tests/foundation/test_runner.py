@@ -48,7 +48,8 @@ def fake_stage(name: str, per_subject: bool, calls: list, fail_for: set[str] = f
     if name == "predict":
         def gather(cfg, paths, subjects):
             calls.append(("gather", tuple(subjects)))
-            write_text(paths.kinematics, ",".join(subjects))
+            write_text(paths.kinematics,
+                       ",".join(paths.subject_kinematics(s).read_text() for s in subjects))
         mod.gather = gather
     return mod
 
