@@ -120,7 +120,7 @@ class RegistrationSettings:
     tolerance_mm: float = _f(1e-4, "stop when the pose update moves the bone less than this (mm)")
     robust_scale_mm: float = _f(1.0, "Huber scale of the point-to-outline residuals (mm)")
     flag_rms_mm: float = _f(1.0, "flag a registration whose RMS outline distance exceeds this (mm)")
-    init: str = _f("auto", "auto | file (register/<subject>/init/<pose>.json must then exist)")
+    init: str = _f("auto", "auto | file (the subject folder's init/<pose>.json must then exist)")
     n_starts: int = _f(24, "orientations tried by the automatic initialisation")
     qc_figures: bool = _f(True, "write QC overlay PNGs")
 
