@@ -1,0 +1,336 @@
+"""Stage 6, ``kneepipe evaluate``: the paper's statistics from a tidy kinematics table.
+
+Reads ``predict/kinematics.csv`` (or any tidy table of the documented schema, e.g. exported
+from AnyBody or OpenSim: columns ``subject, source, pose, tf_flexion_deg, measure, value``) and
+writes, under ``evaluate/``:
+
+- ``rmse.csv`` (Table 1), ``mean_diff.csv`` (Table 2, model - reference), ``predictive.csv``
+  (Table 3), ``descriptives.csv`` (Supplementary Tables 2-8), ``normality.csv`` (Shapiro-Wilk),
+  ``anova.csv`` (RM-ANOVA, Mauchly, GG / HF), ``posthoc.csv`` (SPSS Bonferroni, Supp. Table 9);
+- ``meta.json``: reference, poses, alpha, family, n per cell, excluded subjects and reasons,
+  kneepipe version.
+
+Scope: measures default to the six PF measures present (TF ``tf_*`` rows are ignored); sources
+to the reference plus every other source except ``truth``. Definitions: kneepipe.stats and
+DESIGN.md "Statistics". Unrounded numbers; the report rounds.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+import kneepipe
+from kneepipe.errors import InputError
+from kneepipe.io.atomic import write_csv, write_json
+from kneepipe.paths import evaluation_file
+from kneepipe.stats import agreement, anova, posthoc
+
+STAGE = "evaluate"
+PER_SUBJECT = False
+TABLES = (
+    "rmse",
+    "mean_diff",
+    "predictive",
+    "normality",
+    "anova",
+    "posthoc",
+    "descriptives",
+)
+DEFAULT_EVALUATION_POSES = ("EOS_20", "EOS_45", "EOS_60")
+REQUIRED_COLUMNS = ("subject", "source", "pose", "tf_flexion_deg", "measure", "value")
+
+
+# --------------------------------------------------------------------------------------------
+# Reading
+# --------------------------------------------------------------------------------------------
+def read_kinematics(path: Path) -> pd.DataFrame:
+    """Read and check a tidy kinematics CSV; every problem is an InputError naming the column.
+
+    Returns
+    -------
+    data : pandas.DataFrame
+        Columns ``subject, source, pose`` (str), ``tf_flexion_deg, value`` (float), ``measure``
+        (str); extra columns are kept.
+    """
+    path = Path(path)
+    fix_schema = (
+        "give a CSV with header subject,source,pose,tf_flexion_deg,measure,value "
+        "(docs/CONTRACTS.md 'Kinematics measures')"
+    )
+    if not path.is_file():
+        raise InputError(
+            path, "kinematics table not found", "run `kneepipe predict` or pass --kinematics FILE"
+        )
+    try:
+        data = pd.read_csv(path, dtype={"subject": str, "source": str, "pose": str, "measure": str})
+    except pd.errors.EmptyDataError:
+        raise InputError(path, "the file is empty", fix_schema) from None
+    except (pd.errors.ParserError, UnicodeDecodeError) as exc:
+        raise InputError(path, f"not a readable CSV ({exc})", fix_schema) from None
+    data.columns = [str(c).strip() for c in data.columns]
+    for col in REQUIRED_COLUMNS:
+        if col not in data.columns:
+            raise InputError(
+                path, f"missing column '{col}' (columns: {list(data.columns)})", fix_schema, col
+            )
+    for col in ("tf_flexion_deg", "value"):
+        unit = "degrees" if col == "tf_flexion_deg" else "mm or degrees"
+        converted = pd.to_numeric(data[col], errors="coerce")
+        bad = converted.isna() & data[col].notna() & (data[col].astype(str).str.strip() != "")
+        if bad.any():
+            row = int(np.flatnonzero(bad.to_numpy())[0])
+            raise InputError(
+                path,
+                f"non-numeric value {data[col].iloc[row]!r} on data row {row + 1}",
+                f"'{col}' must be a number in {unit} (leave it empty when missing)",
+                col,
+            )
+        data[col] = converted.astype(float)
+    for col in ("subject", "source", "measure"):
+        if data[col].isna().any():
+            row = int(np.flatnonzero(data[col].isna().to_numpy())[0])
+            raise InputError(
+                path, f"empty {col} on data row {row + 1}", f"every row needs a {col}", col
+            )
+    if data.empty:
+        raise InputError(path, "the table has no rows", fix_schema)
+    key = ["subject", "source", "pose", "measure"]
+    dup = data[data["pose"].notna()].duplicated(key, keep=False)
+    if dup.any():
+        first = data[data["pose"].notna()][dup].iloc[0]
+        raise InputError(
+            path,
+            f"{int(dup.sum())} rows share (subject, source, pose, measure), e.g. "
+            f"{first['subject']}, {first['source']}, {first['pose']}, {first['measure']}",
+            "keep one value per subject, source, pose and measure",
+            "pose",
+        )
+    return data
+
+
+# --------------------------------------------------------------------------------------------
+# Pure evaluation
+# --------------------------------------------------------------------------------------------
+def evaluate_frame(
+    data: pd.DataFrame,
+    *,
+    reference: str = "EOS",
+    evaluation_poses: Sequence[str],
+    alpha: float = 0.05,
+    family: int = 18,
+    models: Sequence[str] | None = None,
+    measures: Sequence[str] | None = None,
+) -> dict[str, pd.DataFrame]:
+    """Every evaluation table from a tidy DataFrame (no I/O). Keys: :data:`TABLES`."""
+    sources = None if models is None else [m for m in models if m != reference]
+    kw: dict[str, Any] = dict(
+        reference=reference, poses=list(evaluation_poses), measures=measures, sources=sources
+    )
+    all_poses = reference_poses(data, reference)
+    desc_sources = [reference, *agreement.select_sources(data, reference, sources)]
+    return {
+        "rmse": agreement.rmse(data, **kw),
+        "mean_diff": agreement.mean_difference(data, **kw),
+        "predictive": agreement.predictive(data, **kw),
+        "normality": anova.normality(data, alpha=alpha, **kw),
+        "anova": anova.rm_anova(data, alpha=alpha, **kw),
+        "posthoc": posthoc.pairwise_bonferroni(data, alpha=alpha, family=family, **kw),
+        "descriptives": agreement.descriptives(
+            data, list(evaluation_poses), poses=all_poses, measures=measures, sources=desc_sources
+        ),
+    }
+
+
+def reference_poses(data: pd.DataFrame, reference: str) -> list[str]:
+    """Every pose with reference values, ordered by mean TF flexion."""
+    ref = data[data["source"] == reference]
+    return agreement.pose_order(ref, list(dict.fromkeys(ref["pose"].dropna())))
+
+
+def _default_poses(data: pd.DataFrame, reference: str, path: Path) -> list[str]:
+    present = set(data.loc[data["source"] == reference, "pose"].dropna())
+    if all(p in present for p in DEFAULT_EVALUATION_POSES):
+        return list(DEFAULT_EVALUATION_POSES)
+    raise InputError(
+        path,
+        f"cannot tell the evaluation poses: {list(DEFAULT_EVALUATION_POSES)} are not all present "
+        f"for {reference} (poses: {sorted(present)})",
+        "pass the evaluation poses, e.g. --poses EOS_20,EOS_45,EOS_60",
+        "pose",
+    )
+
+
+def evaluate_file(
+    kinematics_csv: Path,
+    out_dir: Path,
+    *,
+    reference: str = "EOS",
+    evaluation_poses: list[str] | None = None,
+    alpha: float = 0.05,
+    family: int = 18,
+    models: list[str] | None = None,
+    excluded: dict[str, str] | None = None,
+    subjects: list[str] | None = None,
+) -> dict[str, Path]:
+    """Evaluate one tidy kinematics CSV and write the evaluation tables into ``out_dir``.
+
+    Parameters
+    ----------
+    kinematics_csv : Path
+        Tidy kinematics table.
+    out_dir : Path
+        Output folder (``evaluate/``); created if needed.
+    reference : str
+        Reference source (default ``'EOS'``).
+    evaluation_poses : list of str, optional
+        Default ``['EOS_20', 'EOS_45', 'EOS_60']`` when all present, else an InputError.
+    alpha, family : float, int
+        Family-wise level and number of ANOVAs (per-test level ``alpha / family``).
+    models : list of str, optional
+        Model sources (default: every source except the reference and ``truth``).
+    excluded : dict, optional
+        ``{subject: reason}``: subjects left out (recorded in meta.json).
+    subjects : list of str, optional
+        Keep only these subjects; listed subjects absent from the table are recorded as excluded.
+
+    Returns
+    -------
+    files : dict
+        Table name (and ``'meta'``) -> written path.
+    """
+    kinematics_csv = Path(kinematics_csv)
+    data = read_kinematics(kinematics_csv)
+    excluded = dict(excluded or {})
+    if subjects is not None:
+        wanted = [str(s) for s in subjects]
+        present = set(data["subject"])
+        for s in wanted:
+            if s not in present:
+                excluded.setdefault(s, "no rows in the kinematics table")
+        data = data[data["subject"].isin(wanted)]
+    if excluded:
+        data = data[~data["subject"].isin(list(excluded))]
+    if reference not in set(data["source"]):
+        raise InputError(
+            kinematics_csv,
+            f"no rows of the reference source {reference!r} "
+            f"(sources: {sorted(set(data['source']))})",
+            "pass --reference with one of the sources, or add the measured rows",
+            "source",
+        )
+    if models is not None:
+        missing = [m for m in models if m != reference and m not in set(data["source"])]
+        if missing:
+            raise InputError(
+                kinematics_csv, f"model source(s) {missing} have no rows",
+                "run predict for them or leave them out of --models", "source",
+            )  # fmt: skip
+    if evaluation_poses is None:
+        evaluation_poses = _default_poses(data, reference, kinematics_csv)
+    ref_poses = set(data.loc[data["source"] == reference, "pose"].dropna())
+    absent = [p for p in evaluation_poses if p not in ref_poses]
+    if absent:
+        raise InputError(
+            kinematics_csv, f"evaluation pose(s) {absent} have no {reference} values",
+            f"choose among {sorted(ref_poses)}", "pose",
+        )  # fmt: skip
+    measures = agreement.select_measures(data)
+    if not measures:
+        raise InputError(
+            kinematics_csv,
+            "no patellofemoral measures (ml, ap, si, flexion, rotation, tilt) in column 'measure'",
+            "export the six PF measures under these names", "measure",
+        )  # fmt: skip
+    try:
+        tables = evaluate_frame(
+            data, reference=reference, evaluation_poses=evaluation_poses, alpha=alpha,
+            family=family, models=models, measures=measures,
+        )  # fmt: skip
+    except ValueError as exc:
+        raise InputError(
+            kinematics_csv, str(exc), "check the table against docs/CONTRACTS.md"
+        ) from None
+    out_dir = Path(out_dir)
+    files: dict[str, Path] = {}
+    for name in TABLES:
+        files[name] = write_csv(evaluation_file(out_dir, name), tables[name])
+    meta = _meta(tables, kinematics_csv, reference, evaluation_poses, alpha, family, excluded, data)
+    files["meta"] = write_json(out_dir / "meta.json", meta)
+    return files
+
+
+def _meta(tables, kinematics_csv, reference, poses, alpha, family, excluded, data) -> dict:
+    aov = tables["anova"]
+    n_cells = {f"{r.measure}/{r.pose}": int(r.n) for r in aov.itertuples(index=False)}
+    dropped = {}
+    for mea, pose, _, drop in anova.wide_cells(
+        data, reference, list(poses), list(aov["measure"].unique()) or None,
+        [s for s in tables["predictive"]["source"].unique()] or None,
+    ):  # fmt: skip
+        if drop:
+            dropped[f"{mea}/{pose}"] = drop
+    sources = list(dict.fromkeys(tables["predictive"]["source"]))
+    return {
+        "kneepipe_version": kneepipe.__version__,
+        "kinematics_csv": str(Path(kinematics_csv).resolve()),
+        "reference": reference,
+        "evaluation_poses": list(poses),
+        "all_poses": reference_poses(data, reference),
+        "models": sources,
+        "measures": list(dict.fromkeys(tables["rmse"]["measure"])),
+        "alpha": float(alpha),
+        "family": int(family),
+        "per_test_alpha": float(alpha) / int(family),
+        "n_subjects": int(data["subject"].nunique()),
+        "n_per_cell": n_cells,
+        "dropped_listwise": dropped,
+        "excluded": {str(k): str(v) for k, v in excluded.items()},
+        "mean_diff_sign": "model - reference (the paper's Table 2 prints reference - model)",
+        "posthoc_sign": "level_i - level_j, level_i = reference (as Supplementary Table 9)",
+    }
+
+
+# --------------------------------------------------------------------------------------------
+# Stage interface
+# --------------------------------------------------------------------------------------------
+def settings(cfg) -> dict:
+    """What the stage depends on besides its input file (the cache key)."""
+    return {
+        "reference": cfg.stats.reference,
+        "alpha": cfg.stats.alpha,
+        "family": cfg.stats.family,
+        "evaluation_poses": list(cfg.evaluation_poses),
+        "models": list(cfg.models.ids),
+    }
+
+
+def inputs(cfg, paths, subjects: list[str]) -> list[Path]:
+    """The study's tidy kinematics table."""
+    return [paths.kinematics]
+
+
+def outputs(cfg, paths, subjects: list[str]) -> list[Path]:
+    """The evaluation tables and meta.json."""
+    return [evaluation_file(paths.evaluate_dir, n) for n in TABLES] + [
+        paths.evaluate_dir / "meta.json"
+    ]
+
+
+def run(cfg, paths, subjects: list[str]) -> dict:
+    """Evaluate ``subjects`` of the study; returns a summary."""
+    files = evaluate_file(
+        paths.kinematics,
+        paths.evaluate_dir,
+        reference=cfg.stats.reference,
+        evaluation_poses=list(cfg.evaluation_poses),
+        alpha=cfg.stats.alpha,
+        family=cfg.stats.family,
+        models=list(cfg.models.ids),
+        subjects=list(subjects),
+    )
+    return {"stage": STAGE, "files": [str(p) for p in files.values()], "n_subjects": len(subjects)}

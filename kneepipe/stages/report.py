@@ -1,0 +1,462 @@
+"""Stage 7, ``kneepipe report``: the paper's tables and Figure 3 from an evaluation folder.
+
+Reads the files written by ``kneepipe evaluate`` (``rmse.csv`` ... ``descriptives.csv``,
+``meta.json``) and writes, under ``report/``:
+
+- ``table1`` (RMSE), ``table2`` (mean difference, model - reference, ``*`` where the post-hoc p
+  < alpha / family), ``table3`` (R, R², adjusted R², category), ``supp_table1`` (model list),
+  ``supp_table2`` ... ``supp_table8`` (descriptives of the reference and each model, in
+  order; sources beyond seven get ``supp_table_descriptives_<source>``), ``supp_table9``
+  (post-hoc, reference vs models) and ``anova_table`` (the omnibus RM-ANOVAs behind it),
+  each as ``.csv``, ``.md`` and ``.tex``;
+- ``figure3.png`` and ``figure3.svg``: subject-mean curves of the six PF measures against TF
+  flexion (lines: ``predict/curves.csv`` when given, mean over subjects on the grid; markers: the
+  measured points, subject means of value and TF flexion at each pose);
+- with ``compare_paper``: ``paper_comparison.csv`` / ``.md``, our values beside the published
+  ones (``kneepipe/data/paper_values.csv``; Table 2 compared in the paper's sign).
+"""
+
+from __future__ import annotations
+
+import json
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from kneepipe.errors import InputError
+from kneepipe.io.atomic import atomic_path, write_csv, write_text
+from kneepipe.paths import evaluation_file, report_file
+from kneepipe.stats import tables as tb
+
+STAGE = "report"
+PER_SUBJECT = False
+EVALUATION_TABLES = (
+    "rmse",
+    "mean_diff",
+    "predictive",
+    "normality",
+    "anova",
+    "posthoc",
+    "descriptives",
+)
+TABLE_NAMES = (
+    "table1", "table2", "table3", *(f"supp_table{i}" for i in range(1, 10)), "anova_table"
+)  # fmt: skip
+FORMATS = ("csv", "md", "tex")
+
+
+# --------------------------------------------------------------------------------------------
+# Reading
+# --------------------------------------------------------------------------------------------
+def read_evaluation(evaluation_dir: Path) -> tuple[dict[str, pd.DataFrame], dict]:
+    """Load the evaluate stage's tables and meta.json; InputError when one is missing."""
+    evaluation_dir = Path(evaluation_dir)
+    fix = f"run `kneepipe evaluate --kinematics FILE --out {evaluation_dir}` first"
+    frames = {}
+    for name in EVALUATION_TABLES:
+        path = evaluation_file(evaluation_dir, name)
+        if not path.is_file():
+            raise InputError(path, "evaluation table not found", fix)
+        try:
+            frames[name] = pd.read_csv(path, keep_default_na=True)
+        except pd.errors.EmptyDataError:
+            frames[name] = pd.DataFrame()
+        except pd.errors.ParserError as exc:
+            raise InputError(path, f"not a readable CSV ({exc})", fix) from None
+    meta_path = evaluation_dir / "meta.json"
+    if not meta_path.is_file():
+        raise InputError(meta_path, "evaluation meta.json not found", fix)
+    try:
+        meta = json.loads(meta_path.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as exc:
+        raise InputError(meta_path, f"invalid JSON ({exc})", fix) from None
+    for name in ("rmse", "mean_diff", "predictive", "descriptives"):
+        if "category" in frames[name]:
+            frames[name]["category"] = frames[name]["category"].fillna("")
+    return frames, meta
+
+
+def paper_values() -> pd.DataFrame:
+    """The paper's published Table 1, 2, 3 and Supplementary Table 2 values (package data)."""
+    ref = resources.files("kneepipe") / "data" / "paper_values.csv"
+    with resources.as_file(ref) as path:
+        return pd.read_csv(path, dtype={"mark": str, "note": str}, keep_default_na=False,
+                           na_values={"value": [""], "spread": [""]})  # fmt: skip
+
+
+# --------------------------------------------------------------------------------------------
+# Tables
+# --------------------------------------------------------------------------------------------
+def build_tables(
+    frames: dict[str, pd.DataFrame], meta: dict
+) -> dict[str, tuple[pd.DataFrame, str, list[str]]]:
+    """``name -> (table, caption, notes)`` for every report table."""
+    ref = meta.get("reference", "EOS")
+    alpha, family = meta.get("alpha", 0.05), meta.get("family", 18)
+    poses = meta.get("evaluation_poses", [])
+    level = alpha / family
+    n_text = _n_sentence(meta)
+    models = meta.get("models") or list(dict.fromkeys(frames["rmse"]["source"]))
+    out: dict[str, tuple[pd.DataFrame, str, list[str]]] = {}
+    out["table1"] = (
+        tb.table1(frames["rmse"]),
+        f"Table 1: RMSE between {ref} and each knee model, mean ± SD across subjects.",
+        [
+            n_text,
+            "Per pose the subject's RMSE is |model - reference|. 'Average' is built as the paper's "
+            "Table 1: mean of the pose means ± sqrt(sum of pose SD²) / number of poses.",
+            "'RMSE over all poses': per-subject RMSE over all evaluation poses, mean ± SD.",
+        ],
+    )
+    out["table2"] = (
+        tb.table2(frames["mean_diff"], frames["posthoc"], ref),
+        f"Table 2: mean difference (model - {ref}) ± standard error.",
+        [
+            n_text,
+            "Average: mean of the pose means ± mean of the pose SEs.",
+            f"* Bonferroni post-hoc p < alpha/family = {alpha:g}/{family} = {level:.6f} "
+            f"(all pairwise comparisons among the levels).",
+            f"Sign: model - {ref} (DESIGN.md); the paper printed {ref} - model "
+            "(Supplementary Table 9, I - J with I = EOS).",
+        ],
+    )
+    n_pairs = _n_text(frames["predictive"]["n"]) if len(frames["predictive"]) else "?"
+    out["table3"] = (
+        tb.table3(frames["predictive"]),
+        f"Table 3: predictive capability vs {ref}: Pearson R, R², adjusted R² pooled over "
+        f"subjects x evaluation poses (n = {n_pairs}).",
+        [
+            "R category: W weak |R| <= 0.35, M moderate <= 0.67, S strong <= 0.90, "
+            "E excellent > 0.90.",
+            "Adjusted R² = 1 - (1 - R²)(n - 1)/(n - 2).",
+        ],
+    )
+    out["supp_table1"] = (
+        tb.supp_table1(models),
+        "Supplementary Table 1: knee joint models (tibiofemoral and patellofemoral joint types).",
+        [],
+    )
+    desc = frames["descriptives"]
+    sources = list(dict.fromkeys(desc["source"])) if len(desc) else []
+    for i, src in enumerate(sources):
+        name = f"supp_table{i + 2}" if i < 7 else f"supp_table_descriptives_{src}"
+        out[name] = (
+            tb.supp_table_descriptives(desc, src, poses),
+            f"Supplementary Table {i + 2 if i < 7 else ''}: kinematic measures of "
+            f"{tb.model_label(src)}, mean ± SD across subjects.".replace("Table :", "Table:"),
+            [
+                n_text,
+                "Averages: mean of the pose means ± mean of the pose SDs; min, max and ROM per "
+                "subject over all poses, then mean ± SD.",
+            ],
+        )
+    for i in range(len(sources), 7):
+        out[f"supp_table{i + 2}"] = (
+            pd.DataFrame(),
+            f"Supplementary Table {i + 2}: (no source)",
+            [],
+        )
+    ci = 100 * (1 - level)
+    k = int(frames["posthoc"]["k"].iloc[0]) if len(frames["posthoc"]) else 0
+    out["supp_table9"] = (
+        tb.supp_table9(frames["posthoc"], ref),
+        f"Supplementary Table 9: post-hoc pairwise comparisons ({ref} vs models) after the "
+        f"one-way repeated-measures ANOVAs; Bonferroni adjustment for {k} comparisons.",
+        [
+            n_text,
+            f"p = min(1, {k} p_t); {ci:.3f}% interval: MD ± t(1 - {level:.6f}/{k}/2, n - 1) SE.",
+            f"* p < {level:.6f}. Mean difference = I - J ({ref} - model).",
+        ],
+    )
+    out["anova_table"] = (
+        tb.anova_table(frames["anova"], frames["normality"]),
+        "One-way repeated-measures ANOVA per measure and pose over all levels "
+        f"({ref} + models): Mauchly's test, Greenhouse-Geisser and Huynh-Feldt corrections.",
+        [
+            n_text,
+            "p Mauchly: pingouin (R mauchly.test); anova.csv also has the first-order chi-square "
+            "p (mauchly_p_chi2). non-normal: Shapiro-Wilk p <= 0.05 among the levels and the "
+            "model - reference differences.",
+        ],
+    )
+    return out
+
+
+def _n_text(ns: pd.Series) -> str:
+    vals = sorted({int(v) for v in ns.dropna()})
+    if not vals:
+        return "?"
+    return str(vals[0]) if len(vals) == 1 else f"{vals[0]}-{vals[-1]}"
+
+
+def _n_sentence(meta: dict) -> str:
+    cells = meta.get("n_per_cell", {})
+    ns = sorted(set(cells.values())) if cells else []
+    n_text = (
+        (str(ns[0]) if len(ns) == 1 else f"{ns[0]}-{ns[-1]}")
+        if ns
+        else str(meta.get("n_subjects", "?"))
+    )
+    text = f"n = {n_text} subjects (column n per row)."
+    if meta.get("excluded"):
+        text += " Excluded: " + "; ".join(f"{s} ({r})" for s, r in meta["excluded"].items()) + "."
+    if meta.get("dropped_listwise"):
+        text += " Listwise deletion in " + ", ".join(meta["dropped_listwise"]) + "."
+    return text
+
+
+def write_tables(tables: dict, out_dir: Path) -> dict[str, Path]:
+    """Write every table as CSV, Markdown and LaTeX; returns ``'<name>.<fmt>' -> path``."""
+    files = {}
+    for name, (table, caption, notes) in tables.items():
+        files[f"{name}.csv"] = write_csv(report_file(out_dir, name, "csv"), table)
+        files[f"{name}.md"] = write_text(
+            report_file(out_dir, name, "md"), tb.to_markdown(table, caption, notes)
+        )
+        files[f"{name}.tex"] = write_text(
+            report_file(out_dir, name, "tex"), tb.to_latex(table, caption, notes)
+        )
+    return files
+
+
+# --------------------------------------------------------------------------------------------
+# Figure 3
+# --------------------------------------------------------------------------------------------
+_STYLE = {
+    "hinge-hinge": ("tab:red", "--", "s"),
+    "hinge-ma": ("tab:red", "-", "D"),
+    "ma-hinge": ("tab:blue", "--", "^"),
+    "ma-ma": ("tab:blue", "-", "v"),
+    "int-hinge": ("tab:green", "--", "<"),
+    "int-ma": ("tab:green", "-", ">"),
+}
+
+
+def figure3_points(descriptives: pd.DataFrame, kinematics: pd.DataFrame | None, measures, sources):
+    """Subject means at the measured points: ``source, measure, pose, tf_flexion_deg, value``."""
+    if kinematics is not None:
+        sub = kinematics[kinematics["measure"].isin(measures) & kinematics["source"].isin(sources)]
+        sub = sub.dropna(subset=["pose"])
+        return (
+            sub.groupby(["source", "measure", "pose"])[["tf_flexion_deg", "value"]]
+            .mean()
+            .reset_index()
+        )
+    d = descriptives[descriptives["tf_flexion_deg"].notna()]
+    return d.rename(columns={"row": "pose", "mean": "value"})[
+        ["source", "measure", "pose", "tf_flexion_deg", "value"]
+    ]
+
+
+def figure3_curves(curves: pd.DataFrame, measures, sources) -> pd.DataFrame:
+    """Subject-mean curves on the flexion grid: ``source, measure, tf_flexion_deg, value``."""
+    sub = curves[curves["measure"].isin(measures) & curves["source"].isin(sources)].copy()
+    sub["tf_flexion_deg"] = sub["tf_flexion_deg"].astype(float).round(6)
+    return sub.groupby(["source", "measure", "tf_flexion_deg"])["value"].mean().reset_index()
+
+
+def plot_figure3(
+    points: pd.DataFrame, curves: pd.DataFrame | None, reference: str, sources, measures
+):
+    """The matplotlib Figure (Agg): one panel per measure, reference black, models coloured."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ncols = 3
+    nrows = max(1, int(np.ceil(len(measures) / ncols)))
+    fig, axes = plt.subplots(nrows, ncols, figsize=(12, 3.6 * nrows), squeeze=False)
+    for ax, mea in zip(axes.flat, measures, strict=False):
+        for src in sources:
+            color, ls, marker = (
+                ("black", "-", "o") if src == reference else _STYLE.get(src, (None, "-", "x"))
+            )
+            pts = points[(points["source"] == src) & (points["measure"] == mea)].sort_values(
+                "tf_flexion_deg"
+            )
+            label = reference if src == reference else tb.model_label(src)
+            line = None
+            if curves is not None and src != reference:
+                cur = curves[(curves["source"] == src) & (curves["measure"] == mea)]
+                if len(cur):
+                    (line,) = ax.plot(
+                        cur["tf_flexion_deg"], cur["value"], ls=ls, color=color, lw=1.4, label=label
+                    )
+            if line is None and len(pts):
+                (line,) = ax.plot(
+                    pts["tf_flexion_deg"],
+                    pts["value"],
+                    ls=ls,
+                    color=color,
+                    lw=1.0 if src != reference else 1.8,
+                    label=label,
+                )
+            if len(pts):
+                ax.plot(pts["tf_flexion_deg"], pts["value"], ls="none", marker=marker, ms=5,
+                        color=line.get_color() if line is not None else color)  # fmt: skip
+        unit = tb.MEASURE_UNITS.get(mea, "")
+        ax.set_title(tb.MEASURE_LABELS.get(mea, mea))
+        ax.set_xlabel("TF flexion (deg)")
+        ax.set_ylabel(f"{tb.MEASURE_LABELS.get(mea, mea)} ({unit})" if unit else mea)
+        ax.grid(True, lw=0.3, alpha=0.5)
+    for ax in list(axes.flat)[len(measures) :]:
+        ax.set_visible(False)
+    handles, labels = axes.flat[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=min(7, len(labels)), frameon=False)
+    lines = (
+        "model curves (predict/curves.csv)"
+        if curves is not None
+        else "straight lines between poses"
+    )
+    fig.suptitle(
+        f"Subject-mean patellofemoral kinematics: markers at the measured poses, lines {lines}"
+    )
+    fig.subplots_adjust(
+        left=0.07, right=0.98, bottom=0.16 if nrows == 2 else 0.25, top=0.9, wspace=0.3, hspace=0.45
+    )  # fixed layout: tight_layout is slow
+    return fig
+
+
+def write_figure3(fig, out_dir: Path) -> dict[str, Path]:
+    """Save the figure as PNG and SVG atomically."""
+    import matplotlib.pyplot as plt
+
+    files = {}
+    for fmt in ("png", "svg"):
+        dest = report_file(out_dir, "figure3", fmt)
+        with atomic_path(dest) as tmp:
+            fig.savefig(tmp, format=fmt, dpi=120)
+        files[f"figure3.{fmt}"] = dest
+    plt.close(fig)
+    return files
+
+
+def _read_tidy(path: Path, what: str) -> pd.DataFrame:
+    from kneepipe.stages.evaluate import read_kinematics
+
+    if not Path(path).is_file():
+        raise InputError(
+            path, f"{what} not found", f"give an existing {what} or leave the option out"
+        )
+    if what == "curves table":
+        try:
+            data = pd.read_csv(path, dtype={"subject": str, "source": str, "measure": str})
+        except (pd.errors.EmptyDataError, pd.errors.ParserError) as exc:
+            raise InputError(
+                path, f"not a readable CSV ({exc})", "regenerate it with kneepipe predict"
+            ) from None
+        for col in ("source", "tf_flexion_deg", "measure", "value"):
+            if col not in data:
+                raise InputError(
+                    path, f"missing column '{col}'", "curves.csv has the kinematics columns", col
+                )
+            if col in ("tf_flexion_deg", "value") and not pd.api.types.is_numeric_dtype(data[col]):
+                raise InputError(
+                    path, f"column '{col}' is not numeric", "give numbers in mm / deg", col
+                )
+        return data
+    return read_kinematics(path)
+
+
+# --------------------------------------------------------------------------------------------
+# Entry points
+# --------------------------------------------------------------------------------------------
+def report_from_dir(
+    evaluation_dir: Path,
+    out_dir: Path,
+    *,
+    kinematics_csv: Path | None = None,
+    curves_csv: Path | None = None,
+    compare_paper: bool = False,
+) -> dict[str, Path]:
+    """Write the paper-layout tables and Figure 3 from an evaluation folder.
+
+    Parameters
+    ----------
+    evaluation_dir : Path
+        Folder written by ``kneepipe evaluate``.
+    out_dir : Path
+        Report folder.
+    kinematics_csv : Path, optional
+        Tidy kinematics table for Figure 3's markers (default: the subject means stored in
+        ``descriptives.csv``, which are the same numbers).
+    curves_csv : Path, optional
+        Model curves on a TF flexion grid (``predict/curves.csv``) for Figure 3's lines; without
+        it the markers are joined by straight lines.
+    compare_paper : bool
+        Also write ``paper_comparison.csv`` / ``.md``.
+
+    Returns
+    -------
+    files : dict
+        ``'<name>.<fmt>'`` -> written path.
+    """
+    frames, meta = read_evaluation(evaluation_dir)
+    out_dir = Path(out_dir)
+    tables = build_tables(frames, meta)
+    files = write_tables(tables, out_dir)
+    ref = meta.get("reference", "EOS")
+    desc = frames["descriptives"]
+    measures = [m for m in tb.MEASURE_LABELS if m in set(desc["measure"])] if len(desc) else []
+    sources = list(dict.fromkeys(desc["source"])) if len(desc) else []
+    kin = _read_tidy(kinematics_csv, "kinematics table") if kinematics_csv is not None else None
+    cur = None
+    if curves_csv is not None:
+        cur = figure3_curves(_read_tidy(curves_csv, "curves table"), measures, sources)
+    if measures:
+        fig = plot_figure3(
+            figure3_points(desc, kin, measures, sources), cur, ref, sources, measures
+        )
+        files.update(write_figure3(fig, out_dir))
+    if compare_paper:
+        comp = tb.paper_comparison(
+            paper_values(), frames["rmse"], frames["mean_diff"], frames["predictive"], desc,
+            reference=ref, evaluation_poses=meta.get("evaluation_poses", []),
+        )  # fmt: skip
+        files["paper_comparison.csv"] = write_csv(
+            report_file(out_dir, "paper_comparison", "csv"), comp
+        )
+        shown = comp.assign(
+            paper=comp["paper"].map(lambda v: tb.fmt_number(v, 2)),
+            ours=comp["ours"].map(lambda v: tb.fmt_number(v, 2)),
+            difference=comp["difference"].map(lambda v: tb.fmt_number(v, 2)),
+        )
+        notes = [
+            "Source: Dzialo et al. 2019, Med Eng Phys, doi:10.1016/j.medengphy.2019.08.001 "
+            "(kneepipe/data/README.md). Table 2 in the paper's sign (reference - model).",
+        ]
+        files["paper_comparison.md"] = write_text(
+            report_file(out_dir, "paper_comparison", "md"),
+            tb.to_markdown(shown, "Our values beside the published ones", notes),
+        )
+    return files
+
+
+def settings(cfg) -> dict:
+    """The report depends only on its inputs (and the reference, for labels)."""
+    return {"reference": cfg.stats.reference}
+
+
+def inputs(cfg, paths, subjects: list[str]) -> list[Path]:
+    """The evaluation tables, meta.json, and predict/curves.csv when it exists."""
+    files = [evaluation_file(paths.evaluate_dir, n) for n in EVALUATION_TABLES]
+    files.append(paths.evaluate_dir / "meta.json")
+    if paths.curves.is_file():
+        files.append(paths.curves)
+    return files
+
+
+def outputs(cfg, paths, subjects: list[str]) -> list[Path]:
+    """Every table in three formats and figure3.png / .svg."""
+    out = [report_file(paths.report_dir, n, f) for n in TABLE_NAMES for f in FORMATS]
+    return out + [report_file(paths.report_dir, "figure3", f) for f in ("png", "svg")]
+
+
+def run(cfg, paths, subjects: list[str]) -> dict:
+    """Write the study's report; returns a summary."""
+    curves = paths.curves if paths.curves.is_file() else None
+    files = report_from_dir(paths.evaluate_dir, paths.report_dir, curves_csv=curves)
+    return {"stage": STAGE, "files": [str(p) for p in files.values()], "curves": curves is not None}
