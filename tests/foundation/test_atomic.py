@@ -52,3 +52,13 @@ def test_write_csv(tmp_path: Path) -> None:
 def test_read_mode_refused(tmp_path: Path) -> None:
     with pytest.raises(ValueError), atomic_open(tmp_path / "x", "r"):
         pass
+
+
+def test_outputs_get_the_usual_file_mode(tmp_path: Path) -> None:
+    import os
+    import stat
+
+    umask = os.umask(0)
+    os.umask(umask)
+    dest = write_text(tmp_path / "m.txt", "x")
+    assert stat.S_IMODE(dest.stat().st_mode) == 0o666 & ~umask
