@@ -1,0 +1,176 @@
+"""Knee joint models (DESIGN.md "The six paper models") and their registry.
+
+A paper model id is ``<tf>-<pf>`` (``hinge-hinge``, ``hinge-ma``, ``ma-hinge``, ``ma-ma``,
+``int-hinge``, ``int-ma``). TF and PF models are registered separately by name, so a new model type
+plugs in with one decorator and no change to the stages::
+
+    @register_tf_model("fourbar")
+    class TFFourBar(TFModel):
+        @classmethod
+        def calibrate(cls, data, **options): ...
+        def pose(self, tf_flexion_deg): ...          # (n,) deg -> (n, 4, 4) T_femur_tibia
+        def params(self): ...
+        @classmethod
+        def from_params(cls, params): ...
+
+and ``models.ids: [fourbar-ma]`` in study.yaml then builds it.
+
+Examples
+--------
+>>> model = build_model("ma-ma", data)                      # doctest: +SKIP
+>>> T_femur_tibia, T_femur_patella = model.pose(np.arange(-10, 121))  # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable
+from typing import Any, TypeVar
+
+from .base import (
+    CalibrationData,
+    KneeModel,
+    MissingCalibrationData,
+    ModelError,
+    NoTendonRootError,
+    PFModel,
+    TFFlexionUnreachable,
+    TFModel,
+)
+
+TF_MODELS: dict[str, type[TFModel]] = {}
+PF_MODELS: dict[str, type[PFModel]] = {}
+
+_T = TypeVar("_T", bound=type)
+
+
+def register_tf_model(name: str) -> Callable[[_T], _T]:
+    """Class decorator: register a :class:`TFModel` subclass under ``name``."""
+
+    def deco(cls: _T) -> _T:
+        if name in TF_MODELS and TF_MODELS[name] is not cls:
+            raise ValueError(f"TF model {name!r} is already registered ({TF_MODELS[name]})")
+        if "-" in name:
+            raise ValueError(f"model names may not contain '-': {name!r}")
+        cls.name = name
+        TF_MODELS[name] = cls
+        return cls
+
+    return deco
+
+
+def register_pf_model(name: str) -> Callable[[_T], _T]:
+    """Class decorator: register a :class:`PFModel` subclass under ``name``."""
+
+    def deco(cls: _T) -> _T:
+        if name in PF_MODELS and PF_MODELS[name] is not cls:
+            raise ValueError(f"PF model {name!r} is already registered ({PF_MODELS[name]})")
+        if "-" in name:
+            raise ValueError(f"model names may not contain '-': {name!r}")
+        cls.name = name
+        PF_MODELS[name] = cls
+        return cls
+
+    return deco
+
+
+def split_model_id(model_id: str) -> tuple[str, str]:
+    """``'int-ma'`` -> ``('int', 'ma')``; ValueError naming the known models otherwise."""
+    parts = str(model_id).split("-")
+    if len(parts) != 2 or parts[0] not in TF_MODELS or parts[1] not in PF_MODELS:
+        raise ValueError(
+            f"unknown model id {model_id!r}: expected '<tf>-<pf>' with tf in "
+            f"{sorted(TF_MODELS)} and pf in {sorted(PF_MODELS)}"
+        )
+    return parts[0], parts[1]
+
+
+def build_tf_model(name: str, data: CalibrationData, **options: Any) -> TFModel:
+    """Calibrate the registered TF model ``name`` (subject named in any ModelError)."""
+    if name not in TF_MODELS:
+        raise ValueError(f"unknown TF model {name!r}; known: {sorted(TF_MODELS)}")
+    try:
+        return TF_MODELS[name].calibrate(data, **options)
+    except ModelError as err:
+        raise (err if err.subject else err.with_subject(data.subject)) from None
+
+
+def build_pf_model(name: str, data: CalibrationData, **options: Any) -> PFModel:
+    """Calibrate the registered PF model ``name`` (subject named in any ModelError)."""
+    if name not in PF_MODELS:
+        raise ValueError(f"unknown PF model {name!r}; known: {sorted(PF_MODELS)}")
+    try:
+        return PF_MODELS[name].calibrate(data, **options)
+    except ModelError as err:
+        raise (err if err.subject else err.with_subject(data.subject)) from None
+
+
+def build_model(model_id: str, data: CalibrationData, **options: Any) -> KneeModel:
+    """Calibrate one ``<tf>-<pf>`` model.
+
+    Parameters
+    ----------
+    model_id : str
+        E.g. ``'ma-ma'``.
+    data : CalibrationData
+        One subject's measured poses, ACS frames, landmarks and fitted axes.
+    **options
+        Model settings passed to every ``calibrate`` (e.g. ``moving_axis_offset``).
+    """
+    tf, pf = split_model_id(model_id)
+    return KneeModel(build_tf_model(tf, data, **options), build_pf_model(pf, data, **options))
+
+
+def build_models(
+    model_ids: Iterable[str], data: CalibrationData, **options: Any
+) -> dict[str, KneeModel]:
+    """Calibrate several models, each TF and PF part once (shared between combinations)."""
+    ids = list(model_ids)
+    pairs = [split_model_id(m) for m in ids]
+    tfs = {tf: build_tf_model(tf, data, **options) for tf in dict.fromkeys(p[0] for p in pairs)}
+    pfs = {pf: build_pf_model(pf, data, **options) for pf in dict.fromkeys(p[1] for p in pairs)}
+    return {m: KneeModel(tfs[tf], pfs[pf]) for m, (tf, pf) in zip(ids, pairs, strict=True)}
+
+
+def model_from_dict(d: dict[str, Any]) -> TFModel | PFModel:
+    """Rebuild a TF or PF model from its ``to_dict()`` (models.json entry)."""
+    registry: dict[str, Any] = {"tf": TF_MODELS, "pf": PF_MODELS}.get(d.get("kind", ""), {})
+    if d.get("name") not in registry:
+        raise ValueError(
+            f"models.json entry names an unknown model: {d.get('kind')}/{d.get('name')}"
+        )
+    return registry[d["name"]].from_params(d["params"])
+
+
+# Register the paper's models (import after the registry exists).
+from .pf import PFHinge, PFMovingAxis  # noqa: E402
+from .tf import TFHinge, TFInterpolated, TFMovingAxis  # noqa: E402
+
+register_tf_model("hinge")(TFHinge)
+register_tf_model("ma")(TFMovingAxis)
+register_tf_model("int")(TFInterpolated)
+register_pf_model("hinge")(PFHinge)
+register_pf_model("ma")(PFMovingAxis)
+
+__all__ = [
+    "PF_MODELS",
+    "TF_MODELS",
+    "CalibrationData",
+    "KneeModel",
+    "MissingCalibrationData",
+    "ModelError",
+    "NoTendonRootError",
+    "PFHinge",
+    "PFModel",
+    "PFMovingAxis",
+    "TFFlexionUnreachable",
+    "TFHinge",
+    "TFInterpolated",
+    "TFModel",
+    "TFMovingAxis",
+    "build_model",
+    "build_models",
+    "model_from_dict",
+    "register_pf_model",
+    "register_tf_model",
+    "split_model_id",
+]

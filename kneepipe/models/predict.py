@@ -1,0 +1,209 @@
+"""Model predictions as tidy kinematics tables (pure: arrays in, DataFrames out).
+
+Table layout (docs/CONTRACTS.md, DESIGN.md "Files"): one row per value, columns
+``subject, source, pose, tf_flexion_deg, measure, value``.
+
+- ``source = 'EOS'``: the measured poses (registered femur, tibia and patella), one block per pose,
+  ``tf_flexion_deg`` = that pose's measured TF JCS flexion.
+- ``source = <model id>``: every model at every pose's MEASURED TF flexion (all active poses,
+  calibration ones included, so evaluation can check the calibration reproduction and choose its
+  own scope), same ``pose`` label as the EOS row it is compared with.
+- ``measure``: the PF measures :data:`~kneepipe.kinematics.jcs.PF_MEASURES` (ml, ap, si in mm;
+  flexion, rotation, tilt in deg) then the TF measures
+  :data:`~kneepipe.kinematics.jcs.TF_MEASURES` (tf_flexion ... in deg and mm), all from the
+  femur, tibia and patella ACS (Grood & Suntay JCS, DESIGN.md Conventions). For the INT TF model
+  ``tf_flexion`` can differ slightly from ``tf_flexion_deg`` between knots and is clamped outside
+  the measured range; for the hinge and moving axis it equals it.
+- curves: the same per model on a TF flexion grid; ``pose`` is empty. Grid angles where a PF model
+  cannot close its tendon are left out of the curves (and reported), never faked.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+import pandas as pd
+from numpy.typing import ArrayLike
+
+from ..kinematics.jcs import (
+    PF_MEASURES,
+    TF_MEASURES,
+    pf_measures_from_poses,
+    tf_measures_from_poses,
+)
+from .base import FloatArray, KneeModel
+
+MEASURES: tuple[str, ...] = (*PF_MEASURES, *TF_MEASURES)
+COLUMNS: tuple[str, ...] = ("subject", "source", "pose", "tf_flexion_deg", "measure", "value")
+
+
+def measures_from_relative_poses(
+    T_femur_tibia: ArrayLike,
+    T_femur_patella: ArrayLike,
+    T_femur_acs: ArrayLike,
+    T_tibia_acs: ArrayLike,
+    T_patella_acs: ArrayLike,
+) -> FloatArray:
+    """PF and TF measures (n, 12) of relative poses (femur mesh frame, mm).
+
+    Parameters
+    ----------
+    T_femur_tibia, T_femur_patella : (n, 4, 4) float
+        Tibia and patella mesh frames -> femur mesh frame (mm).
+    T_femur_acs, T_tibia_acs, T_patella_acs : (4, 4) float
+        ACS in each bone's mesh frame.
+
+    Returns
+    -------
+    (n, 12) float
+        Columns :data:`MEASURES` (mm, deg).
+    """
+    Tt = np.asarray(T_femur_tibia, dtype=float).reshape(-1, 4, 4)
+    Tp = np.asarray(T_femur_patella, dtype=float).reshape(-1, 4, 4)
+    eye = np.broadcast_to(np.eye(4), Tt.shape)
+    pf = pf_measures_from_poses(eye, Tp, T_femur_acs, T_patella_acs, check=False)
+    tf = tf_measures_from_poses(eye, Tt, T_femur_acs, T_tibia_acs, check=False)
+    return np.concatenate([pf, tf], axis=1)
+
+
+def tidy_from_measures(
+    subject: str,
+    source: str,
+    pose_names: Sequence[str] | None,
+    tf_flexion_deg: ArrayLike,
+    measures: ArrayLike,
+) -> pd.DataFrame:
+    """Long-format rows of a (n, 12) measure block.
+
+    Parameters
+    ----------
+    subject, source : str
+    pose_names : sequence of str (n) or None
+        Pose label of each row block; None (curves) writes an empty pose.
+    tf_flexion_deg : (n,) float
+        Driving (model) or measured (EOS) TF flexion, deg.
+    measures : (n, 12) float
+        Columns :data:`MEASURES`.
+
+    Returns
+    -------
+    DataFrame
+        Columns :data:`COLUMNS`; rows ordered by pose/angle, then measure.
+    """
+    m = np.asarray(measures, dtype=float)
+    th = np.asarray(tf_flexion_deg, dtype=float)
+    n, k = m.shape[0], len(MEASURES)
+    poses = [""] * n if pose_names is None else list(pose_names)
+    return pd.DataFrame(
+        {
+            "subject": subject,
+            "source": source,
+            "pose": np.repeat(np.asarray(poses, dtype=object), k),
+            "tf_flexion_deg": np.repeat(th, k),
+            "measure": np.tile(np.asarray(MEASURES, dtype=object), n),
+            "value": m.reshape(-1),
+        },
+        columns=list(COLUMNS),
+    )
+
+
+def flexion_grid_deg(range_deg: tuple[float, float], step_deg: float) -> FloatArray:
+    """Inclusive TF flexion grid (deg), e.g. (-10, 120) step 1 -> 131 angles."""
+    lo, hi = float(range_deg[0]), float(range_deg[1])
+    if step_deg <= 0 or hi < lo:
+        raise ValueError(f"bad curve grid: range {range_deg}, step {step_deg}")
+    n = int(np.floor((hi - lo) / step_deg + 1e-9)) + 1
+    return lo + step_deg * np.arange(n)
+
+
+def _tf_poses(models: Mapping[str, KneeModel], th: FloatArray) -> dict[int, FloatArray]:
+    """Each distinct TF model evaluated once (models share TF parts)."""
+    out: dict[int, FloatArray] = {}
+    for km in models.values():
+        if id(km.tf) not in out:
+            out[id(km.tf)] = km.tf.pose(th)
+    return out
+
+
+def predict_subject(
+    subject: str,
+    models: Mapping[str, KneeModel],
+    pose_names: Sequence[str],
+    tf_flexion_deg: ArrayLike,
+    T_femur_tibia: ArrayLike,
+    T_femur_patella: ArrayLike,
+    T_femur_acs: ArrayLike,
+    T_tibia_acs: ArrayLike,
+    T_patella_acs: ArrayLike,
+    grid_deg: ArrayLike,
+) -> tuple[pd.DataFrame, pd.DataFrame, dict[str, list[float]]]:
+    """Measured and predicted kinematics of one subject.
+
+    Parameters
+    ----------
+    subject : str
+    models : mapping model id -> KneeModel
+    pose_names : sequence of str (k)
+    tf_flexion_deg : (k,) float
+        Measured TF flexion of each pose (deg); drives every model.
+    T_femur_tibia, T_femur_patella : (k, 4, 4) float
+        Measured relative poses (femur mesh frame, mm).
+    T_femur_acs, T_tibia_acs, T_patella_acs : (4, 4) float
+        ACS in each bone's mesh frame.
+    grid_deg : (g,) float
+        TF flexion grid of the curves (deg).
+
+    Returns
+    -------
+    kinematics : DataFrame
+        EOS rows then each model's rows (columns :data:`COLUMNS`).
+    curves : DataFrame
+        Each model on the grid (empty pose).
+    curve_gaps : dict model id -> list of float
+        Grid angles (deg) left out because the tendon could not be closed there.
+
+    Raises
+    ------
+    NoTendonRootError
+        If a PF model cannot close its tendon at a measured pose's flexion.
+    """
+    th = np.asarray(tf_flexion_deg, dtype=float)
+    grid = np.asarray(grid_deg, dtype=float)
+    acs = (T_femur_acs, T_tibia_acs, T_patella_acs)
+    blocks = [
+        tidy_from_measures(
+            subject, "EOS", pose_names, th,
+            measures_from_relative_poses(T_femur_tibia, T_femur_patella, *acs),
+        )
+    ]
+    tf_at_poses = _tf_poses(models, th)
+    tf_on_grid = _tf_poses(models, grid)
+    curve_blocks = []
+    gaps: dict[str, list[float]] = {}
+    for model_id, km in models.items():
+        T_ft = tf_at_poses[id(km.tf)]
+        T_fp = km.pf.pose(th, T_ft)
+        blocks.append(
+            tidy_from_measures(
+                subject, model_id, pose_names, th, measures_from_relative_poses(T_ft, T_fp, *acs)
+            )
+        )
+        T_ft_g = tf_on_grid[id(km.tf)]
+        T_fp_g = km.pf.pose(grid, T_ft_g, on_no_root="nan")
+        ok = np.all(np.isfinite(T_fp_g), axis=(1, 2))
+        if not np.all(ok):
+            gaps[model_id] = grid[~ok].tolist()
+        curve_blocks.append(
+            tidy_from_measures(
+                subject, model_id, None, grid[ok],
+                measures_from_relative_poses(T_ft_g[ok], T_fp_g[ok], *acs),
+            )
+        )
+    kin = pd.concat(blocks, ignore_index=True)
+    curves = (
+        pd.concat(curve_blocks, ignore_index=True)
+        if curve_blocks
+        else pd.DataFrame(columns=list(COLUMNS))
+    )
+    return kin, curves, gaps

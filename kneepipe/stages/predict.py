@@ -1,0 +1,120 @@
+"""Stage ``predict``: measured and model kinematics per subject, and the study tables (``gather``).
+
+Per subject, reads ``calibrate/<s>/models.json``, the registered poses and the canonical landmarks;
+writes ``predict/<s>/kinematics.csv`` (EOS rows and every model at every active pose's MEASURED TF
+flexion) and ``predict/<s>/curves.csv`` (every model on the ``models.curve_range_deg`` /
+``curve_step_deg`` grid). Layout: :mod:`kneepipe.models.predict`. ``gather`` concatenates the
+per-subject files of the subjects it is given (the runner passes the ones that succeeded) into
+``predict/kinematics.csv`` and ``predict/curves.csv``.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from ..config import StudyConfig
+from ..errors import InputError
+from ..io.atomic import write_csv
+from ..models import KneeModel, model_from_dict
+from ..models.base import ModelError, PFModel, TFModel
+from ..models.predict import COLUMNS, flexion_grid_deg, predict_subject
+from ..paths import StudyPaths
+from .calibrate import acs_frames, read_landmarks, read_measured_poses, tf_flexion_deg
+
+STAGE = "predict"
+PER_SUBJECT = True
+
+
+def settings(cfg: StudyConfig) -> dict[str, Any]:
+    """Settings this stage reads: model ids, curve grid, poses."""
+    return {
+        "ids": list(cfg.models.ids),
+        "curve_range_deg": list(cfg.models.curve_range_deg),
+        "curve_step_deg": cfg.models.curve_step_deg,
+        "poses": {p: [s.role, s.nominal_flexion_deg] for p, s in cfg.poses.items()},
+    }
+
+
+def inputs(cfg: StudyConfig, paths: StudyPaths, subject: str) -> list[Path]:
+    return [
+        paths.models_file(subject),
+        *(paths.registered_pose(subject, p) for p in cfg.active_poses),
+        paths.canonical_landmarks(subject),
+    ]
+
+
+def outputs(cfg: StudyConfig, paths: StudyPaths, subject: str) -> list[Path]:
+    return [paths.subject_kinematics(subject), paths.subject_curves(subject)]
+
+
+def load_models(path: Path, model_ids: list[str]) -> dict[str, KneeModel]:
+    """Rebuild the requested ``<tf>-<pf>`` models from a models.json (InputError if absent)."""
+    if not path.is_file():
+        raise InputError(path, "models.json is missing", "run `kneepipe calibrate`")
+    try:
+        doc = json.loads(path.read_text())
+        tfs = {n: model_from_dict(d) for n, d in doc["tf"].items()}
+        pfs = {n: model_from_dict(d) for n, d in doc["pf"].items()}
+    except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
+        raise InputError(path, f"models.json is unreadable ({exc})", "re-run calibrate") from None
+    out = {}
+    for m in model_ids:
+        tf, _, pf = m.partition("-")
+        if tf not in tfs or pf not in pfs:
+            raise InputError(path, f"model {m!r} was not calibrated", "re-run calibrate",
+                             "model_ids")
+        tf_model, pf_model = tfs[tf], pfs[pf]
+        if not isinstance(tf_model, TFModel) or not isinstance(pf_model, PFModel):
+            raise InputError(path, f"model {m!r}: tf/pf entries of the wrong kind",
+                             "re-run calibrate", "tf|pf")
+        out[m] = KneeModel(tf_model, pf_model)
+    return out
+
+
+def run(cfg: StudyConfig, paths: StudyPaths, subject: str) -> dict[str, Any]:
+    """Predict every model at every pose's measured TF flexion and on the curve grid."""
+    models = load_models(paths.models_file(subject), list(cfg.models.ids))
+    poses = read_measured_poses(cfg, paths, subject)
+    landmarks = read_landmarks(paths, subject)
+    T_facs, T_tacs, T_pacs = acs_frames(landmarks, paths.canonical_landmarks(subject))
+    th = tf_flexion_deg(poses.T_femur_tibia, T_facs, T_tacs)
+    grid = flexion_grid_deg(cfg.models.curve_range_deg, cfg.models.curve_step_deg)
+    try:
+        kin, curves, gaps = predict_subject(
+            subject, models, poses.pose_names, th, poses.T_femur_tibia, poses.T_femur_patella,
+            T_facs, T_tacs, T_pacs, grid,
+        )
+    except ModelError as exc:
+        raise exc.with_subject(subject) from None
+    write_csv(paths.subject_kinematics(subject), kin)
+    write_csv(paths.subject_curves(subject), curves)
+    return {
+        "models": list(models),
+        "rows": len(kin),
+        "curve_rows": len(curves),
+        "tf_flexion_deg": dict(zip(poses.pose_names, np.round(th, 3).tolist(), strict=True)),
+        "curve_gaps_deg": gaps,
+    }
+
+
+def gather(cfg: StudyConfig, paths: StudyPaths, subjects: list[str]) -> dict[str, Any]:
+    """Concatenate the per-subject kinematics and curves of ``subjects`` into the study tables."""
+    kin, cur = [], []
+    for s in subjects:
+        for src, dest in ((paths.subject_kinematics(s), kin), (paths.subject_curves(s), cur)):
+            if not src.is_file():
+                raise InputError(src, "per-subject predict output is missing",
+                                 f"run `kneepipe predict --subject {s}`")
+            dest.append(pd.read_csv(src, dtype={"subject": str, "pose": str},
+                                    keep_default_na=False, na_values={"value": [""]}))
+    empty = pd.DataFrame(columns=list(COLUMNS))
+    kin_all = pd.concat(kin, ignore_index=True) if kin else empty
+    cur_all = pd.concat(cur, ignore_index=True) if cur else empty
+    write_csv(paths.kinematics, kin_all)
+    write_csv(paths.curves, cur_all)
+    return {"subjects": list(subjects), "rows": len(kin_all), "curve_rows": len(cur_all)}

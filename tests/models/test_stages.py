@@ -1,0 +1,110 @@
+"""The calibrate and predict stages on a synthetic subject written in the output layout."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+from conftest import PAPER_IDS
+from scipy.spatial.transform import Rotation
+
+from kneepipe.config import config_from_dict
+from kneepipe.errors import InputError
+from kneepipe.geometry.transforms import make_transform
+from kneepipe.models.synthetic import synthetic_subject
+from kneepipe.paths import StudyPaths
+
+pytest.importorskip("kneepipe.kinematics.acs")
+from kneepipe.stages import calibrate, predict
+
+
+def _write_subject(paths: StudyPaths, subject: str, seed: int) -> None:
+    data, _ = synthetic_subject(seed, subject=subject)
+    rng = np.random.default_rng(100 + seed)
+    for k, pose in enumerate(data.pose_names):
+        T_wf = make_transform(Rotation.random(random_state=rng).as_matrix(),
+                              rng.uniform(-300, 300, 3))
+        doc = {"bones": {
+            "femur": {"T_world_bone": T_wf, "flagged": False},
+            "tibia": {"T_world_bone": T_wf @ data.T_femur_tibia[k], "flagged": k == 2},
+            "patella": {"T_world_bone": T_wf @ data.T_femur_patella[k], "flagged": False},
+        }}
+        p = paths.registered_pose(subject, pose)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.write_text(json.dumps(doc, default=lambda a: a.tolist()))
+    fits = {"surfaces": {}, "axes": {
+        name: {"medial_centre": m.tolist(), "lateral_centre": lat.tolist()}
+        for name, (m, lat) in data.axes.items()
+    }}
+    paths.trochlea_fits(subject).parent.mkdir(parents=True, exist_ok=True)
+    paths.trochlea_fits(subject).write_text(json.dumps(fits))
+    lms = {"units": "mm", "landmarks": {
+        b: {n: v.tolist() for n, v in pts.items()} for b, pts in data.landmarks.items()
+    }}
+    paths.canonical_landmarks(subject).parent.mkdir(parents=True, exist_ok=True)
+    paths.canonical_landmarks(subject).write_text(json.dumps(lms))
+
+
+@pytest.fixture
+def study(tmp_path):
+    (tmp_path / "subjects").mkdir()
+    cfg = config_from_dict(
+        {"study": "t", "subjects": {"root": str(tmp_path / "subjects")},
+         "output": str(tmp_path / "out")},
+        tmp_path / "study.yaml", check_files=False,
+    )
+    paths = StudyPaths.from_config(cfg)
+    for i, s in enumerate(("S01", "S02")):
+        _write_subject(paths, s, i)
+    return cfg, paths
+
+
+def test_stage_modules_follow_the_contract(study):
+    cfg, paths = study
+    for mod in (calibrate, predict):
+        assert mod.PER_SUBJECT is True
+        json.dumps(mod.settings(cfg))
+        assert all(p.is_file() for p in mod.inputs(cfg, paths, "S01") if mod is calibrate)
+
+
+def test_calibrate_predict_gather(study):
+    cfg, paths = study
+    for s in ("S01", "S02"):
+        summary = calibrate.run(cfg, paths, s)
+        assert summary["models"] == list(PAPER_IDS)
+        assert summary["flagged"] == ["EOS_45/tibia"]
+        doc = json.loads(paths.models_file(s).read_text())
+        assert set(doc["tf"]) == {"hinge", "ma", "int"} and set(doc["pf"]) == {"hinge", "ma"}
+        psum = predict.run(cfg, paths, s)
+        assert psum["curve_gaps_deg"] == {}
+        assert all(p.is_file() for p in predict.outputs(cfg, paths, s))
+    out = predict.gather(cfg, paths, ["S01", "S02"])
+    kin = pd.read_csv(paths.kinematics, keep_default_na=False)
+    assert out["rows"] == len(kin) == 2 * 7 * 5 * 12
+    assert set(kin["subject"].astype(str)) == {"S01", "S02"}
+    curves = pd.read_csv(paths.curves, keep_default_na=False)
+    assert len(curves) == 2 * 6 * 131 * 12 and (curves["pose"] == "").all()
+    # Calibration reproduction survives the files: ma-ma equals EOS at EOS_0 and EOS_90.
+    wide = kin.pivot_table(index=["subject", "source", "pose"], columns="measure", values="value")
+    for pose in ("EOS_0", "EOS_90"):
+        np.testing.assert_allclose(wide.loc[("S01", "ma-ma", pose)], wide.loc[("S01", "EOS", pose)],
+                                   atol=1e-6)
+
+
+def test_missing_fits_axis_is_a_clear_error(study):
+    cfg, paths = study
+    f = paths.trochlea_fits("S01")
+    doc = json.loads(f.read_text())
+    del doc["axes"]["efc"]
+    f.write_text(json.dumps(doc))
+    with pytest.raises(Exception, match=r"S01.*efc"):
+        calibrate.run(cfg, paths, "S01")
+
+
+def test_missing_pose_file_is_an_input_error(study):
+    cfg, paths = study
+    paths.registered_pose("S01", "EOS_45").unlink()
+    with pytest.raises(InputError, match="registered pose is missing"):
+        calibrate.run(cfg, paths, "S01")
