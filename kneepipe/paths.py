@@ -78,6 +78,10 @@ class SubjectInputs:
     def outline(self, pose: str, view: str, bone: str) -> Path | None:
         return next((p for p in self.outline_candidates(pose, view, bone) if p.is_file()), None)
 
+    def mask_sidecar(self, pose: str, view: str, bone: str) -> Path:
+        """Optional ``{pixel_mm, c0, r0}`` beside a mask image (kneepipe.io.outlines)."""
+        return self.eos_dir / pose / f"{view}_{bone}.mask.json"
+
     def init_pose(self, pose: str) -> Path:
         return self.folder / "init" / f"{pose}.json"
 
@@ -106,6 +110,11 @@ class StudyPaths:
     @property
     def manifest(self) -> Path:
         return self.output / "manifest.json"
+
+    @property
+    def excluded_subjects(self) -> Path:
+        """Subjects left out of the study-level units by ``kneepipe run``, with the reason."""
+        return self.output / "excluded_subjects.json"
 
     def stage_dir(self, stage: str) -> Path:
         if stage not in STAGE_NAMES:

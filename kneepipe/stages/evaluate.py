@@ -17,6 +17,7 @@ DESIGN.md "Statistics". Unrounded numbers; the report rounds.
 
 from __future__ import annotations
 
+import json
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -311,7 +312,7 @@ def settings(cfg) -> dict:
 
 def inputs(cfg, paths, subjects: list[str]) -> list[Path]:
     """The study's tidy kinematics table."""
-    return [paths.kinematics]
+    return [paths.kinematics, paths.excluded_subjects]
 
 
 def outputs(cfg, paths, subjects: list[str]) -> list[Path]:
@@ -322,7 +323,14 @@ def outputs(cfg, paths, subjects: list[str]) -> list[Path]:
 
 
 def run(cfg, paths, subjects: list[str]) -> dict:
-    """Evaluate ``subjects`` of the study; returns a summary."""
+    """Evaluate ``subjects`` of the study; returns a summary.
+
+    Subjects that ``kneepipe run`` left out (a unit failed; ``excluded_subjects.json``) are
+    recorded in ``meta.json`` with the reason, and the report says so.
+    """
+    excluded = {}
+    if paths.excluded_subjects.is_file():
+        excluded = json.loads(paths.excluded_subjects.read_text()).get("excluded", {})
     files = evaluate_file(
         paths.kinematics,
         paths.evaluate_dir,
@@ -332,5 +340,6 @@ def run(cfg, paths, subjects: list[str]) -> dict:
         family=cfg.stats.family,
         models=list(cfg.models.ids),
         subjects=list(subjects),
+        excluded=excluded,
     )
     return {"stage": STAGE, "files": [str(p) for p in files.values()], "n_subjects": len(subjects)}

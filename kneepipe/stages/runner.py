@@ -292,7 +292,7 @@ def run_study(
     study_stages = [s for s in opts.stages if s in STUDY_UNITS]
     if study_stages:
         ok_subjects, excluded = _subjects_for_study(paths, subjects, results)
-        write_json(paths.output / "excluded_subjects.json", {"excluded": excluded})
+        write_json(paths.excluded_subjects, {"excluded": excluded})
         blocked = ""
         for stage in study_stages:
             if blocked:
