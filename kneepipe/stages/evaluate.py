@@ -312,7 +312,8 @@ def settings(cfg) -> dict:
 
 def inputs(cfg, paths, subjects: list[str]) -> list[Path]:
     """The study's tidy kinematics table."""
-    return [paths.kinematics, paths.excluded_subjects]
+    extra = [paths.excluded_subjects] if paths.excluded_subjects.is_file() else []
+    return [paths.kinematics, *extra]
 
 
 def outputs(cfg, paths, subjects: list[str]) -> list[Path]:
