@@ -33,8 +33,8 @@ test-all: $(STAMP)
 tables: $(STAMP)
 	$(BIN)/kneepipe synth --subjects 10 --seed 2019 $(COHORT)
 	$(BIN)/kneepipe run $(COHORT)/study.yaml --keep-going
-	@echo "report: $(COHORT)-output/report (table1.md ... figure3.png)"
-	@cat $(COHORT)-output/report/table1.md 2>/dev/null || true
+	@echo "report: $(COHORT)/output/report (table1.md ... figure3.png)"
+	@cat $(COHORT)/output/report/table1.md
 
 ## Benchmarks: speed and accuracy figures, printed (not timed tests).
 bench: $(STAMP)
