@@ -1,0 +1,553 @@
+"""Stage 3, ``kneepipe trochlea``: femoral surface selections, cylinder fits and joint axes.
+
+Reads (per subject)
+    ``import/<s>/femur.ply``, ``patella.ply``, ``tibia.ply`` (canonical meshes, mm, right knee),
+    ``import/<s>/landmarks.json`` (femur ``medial_epicondyle``, ``lateral_epicondyle``,
+    ``hip_centre``), ``register/<s>/<pose>.json`` (``bones.<bone>.T_world_bone``) and, when present,
+    the user override ``<subjects.root>/<s>/selections.json``.
+Writes (atomically)
+    ``trochlea/<s>/fits.json``, ``selections.json`` and ``qc.png``.
+
+Poses: the calibration poses sorted by nominal flexion; the lowest is the extension pose (EFC,
+tf_extension), the highest the flexion pose (FFC, tf_flexion). The hinge surfaces are the union of
+the patellar contact regions over the hinge poses (``HINGE_POSES``; see below). The selection and
+fitting rules are in :mod:`kneepipe.trochlea.selection` and :mod:`kneepipe.trochlea.axes`.
+
+Hinge poses. ``"all"`` (default; the paper's hinge covers the trochlear surface the patella
+visits, and ``truth/trochlea.json`` of ``kneepipe synth`` is defined the same way) uses every
+active pose with a registration file; ``"calibration"`` uses only the calibration poses, so that
+no evaluation pose informs a model that is later evaluated at it. A study.yaml setting
+``trochlea.hinge_poses`` is honoured when the config schema has it.
+
+Margins. The selection margin is ``trochlea.gap_margin_mm``; when the medial or lateral part of a
+single-pose region (efc, ffc, tf_extension, tf_flexion) has fewer than ``trochlea.min_points``
+vertices it is widened through ``MARGIN_STEPS_MM`` (a patella riding laterally at EOS_0 may face
+only the lateral facet); the margin used is recorded in ``selections.json``.
+
+User selections (``<subject input folder>/selections.json``)::
+
+    {
+      "units": "mm",
+      "surfaces": {
+        "hinge_medial":  {"vertex_ids": [102, 103, 250]},
+        "hinge_lateral": {"mesh": "hinge_lateral.stl", "tolerance_mm": 0.25},
+        "efc_medial":    {"points": [[x, y, z], ...], "tolerance_mm": 0.25}
+      }
+    }
+
+Surface names are those of ``kneepipe.trochlea.SURFACE_NAMES``; any subset may be given and the
+rest stay automatic. ``vertex_ids`` index the CANONICAL femur mesh (``import/<s>/femur.ply``);
+``mesh`` (a patch exported from e.g. 3-Matic, path relative to the subject folder) and ``points``
+are in the canonical femur frame (mm; for a left knee, after import's mirroring) and select the
+femur vertices within ``tolerance_mm`` (default 0.25) of the patch surface (of the points).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import json
+import time
+import warnings
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import trimesh
+
+from ..errors import InputError
+from ..geometry.fits import FitWarning
+from ..geometry.mesh import Surface
+from ..geometry.transforms import check_transform, relative_transform
+from ..io.atomic import atomic_path, write_json
+from ..trochlea.axes import AXIS_SURFACES, SURFACE_NAMES, FacetFit, axes_from_facets, fit_facet
+from ..trochlea.selection import SurfaceSelection, select_surfaces, vertex_ids_from_patch
+
+STAGE = "trochlea"
+PER_SUBJECT = True
+
+#: Facing tolerance of the selection rule (deg).
+FACING_ANGLE_DEG = 60.0
+#: Default hinge poses: "all" or "calibration" (overridden by cfg.trochlea.hinge_poses if any).
+HINGE_POSES = "all"
+#: Wider selection margins tried when a single-pose facet has too few vertices (mm).
+MARGIN_STEPS_MM = (4.0, 6.0, 8.0, 10.0)
+#: Bump when the algorithm changes results (part of the cache key).
+ALGORITHM_VERSION = 1
+USER_SELECTIONS = "selections.json"
+
+
+# ------------------------------------------------------------------------------------------
+# contract
+# ------------------------------------------------------------------------------------------
+def _hinge_poses_mode(cfg: Any) -> str:
+    mode = getattr(cfg.trochlea, "hinge_poses", HINGE_POSES)
+    if mode not in ("calibration", "all"):
+        raise InputError(
+            cfg.config_path,
+            f"unknown hinge_poses {mode!r}",
+            "use calibration or all",
+            "trochlea.hinge_poses",
+        )
+    return mode
+
+
+def _calibration_pair(cfg: Any) -> tuple[str, str]:
+    cal = sorted(cfg.calibration_poses, key=lambda p: cfg.poses[p].nominal_flexion_deg)
+    if len(cal) < 2:
+        raise InputError(
+            cfg.config_path,
+            f"the trochlea stage needs two calibration poses (extension and flexion), got {cal}",
+            "give two poses role: calibration in study.yaml (default EOS_0 and EOS_90)",
+            "poses",
+        )
+    return cal[0], cal[-1]
+
+
+def settings(cfg: Any) -> dict:
+    """JSON-able settings this stage depends on (its cache key)."""
+    ext, flex = _calibration_pair(cfg)
+    return {
+        "trochlea": dataclasses.asdict(cfg.trochlea),
+        "extension_pose": ext,
+        "flexion_pose": flex,
+        "active_poses": list(cfg.active_poses),
+        "hinge_poses": _hinge_poses_mode(cfg),
+        "facing_angle_deg": FACING_ANGLE_DEG,
+        "margin_steps_mm": list(MARGIN_STEPS_MM),
+        "algorithm_version": ALGORITHM_VERSION,
+    }
+
+
+def _hinge_pose_names(cfg: Any, paths: Any, subject: str) -> list[str]:
+    ext, flex = _calibration_pair(cfg)
+    if _hinge_poses_mode(cfg) == "calibration":
+        names = [p for p in cfg.active_poses if p in cfg.calibration_poses]
+    else:
+        names = [
+            p
+            for p in cfg.active_poses
+            if p in (ext, flex) or paths.registered_pose(subject, p).is_file()
+        ]
+    return names
+
+
+def inputs(cfg: Any, paths: Any, subject: str) -> list[Path]:
+    """Files read: canonical meshes and landmarks, registered poses, the user selections."""
+    files = [paths.canonical_mesh(subject, b) for b in ("femur", "patella", "tibia")]
+    files.append(paths.canonical_landmarks(subject))
+    ext, flex = _calibration_pair(cfg)
+    poses = list(dict.fromkeys([*_hinge_pose_names(cfg, paths, subject), ext, flex]))
+    files += [paths.registered_pose(subject, p) for p in poses]
+    user = paths.inputs(subject).folder / USER_SELECTIONS
+    if user.is_file():
+        files.append(user)
+        files += _user_mesh_files(user)
+    return files
+
+
+def outputs(cfg: Any, paths: Any, subject: str) -> list[Path]:
+    """Files written."""
+    return [
+        paths.trochlea_fits(subject),
+        paths.trochlea_selections(subject),
+        paths.trochlea_qc(subject),
+    ]
+
+
+# ------------------------------------------------------------------------------------------
+# reading
+# ------------------------------------------------------------------------------------------
+def _load_surface(path: Path, bone: str) -> Surface:
+    if not path.is_file():
+        raise InputError(path, f"canonical {bone} mesh is missing", "run `kneepipe import` first")
+    try:
+        mesh = trimesh.load(path, process=False, force="mesh")
+        return Surface(np.asarray(mesh.vertices, float), np.asarray(mesh.faces, np.int64))
+    except (ValueError, TypeError, OSError) as exc:
+        raise InputError(
+            path, f"cannot read the {bone} mesh: {exc}", "re-run `kneepipe import`"
+        ) from exc
+
+
+def _read_json(path: Path, what: str, fix: str) -> Any:
+    if not path.is_file():
+        raise InputError(path, f"{what} is missing", fix)
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(path, f"{what} is not valid JSON: {exc}", fix) from exc
+
+
+def _landmark(value: Any, path: Path, field: str) -> np.ndarray:
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim == 2 and arr.shape[1] == 3 and len(arr):
+        arr = arr.mean(axis=0)  # a patch: its mean is the landmark (CONTRACTS.md)
+    if arr.shape != (3,) or not np.all(np.isfinite(arr)):
+        raise InputError(path, f"expected [x, y, z] or a list of them, got {value!r}", "", field)
+    return arr
+
+
+def _femur_landmarks(path: Path) -> dict[str, np.ndarray]:
+    data = _read_json(path, "canonical landmarks", "run `kneepipe import` first")
+    try:
+        femur = data["landmarks"]["femur"]
+    except (KeyError, TypeError) as exc:
+        raise InputError(path, "no femur landmarks", "re-run import", "landmarks.femur") from exc
+    out = {}
+    for name in ("medial_epicondyle", "lateral_epicondyle", "hip_centre"):
+        if name not in femur:
+            raise InputError(
+                path,
+                f"femur landmark {name} is missing",
+                "add it to the subject's landmarks file and re-run import",
+                f"landmarks.femur.{name}",
+            )
+        out[name] = _landmark(femur[name], path, f"landmarks.femur.{name}")
+    if np.linalg.norm(out["lateral_epicondyle"] - out["medial_epicondyle"]) < 1e-6:
+        raise InputError(path, "medial and lateral epicondyles coincide", "", "landmarks.femur")
+    return out
+
+
+def _pose(path: Path, bone: str) -> np.ndarray:
+    data = _read_json(path, "registered pose", "run `kneepipe register` first")
+    field = f"bones.{bone}.T_world_bone"
+    try:
+        T = data["bones"][bone]["T_world_bone"]
+    except (KeyError, TypeError) as exc:
+        raise InputError(path, f"{field} is missing", "re-run `kneepipe register`", field) from exc
+    try:
+        return check_transform(T, field)
+    except ValueError as exc:
+        raise InputError(path, str(exc), "re-run `kneepipe register`", field) from exc
+
+
+def _user_mesh_files(path: Path) -> list[Path]:
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+        return [
+            path.parent / spec["mesh"]
+            for spec in data.get("surfaces", {}).values()
+            if isinstance(spec, dict) and isinstance(spec.get("mesh"), str)
+        ]
+    except (json.JSONDecodeError, UnicodeDecodeError, AttributeError):
+        return []  # reported properly by _user_selections
+
+
+def _user_selections(path: Path, femur: Surface) -> dict[str, SurfaceSelection]:
+    """Parse and apply the user override file (schema in the module docstring)."""
+    data = _read_json(path, "user selections", "fix the JSON or remove the file")
+    surfaces = data.get("surfaces") if isinstance(data, dict) else None
+    if not isinstance(surfaces, dict):
+        raise InputError(path, 'expected {"surfaces": {name: {...}}}', "see the schema", "surfaces")
+    out: dict[str, SurfaceSelection] = {}
+    n_vertices = len(femur.vertices)
+    for name, spec in surfaces.items():
+        field = f"surfaces.{name}"
+        if name not in SURFACE_NAMES:
+            close = difflib.get_close_matches(name, SURFACE_NAMES, n=1)
+            hint = f"did you mean {close[0]!r}?" if close else f"use one of {list(SURFACE_NAMES)}"
+            raise InputError(path, f"unknown surface {name!r}", hint, field)
+        if (
+            not isinstance(spec, dict)
+            or sum(k in spec for k in ("vertex_ids", "mesh", "points")) != 1
+        ):
+            raise InputError(
+                path, "give exactly one of vertex_ids, mesh or points", "see the schema", field
+            )
+        tol = float(spec.get("tolerance_mm", 0.25))
+        if "vertex_ids" in spec:
+            ids = np.asarray(spec["vertex_ids"])
+            if ids.ndim != 1 or not np.issubdtype(ids.dtype, np.integer) or ids.size == 0:
+                raise InputError(path, "vertex_ids must be a non-empty list of integers", "", field)
+            if ids.min() < 0 or ids.max() >= n_vertices:
+                raise InputError(
+                    path,
+                    f"vertex ids out of range 0..{n_vertices - 1}",
+                    "ids index the canonical femur mesh import/<s>/femur.ply",
+                    field,
+                )
+            ids = np.unique(ids.astype(np.int64))
+            how = {"vertex_ids": int(ids.size)}
+        elif "mesh" in spec:
+            mpath = path.parent / str(spec["mesh"])
+            if not mpath.is_file():
+                raise InputError(mpath, "patch mesh is missing", "fix the path", field + ".mesh")
+            try:
+                patch = trimesh.load(mpath, process=False)
+            except (ValueError, TypeError, OSError) as exc:
+                raise InputError(mpath, f"cannot read the patch mesh: {exc}", "", field) from exc
+            faces = getattr(patch, "faces", None)
+            ids = vertex_ids_from_patch(
+                femur,
+                np.asarray(patch.vertices, float),
+                None if faces is None else np.asarray(faces, np.int64),
+                tolerance_mm=tol,
+            )
+            how = {"mesh": str(spec["mesh"]), "tolerance_mm": tol}
+        else:
+            pts = np.asarray(spec["points"], dtype=float)
+            if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) == 0:
+                raise InputError(path, "points must be a non-empty list of [x, y, z]", "", field)
+            ids = vertex_ids_from_patch(femur, pts, None, tolerance_mm=tol)
+            how = {"points": len(pts), "tolerance_mm": tol}
+        if ids.size == 0:
+            raise InputError(
+                path, "the selection matches no femur vertex", "check the frame", field
+            )
+        out[name] = SurfaceSelection(ids, "user", (), how)
+    return out
+
+
+# ------------------------------------------------------------------------------------------
+# run
+# ------------------------------------------------------------------------------------------
+def run(cfg: Any, paths: Any, subject: str) -> dict:
+    """Select, fit, write ``fits.json``, ``selections.json`` and ``qc.png``; return a summary."""
+    t0 = time.perf_counter()
+    st = cfg.trochlea
+    ext, flex = _calibration_pair(cfg)
+    femur = _load_surface(paths.canonical_mesh(subject, "femur"), "femur")
+    patella = _load_surface(paths.canonical_mesh(subject, "patella"), "patella")
+    tibia = _load_surface(paths.canonical_mesh(subject, "tibia"), "tibia")
+    lm_path = paths.canonical_landmarks(subject)
+    lm = _femur_landmarks(lm_path)
+    ml_dir = lm["lateral_epicondyle"] - lm["medial_epicondyle"]
+    ml_dir = ml_dir / np.linalg.norm(ml_dir)
+
+    hinge_poses = _hinge_pose_names(cfg, paths, subject)
+    T_fp: dict[str, np.ndarray] = {}
+    T_ft: dict[str, np.ndarray] = {}
+    for pose in dict.fromkeys([*hinge_poses, ext, flex]):
+        ppath = paths.registered_pose(subject, pose)
+        T_wf = _pose(ppath, "femur")
+        T_fp[pose] = relative_transform(T_wf, _pose(ppath, "patella"))
+        if pose in (ext, flex):
+            T_ft[pose] = relative_transform(T_wf, _pose(ppath, "tibia"))
+
+    # User overrides are parsed first so that a bad file fails before the slow part.
+    user_path = paths.inputs(subject).folder / USER_SELECTIONS
+    user = _user_selections(user_path, femur) if user_path.is_file() else {}
+    selections = select_surfaces(
+        femur,
+        patella,
+        tibia,
+        T_fp,
+        T_ft,
+        extension_pose=ext,
+        flexion_pose=flex,
+        ml_dir=ml_dir,
+        gap_margin_mm=st.gap_margin_mm,
+        facing_angle_deg=FACING_ANGLE_DEG,
+        hinge_poses=hinge_poses,
+        min_points=st.min_points,
+        margin_steps_mm=MARGIN_STEPS_MM,
+        ml_midpoint=0.5 * (lm["medial_epicondyle"] + lm["lateral_epicondyle"]),
+    )
+    selections.update(user)
+
+    facets: dict[str, FacetFit] = {}
+    notes: list[str] = []
+    for name in SURFACE_NAMES:
+        sel = selections.get(name)
+        n = 0 if sel is None else len(sel.vertex_ids)
+        if n < st.min_points:
+            raise InputError(
+                paths.registered_pose(subject, sel.poses[0]) if sel and sel.poses else user_path,
+                f"surface {name}: {n} femoral vertices selected, need {st.min_points}",
+                "check the registration of that pose, raise trochlea.gap_margin_mm, or give the "
+                f"surface in {USER_SELECTIONS}",
+                name,
+            )
+        ids = sel.vertex_ids
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", FitWarning)
+            try:
+                facets[name] = fit_facet(
+                    femur.vertices[ids],
+                    femur.vertex_normals[ids],
+                    ml_dir,
+                    robust=st.robust,
+                    min_points=st.min_points,
+                    axis_sd_warn_deg=st.axis_sd_warn_deg,
+                )
+            except ValueError as exc:
+                raise InputError(
+                    user_path if sel.source == "user" else paths.canonical_mesh(subject, "femur"),
+                    f"surface {name}: cylinder fit failed: {exc}",
+                    f"inspect {paths.trochlea_qc(subject).name} or give the surface in "
+                    f"{USER_SELECTIONS}",
+                    name,
+                ) from exc
+        notes += [f"{name}: {w.message}" for w in caught if issubclass(w.category, FitWarning)]
+    for note in notes:
+        warnings.warn(note, FitWarning, stacklevel=2)
+    axes = axes_from_facets(facets)
+
+    fits_doc = {
+        "units": "mm",
+        "frame": "femur_mesh",
+        "subject": subject,
+        "ml_direction": ml_dir,
+        "extension_pose": ext,
+        "flexion_pose": flex,
+        "hinge_poses": hinge_poses,
+        "surfaces": {name: f.to_dict() for name, f in facets.items()},
+        "axes": axes,
+        "warnings": notes,
+    }
+    sel_doc = {
+        "units": "mm",
+        "frame": "femur_mesh",
+        "mesh": "import/<subject>/femur.ply vertex ids",
+        "rules": "kneepipe.trochlea.selection module docstring",
+        "gap_margin_mm": st.gap_margin_mm,
+        "facing_angle_deg": FACING_ANGLE_DEG,
+        "surfaces": {
+            name: {
+                "source": s.source,
+                "poses": list(s.poses),
+                "n_vertices": len(s.vertex_ids),
+                "info": s.info,
+                "vertex_ids": s.vertex_ids,
+            }
+            for name, s in selections.items()
+        },
+    }
+    write_json(paths.trochlea_selections(subject), sel_doc)
+    write_json(paths.trochlea_fits(subject), fits_doc)
+    qc_figure(
+        paths.trochlea_qc(subject),
+        femur.vertices,
+        selections,
+        facets,
+        axes,
+        lm,
+        title=f"{subject}: trochlea and condyle selections, axes",
+    )
+    hinge = np.subtract(axes["hinge"]["lateral_centre"], axes["hinge"]["medial_centre"])
+    return {
+        "subject": subject,
+        "surfaces": {n: len(s.vertex_ids) for n, s in selections.items()},
+        "hinge_angle_to_epicondylar_deg": float(
+            np.degrees(np.arccos(np.clip(hinge @ ml_dir / np.linalg.norm(hinge), -1, 1)))
+        ),
+        "warnings": notes,
+        "seconds": time.perf_counter() - t0,
+    }
+
+
+# ------------------------------------------------------------------------------------------
+# QC figure
+# ------------------------------------------------------------------------------------------
+_COLOURS = {
+    "hinge": ("#1f77b4", "#aec7e8"),
+    "efc": ("#2ca02c", "#98df8a"),
+    "ffc": ("#d62728", "#ff9896"),
+    "tf_extension": ("#9467bd", "#c5b0d5"),
+    "tf_flexion": ("#8c564b", "#c49c94"),
+}
+
+
+def _acs_rotation(lm: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Femur ACS axes (rows x, y, z) and origin in the mesh frame (DESIGN.md Conventions)."""
+    origin = 0.5 * (lm["medial_epicondyle"] + lm["lateral_epicondyle"])
+    y = lm["hip_centre"] - origin
+    y /= np.linalg.norm(y)
+    z = lm["lateral_epicondyle"] - lm["medial_epicondyle"]
+    z -= (z @ y) * y
+    z /= np.linalg.norm(z)
+    return np.stack([np.cross(y, z), y, z]), origin
+
+
+def qc_figure(
+    dest: Path,
+    vertices: np.ndarray,
+    selections: dict[str, SurfaceSelection],
+    facets: dict[str, FacetFit],
+    axes: dict[str, dict[str, list[float]]],
+    landmarks: dict[str, np.ndarray],
+    *,
+    title: str,
+) -> Path:
+    """Three orthographic views (femur ACS) of the selections and the axes, as a PNG (atomic)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    R, origin = _acs_rotation(landmarks)
+    to_acs = lambda p: (np.asarray(p, float) - origin) @ R.T  # noqa: E731
+    v = to_acs(vertices)
+    near = v[:, 1] < np.percentile(v[:, 1], 60) if len(v) > 100 else np.ones(len(v), bool)
+    step = max(1, int(near.sum() // 6000))
+    bg = v[near][::step]
+    views = [
+        ("anterior view", 2, 1, "z lateral (mm)", "y proximal (mm)"),
+        ("lateral view", 0, 1, "x anterior (mm)", "y proximal (mm)"),
+        ("distal view", 2, 0, "z lateral (mm)", "x anterior (mm)"),
+    ]
+    groups = [
+        ("patellofemoral", ("hinge", "efc", "ffc")),
+        ("tibiofemoral", ("tf_extension", "tf_flexion")),
+    ]
+    fig = Figure(figsize=(15, 10), dpi=100)
+    FigureCanvasAgg(fig)
+    for row, (group, keys) in enumerate(groups):
+        handles = []
+        for k, (name, i, j, xl, yl) in enumerate(views):
+            ax = fig.add_subplot(2, 3, 3 * row + k + 1)
+            ax.scatter(bg[:, i], bg[:, j], s=0.3, c="0.8", rasterized=True)
+            for sname, sel in selections.items():
+                key, _, side = sname.rpartition("_")
+                if key not in keys:
+                    continue
+                col = _COLOURS[key][0 if side == "medial" else 1]
+                p = v[sel.vertex_ids]
+                h = ax.scatter(
+                    p[:, i],
+                    p[:, j],
+                    s=1.0,
+                    c=col,
+                    alpha=0.4,
+                    rasterized=True,
+                    label=f"{sname} ({sel.source}, n={len(sel.vertex_ids)})",
+                )
+                if k == 0:
+                    handles.append(h)
+            for aname, entry in axes.items():
+                if aname not in keys:
+                    continue
+                a, b = to_acs(entry["medial_centre"]), to_acs(entry["lateral_centre"])
+                d = b - a
+                ends = np.stack([a - 0.3 * d, b + 0.3 * d])
+                (h,) = ax.plot(
+                    ends[:, i],
+                    ends[:, j],
+                    "-",
+                    c=_COLOURS[aname][0],
+                    lw=1.5,
+                    label=f"{aname} axis (medial -> lateral centre)",
+                )
+                ax.plot([a[i], b[i]], [a[j], b[j]], "o", c=_COLOURS[aname][0], ms=4)
+                if k == 0:
+                    handles.append(h)
+            ax.set_title(f"{group}: {name}")
+            ax.set_xlabel(xl)
+            ax.set_ylabel(yl)
+            ax.set_aspect("equal", adjustable="datalim")
+        fig.legend(
+            handles=handles,
+            loc="upper center",
+            ncol=4,
+            fontsize=7,
+            markerscale=4,
+            bbox_to_anchor=(0.5, 0.545 - 0.48 * row),
+        )
+    fig.suptitle(title + "  (femur ACS from the landmarks; grey: distal femur)")
+    fig.subplots_adjust(left=0.05, right=0.98, bottom=0.12, top=0.93, wspace=0.25, hspace=0.72)
+    with atomic_path(dest) as tmp:
+        fig.savefig(tmp, format="png")
+    return Path(dest)
+
+
+__all__ = ["PER_SUBJECT", "STAGE", "inputs", "outputs", "qc_figure", "run", "settings"]
+_ = AXIS_SURFACES  # re-exported name used by the docstring table

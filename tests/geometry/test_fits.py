@@ -1,0 +1,219 @@
+"""Sphere and cylinder fits: exact recovery, robustness, uncertainty and clear errors."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from kneepipe.geometry.fits import (
+    CylinderFit,
+    FitWarning,
+    axis_from_normals,
+    cylinder_from_points,
+    cylinder_residuals,
+    facet_centre,
+    sphere_from_points,
+)
+
+AXIS = Rotation.from_rotvec([0.3, -0.5, 0.2]).as_matrix()
+X0 = np.array([10.0, -5.0, 3.0])
+
+
+def cylinder_patch(arc_deg, *, n=600, radius=22.0, length=15.0, noise=0.0, seed=0):
+    """Random points on a cylinder patch of ``arc_deg`` about a tilted axis; true normals."""
+    rng = np.random.default_rng(seed)
+    half = np.radians(arc_deg) / 2
+    th = rng.uniform(-half, half, n)
+    z = rng.uniform(-length / 2, length / 2, n)
+    local = np.column_stack([radius * np.cos(th), radius * np.sin(th), z])
+    normals = np.column_stack([np.cos(th), np.sin(th), np.zeros(n)]) @ AXIS.T
+    pts = local @ AXIS.T + X0 + noise * rng.standard_normal((n, 3))
+    return pts, normals
+
+
+def angle_rad(a, b):
+    return np.arctan2(np.linalg.norm(np.cross(a, b)), abs(a @ b))
+
+
+def axis_offset(fit: CylinderFit):
+    """Distance of the true axis point from the fitted axis line (mm)."""
+    return np.linalg.norm(np.cross(X0 - fit.point, fit.direction))
+
+
+@pytest.mark.parametrize("arc_deg", [30, 60, 90, 120])
+@pytest.mark.parametrize("robust", [False, True])
+@pytest.mark.parametrize("init", ["normals", "estimated_normals", "direction"])
+def test_cylinder_exact_recovery(arc_deg, robust, init):
+    pts, nrm = cylinder_patch(arc_deg)
+    kwargs = {
+        "normals": {"normals": nrm},
+        "estimated_normals": {},
+        "direction": {"initial_direction": AXIS[:, 2] + [0.1, -0.05, 0.0]},
+    }[init]
+    fit = cylinder_from_points(pts, robust=robust, **kwargs)
+    assert fit.converged
+    assert angle_rad(fit.direction, AXIS[:, 2]) < 1e-6
+    assert abs(fit.radius - 22.0) < 1e-6
+    assert axis_offset(fit) < 1e-6
+    assert fit.rms_mm < 1e-6
+    assert fit.n_points == 600
+    assert np.isclose(np.linalg.norm(fit.direction), 1.0)
+    np.testing.assert_allclose(cylinder_residuals(fit, pts), 0.0, atol=1e-6)
+
+
+def test_direction_sign_follows_initial_direction():
+    pts, _ = cylinder_patch(60)
+    fit = cylinder_from_points(pts, initial_direction=-AXIS[:, 2])
+    assert fit.direction @ AXIS[:, 2] < 0
+
+
+def test_axis_point_lies_in_centroid_plane_and_facet_centre():
+    pts, nrm = cylinder_patch(60)
+    fit = cylinder_from_points(pts, nrm)
+    c = pts.mean(axis=0)
+    assert abs((c - fit.point) @ fit.direction) < 1e-9
+    centre = facet_centre(fit, pts)
+    # The facet centre is on the axis, nearest the centroid: centroid - centre is normal to it.
+    assert abs((c - centre) @ fit.direction) < 1e-9
+    assert np.linalg.norm(np.cross(centre - X0, AXIS[:, 2])) < 1e-6
+    # a sub-patch centroid projects to a different point of the same axis
+    sub = pts[pts @ AXIS[:, 2] > (X0 @ AXIS[:, 2])]
+    c2 = facet_centre(fit, sub)
+    assert np.linalg.norm(np.cross(c2 - X0, AXIS[:, 2])) < 1e-6
+    assert np.isclose((c2 - X0) @ AXIS[:, 2], (sub.mean(0) - X0) @ AXIS[:, 2])
+
+
+def test_outlier_robustness():
+    rng = np.random.default_rng(5)
+    pts, nrm = cylinder_patch(60, n=1000, noise=0.05, seed=3)
+    bad = rng.choice(len(pts), 100, replace=False)  # 10 % gross outliers
+    pts[bad] += rng.uniform(-8.0, 8.0, (100, 3))
+    plain = cylinder_from_points(pts, nrm, robust=False)
+    robust = cylinder_from_points(pts, nrm, robust=True)
+    assert np.degrees(angle_rad(robust.direction, AXIS[:, 2])) < 0.5
+    assert abs(robust.radius - 22.0) < 0.1
+    assert axis_offset(robust) < 0.2
+    # least squares is visibly pulled by the outliers
+    assert np.degrees(angle_rad(plain.direction, AXIS[:, 2])) > 2.0
+
+
+def test_noisy_fit_is_accurate_and_sd_is_calibrated():
+    errors, sds = [], []
+    for seed in range(20):
+        pts, nrm = cylinder_patch(45, n=400, noise=0.1, seed=seed)
+        fit = cylinder_from_points(pts, nrm)
+        errors.append(np.degrees(angle_rad(fit.direction, AXIS[:, 2])))
+        sds.append(fit.axis_sd_deg)
+    # axis_sd_deg is the RMS angular error under the linearisation: compare with the spread.
+    rms_err = np.sqrt(np.mean(np.square(errors)))
+    assert 0.6 < rms_err / np.mean(sds) < 1.6
+
+
+def test_axis_uncertainty_grows_as_arc_shrinks():
+    sds = []
+    for arc in (120, 60, 30, 15):
+        pts, nrm = cylinder_patch(arc, noise=0.1, seed=1)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", FitWarning)
+            fit = cylinder_from_points(pts, nrm)
+        sds.append((fit.axis_sd_deg, fit.radius_sd_mm))
+    axis_sd, radius_sd = np.array(sds).T
+    assert np.all(np.diff(axis_sd) > 0)
+    assert np.all(np.diff(radius_sd) > 0)
+
+
+def test_shallow_patch_warns_and_reports():
+    pts, nrm = cylinder_patch(8, noise=0.1, seed=2, length=6.0)
+    with pytest.warns(FitWarning, match="axis poorly determined"):
+        fit = cylinder_from_points(pts, nrm, axis_sd_warn_deg=2.0)
+    assert fit.axis_sd_deg > 2.0
+    assert any("poorly determined" in w for w in fit.warnings)
+    # warn=False records without emitting
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", FitWarning)
+        quiet = cylinder_from_points(pts, nrm, axis_sd_warn_deg=2.0, warn=False)
+    assert quiet.warnings
+
+
+def test_too_few_points():
+    pts, nrm = cylinder_patch(60, n=5)
+    with pytest.raises(ValueError, match="too few points"):
+        cylinder_from_points(pts, nrm)
+    pts, nrm = cylinder_patch(60, n=20)
+    with pytest.raises(ValueError, match=r"too few points.*got 20, need at least 30"):
+        cylinder_from_points(pts, nrm, min_points=30)
+
+
+def test_planar_patch_exact():
+    rng = np.random.default_rng(0)
+    uv = rng.uniform(-10, 10, (200, 2))
+    pts = np.column_stack([uv, np.full(200, 3.0)]) @ AXIS.T
+    with pytest.raises(ValueError, match="planar"):
+        cylinder_from_points(pts)
+    with pytest.raises(ValueError, match="planar"):
+        cylinder_from_points(pts, np.tile(AXIS[:, 2], (200, 1)), initial_direction=[1, 0, 0])
+
+
+def test_planar_patch_noisy():
+    rng = np.random.default_rng(1)
+    uv = rng.uniform(-10, 10, (400, 2))
+    pts = np.column_stack([uv, 1e-3 * rng.standard_normal(400)])
+    normals = np.tile([0.0, 0.0, 1.0], (400, 1)) + 1e-3 * rng.standard_normal((400, 3))
+    with pytest.raises(ValueError, match="planar"):
+        cylinder_from_points(pts, normals)
+
+
+def test_bad_input_shapes():
+    with pytest.raises(ValueError, match=r"shape \(n, 3\)"):
+        cylinder_from_points(np.zeros((10, 2)))
+    with pytest.raises(ValueError, match="NaN"):
+        cylinder_from_points(np.full((10, 3), np.nan))
+    pts, _ = cylinder_patch(60, n=50)
+    with pytest.raises(ValueError, match="normals must have the shape"):
+        cylinder_from_points(pts, np.zeros((3, 3)))
+    with pytest.raises(ValueError, match="initial_direction"):
+        cylinder_from_points(pts, initial_direction=[0, 0, 0])
+
+
+def test_axis_from_normals_parallel_raises():
+    with pytest.raises(ValueError, match="parallel"):
+        axis_from_normals(np.tile([0.0, 1.0, 0.0], (10, 1)))
+
+
+def test_to_dict_has_contract_keys():
+    pts, nrm = cylinder_patch(60)
+    d = cylinder_from_points(pts, nrm).to_dict()
+    for key in ("point", "direction", "radius", "rms_mm", "n_points", "axis_sd_deg"):
+        assert key in d
+    assert isinstance(d["point"], list) and len(d["direction"]) == 3
+
+
+@pytest.mark.parametrize("cap_deg", [40, 90, 180])
+def test_sphere_exact_and_refined(cap_deg):
+    rng = np.random.default_rng(2)
+    d = rng.standard_normal((3000, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    d = d[d[:, 2] > np.cos(np.radians(cap_deg / 2))][:300]
+    c = np.array([1.0, 2.0, 3.0])
+    fit = sphere_from_points(c + 15.0 * d)
+    np.testing.assert_allclose(fit.centre, c, atol=1e-6)
+    assert abs(fit.radius - 15.0) < 1e-6
+    assert fit.converged and fit.rms_mm < 1e-6
+    # noisy small cap: the geometric refinement beats the (biased) algebraic estimate
+    noisy = c + 15.0 * d + 0.2 * rng.standard_normal(d.shape)
+    alg = sphere_from_points(noisy, refine=False)
+    geo = sphere_from_points(noisy)
+    res = lambda f: np.linalg.norm(noisy - f.centre, axis=1) - f.radius  # noqa: E731
+    assert np.sum(res(geo) ** 2) <= np.sum(res(alg) ** 2) + 1e-12
+
+
+def test_sphere_errors():
+    with pytest.raises(ValueError, match="too few points"):
+        sphere_from_points(np.eye(3))
+    rng = np.random.default_rng(0)
+    flat = np.column_stack([rng.uniform(size=(50, 2)), np.zeros(50)])
+    with pytest.raises(ValueError, match=r"planar|coplanar"):
+        sphere_from_points(flat)

@@ -1,0 +1,76 @@
+"""Mesh helpers: normals, exact gaps (python-fcl) and per-vertex distances."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from kneepipe.geometry.mesh import Surface, distances_to_posed_surface, min_gap, vertex_normals
+from kneepipe.geometry.transforms import make_transform, rot_z
+
+
+@pytest.fixture(scope="module")
+def sphere():
+    m = trimesh.creation.icosphere(subdivisions=3, radius=10.0)
+    return Surface(m.vertices, m.faces)
+
+
+def test_vertex_normals_outward(sphere):
+    n = vertex_normals(sphere.vertices, sphere.faces)
+    radial = sphere.vertices / np.linalg.norm(sphere.vertices, axis=1, keepdims=True)
+    assert np.all(np.einsum("ij,ij->i", n, radial) > 0.99)
+    np.testing.assert_allclose(np.linalg.norm(n, axis=1), 1.0)
+
+
+def test_min_gap_and_collision(sphere):
+    T = make_transform(rot_z(0.3), [25.0, 0.0, 0.0])
+    gap, pa, pb = min_gap(sphere, sphere, T)
+    assert 5.0 - 1e-9 <= gap < 5.2  # faceted spheres: inscribed, so a little more than 5
+    assert np.isclose(np.linalg.norm(pb - pa), gap)
+    gap, _, _ = min_gap(sphere, sphere, make_transform(np.eye(3), [15.0, 0.0, 0.0]))
+    assert gap == 0.0
+
+
+def test_distances_to_posed_surface_exact(sphere):
+    T = make_transform(rot_z(1.0), [0.0, 0.0, 30.0])
+    q = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 15.0], [3.0, 4.0, 30.0], [0.0, 0.0, 100.0]])
+    d, closest, normal = distances_to_posed_surface(q, sphere, T, max_distance_mm=25.0)
+    # faceted sphere radius <= 10: distances >= the smooth value, within the chord error
+    assert 19.9 < d[0] < 20.1 and 4.9 < d[1] < 5.1 and 4.9 < d[2] < 5.1
+    assert np.isinf(d[3]) and np.isnan(closest[3]).all()
+    np.testing.assert_allclose(np.linalg.norm(closest[:3] - q[:3], axis=1), d[:3])
+    # the normal at the closest point of the sphere above points back down (towards q[1])
+    assert normal[1] @ [0.0, 0.0, -1.0] > 0.99
+    d_all, _, _ = distances_to_posed_surface(q, sphere, T)
+    np.testing.assert_allclose(d_all[:3], d[:3])
+    assert 59.9 < d_all[3] < 60.1
+
+
+def test_surface_input_checks():
+    with pytest.raises(ValueError, match="vertices"):
+        Surface(np.zeros((4, 2)), np.zeros((1, 3), int))
+    with pytest.raises(ValueError, match="out of range"):
+        Surface(np.zeros((3, 3)), np.array([[0, 1, 5]]))
+
+
+def test_closest_points_on_triangles_matches_trimesh():
+    from kneepipe.geometry.mesh import closest_points_on_triangles
+
+    rng = np.random.default_rng(3)
+    tri = rng.normal(0, 5, (2000, 3, 3))
+    pts = rng.normal(0, 8, (2000, 3))
+    ours = closest_points_on_triangles(pts, tri)
+    ref = trimesh.triangles.closest_point(tri, pts)
+    np.testing.assert_allclose(ours, ref, atol=1e-9)
+
+
+def test_local_narrow_phase_equals_exact(sphere):
+    rng = np.random.default_rng(4)
+    q = rng.uniform(-20, 20, (500, 3))
+    d_fast, cp_fast, _ = sphere.closest_points(q, max_distance_mm=8.0)
+    d_exact, cp_exact, _ = sphere.closest_points(q, max_distance_mm=8.0, exact=True)
+    np.testing.assert_array_equal(np.isfinite(d_fast), np.isfinite(d_exact))
+    ok = np.isfinite(d_exact)
+    np.testing.assert_allclose(d_fast[ok], d_exact[ok], atol=1e-9)
+    np.testing.assert_allclose(cp_fast[ok], cp_exact[ok], atol=1e-6)

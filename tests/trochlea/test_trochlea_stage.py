@@ -1,0 +1,168 @@
+"""The trochlea stage end to end on the synthetic knee written in the output layout."""
+
+from __future__ import annotations
+
+import json
+import warnings
+
+import numpy as np
+import pytest
+import trimesh
+
+from kneepipe.config import config_from_dict
+from kneepipe.errors import InputError
+from kneepipe.geometry.transforms import transform_from_params
+from kneepipe.paths import StudyPaths
+from kneepipe.stages import trochlea as stage
+
+SUBJECT = "S01"
+
+
+def _write_subject(knee, tmp_path, *, poses=None):
+    cfg = config_from_dict(
+        {
+            "study": "t",
+            "subjects": {"root": str(tmp_path / "subjects")},
+            "output": str(tmp_path / "out"),
+            "trochlea": {"gap_margin_mm": 1.5},
+        },
+        check_files=False,
+    )
+    (tmp_path / "subjects" / SUBJECT).mkdir(parents=True, exist_ok=True)
+    paths = StudyPaths.from_config(cfg)
+    for bone, (v, f) in {
+        "femur": (knee.femur_v, knee.femur_f),
+        "patella": (knee.patella_v, knee.patella_f),
+        "tibia": (knee.tibia_v, knee.tibia_f),
+    }.items():
+        dest = paths.canonical_mesh(SUBJECT, bone)
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        trimesh.Trimesh(v, f, process=False).export(dest)
+    lm = {"units": "mm", "landmarks": {"femur": {k: list(v) for k, v in knee.landmarks.items()}}}
+    # a landmark given as a patch (list of points): its mean is used
+    lm["landmarks"]["femur"]["hip_centre"] = [
+        list(knee.landmarks["hip_centre"] + d) for d in ([1.0, 0, 0], [-1.0, 0, 0])
+    ]
+    paths.canonical_landmarks(SUBJECT).write_text(json.dumps(lm))
+    rng = np.random.default_rng(7)
+    for pose in poses or knee.patella_angle:
+        T_wf = transform_from_params(np.concatenate([rng.normal(0, 0.5, 3), rng.normal(0, 100, 3)]))
+        doc = {
+            "bones": {
+                "femur": {"T_world_bone": T_wf.tolist()},
+                "patella": {
+                    "T_world_bone": (T_wf @ knee.T_femur_patella(knee.patella_angle[pose])).tolist()
+                },
+                "tibia": {
+                    "T_world_bone": (T_wf @ knee.T_femur_tibia(knee.tibia_angle[pose])).tolist()
+                },
+            }
+        }
+        dest = paths.registered_pose(SUBJECT, pose)
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        dest.write_text(json.dumps(doc))
+    return cfg, paths
+
+
+def test_stage_contract_and_outputs(knee, tmp_path):
+    cfg, paths = _write_subject(knee, tmp_path)
+    assert stage.STAGE == "trochlea" and stage.PER_SUBJECT is True
+    s = stage.settings(cfg)
+    json.dumps(s)
+    assert s["extension_pose"] == "EOS_0" and s["flexion_pose"] == "EOS_90"
+    ins = stage.inputs(cfg, paths, SUBJECT)
+    assert paths.registered_pose(SUBJECT, "EOS_0") in ins
+    assert paths.canonical_landmarks(SUBJECT) in ins
+    outs = stage.outputs(cfg, paths, SUBJECT)
+    summary = stage.run(cfg, paths, SUBJECT)
+    assert all(p.is_file() for p in outs)
+    assert summary["hinge_angle_to_epicondylar_deg"] < 1e-3
+
+    fits = json.loads(paths.trochlea_fits(SUBJECT).read_text())
+    assert set(fits["axes"]) == {"hinge", "efc", "ffc", "tf_extension", "tf_flexion"}
+    for name, surf in fits["surfaces"].items():
+        for key in ("point", "direction", "radius", "rms_mm", "n_points", "axis_sd_deg"):
+            assert key in surf, (name, key)
+        # PLY stores float32 vertices: exact to ~1e-5 mm here
+        assert surf["radius"] == pytest.approx(20.0 if name.endswith("medial") else 24.0, abs=1e-4)
+        np.testing.assert_allclose(surf["direction"], knee.axis_dir, atol=1e-5)
+    for entry in fits["axes"].values():
+        for side in ("medial_centre", "lateral_centre"):
+            c = knee.model_points(np.array([entry[side]]))[0]
+            np.testing.assert_allclose(c[:2], 0.0, atol=1e-4)
+    sel = json.loads(paths.trochlea_selections(SUBJECT).read_text())
+    assert sel["surfaces"]["hinge_medial"]["source"] == "auto"
+    # default hinge poses: every active pose with a registration
+    poses = ["EOS_0", "EOS_20", "EOS_45", "EOS_60", "EOS_90"]
+    assert sel["surfaces"]["hinge_medial"]["poses"] == poses
+    hinge = set(sel["surfaces"]["hinge_medial"]["vertex_ids"])
+    ext_flex = set(sel["surfaces"]["efc_medial"]["vertex_ids"]) | set(
+        sel["surfaces"]["ffc_medial"]["vertex_ids"]
+    )
+    assert ext_flex < hinge
+    assert sel["surfaces"]["efc_medial"]["info"]["EOS_0"]["gap_margin_mm"] == 1.5
+    png = paths.trochlea_qc(SUBJECT).read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_user_selection_overrides(knee, knee_selections, tmp_path):
+    cfg, paths = _write_subject(knee, tmp_path)
+    ids = [int(i) for i in knee_selections["efc_medial"].vertex_ids[::2]]
+    lateral = [int(i) for i in knee_selections["efc_lateral"].vertex_ids]
+    folder = paths.inputs(SUBJECT).folder
+    trimesh.PointCloud(knee.femur_v[lateral]).export(folder / "efc_lateral.ply")
+    (folder / "selections.json").write_text(
+        json.dumps(
+            {
+                "surfaces": {
+                    "efc_medial": {"vertex_ids": ids},
+                    "efc_lateral": {"mesh": "efc_lateral.ply", "tolerance_mm": 1e-3},
+                }
+            }
+        )
+    )
+    assert folder / "selections.json" in stage.inputs(cfg, paths, SUBJECT)
+    assert folder / "efc_lateral.ply" in stage.inputs(cfg, paths, SUBJECT)
+    stage.run(cfg, paths, SUBJECT)
+    sel = json.loads(paths.trochlea_selections(SUBJECT).read_text())["surfaces"]
+    assert sel["efc_medial"]["source"] == "user" and sel["efc_medial"]["vertex_ids"] == ids
+    assert sel["efc_lateral"]["source"] == "user"
+    assert sel["efc_lateral"]["vertex_ids"] == lateral
+    assert sel["ffc_medial"]["source"] == "auto"
+    fits = json.loads(paths.trochlea_fits(SUBJECT).read_text())
+    assert fits["surfaces"]["efc_medial"]["n_points"] == len(ids)
+
+
+def test_user_selection_errors(knee, tmp_path):
+    cfg, paths = _write_subject(knee, tmp_path)
+    f = paths.inputs(SUBJECT).folder / "selections.json"
+    f.write_text(json.dumps({"surfaces": {"efc_medail": {"vertex_ids": [1, 2]}}}))
+    with pytest.raises(InputError, match="did you mean 'efc_medial'"):
+        stage.run(cfg, paths, SUBJECT)
+    f.write_text(json.dumps({"surfaces": {"efc_medial": {"vertex_ids": [10**9]}}}))
+    with pytest.raises(InputError, match="out of range"):
+        stage.run(cfg, paths, SUBJECT)
+
+
+def test_missing_inputs_are_input_errors(knee, tmp_path):
+    cfg, paths = _write_subject(knee, tmp_path, poses=["EOS_0"])
+    with pytest.raises(InputError, match="registered pose is missing"):
+        stage.run(cfg, paths, SUBJECT)
+    cfg, paths = _write_subject(knee, tmp_path)
+    paths.canonical_landmarks(SUBJECT).write_text(json.dumps({"landmarks": {"femur": {}}}))
+    with pytest.raises(InputError, match="medial_epicondyle"):
+        stage.run(cfg, paths, SUBJECT)
+
+
+def test_too_few_points_is_an_input_error(knee, tmp_path):
+    cfg, paths = _write_subject(knee, tmp_path)
+    # move the patella far away at the flexion pose: nothing faces it within gap + margin
+    doc = json.loads(paths.registered_pose(SUBJECT, "EOS_90").read_text())
+    T = np.array(doc["bones"]["patella"]["T_world_bone"])
+    T[:3, 3] += 500.0
+    doc["bones"]["patella"]["T_world_bone"] = T.tolist()
+    paths.registered_pose(SUBJECT, "EOS_90").write_text(json.dumps(doc))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        with pytest.raises(InputError, match="ffc_medial"):
+            stage.run(cfg, paths, SUBJECT)
