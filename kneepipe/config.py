@@ -133,6 +133,9 @@ class TrochleaSettings:
     min_points: int = _f(30, "fewest points a facet patch may have")
     robust: bool = _f(True, "down-weight outliers (Huber) in the cylinder fits")
     axis_sd_warn_deg: float = _f(5.0, "warn when the fitted axis direction SD exceeds this (deg)")
+    hinge_poses: str = _f(
+        "all", "poses whose patellar contact forms the PF hinge surface: all | calibration"
+    )
 
 
 @dataclass(frozen=True)
@@ -423,7 +426,7 @@ def config_from_dict(
     stats = _build_simple(StatsSettings, raw.get("stats"), "stats", probs)
     executor = _build_simple(ExecutorSettings, raw.get("executor"), "executor", probs)
 
-    _check_values(probs, registration, models, stats, executor, import_)
+    _check_values(probs, registration, trochlea, models, stats, executor, import_)
     cfg = StudyConfig(
         study=study,
         subjects=subjects,
@@ -581,6 +584,7 @@ def _parse_poses(raw: Any, probs: _Problems) -> dict[str, PoseSpec]:
 def _check_values(
     probs: _Problems,
     reg: RegistrationSettings,
+    trochlea: TrochleaSettings,
     models: ModelSettings,
     stats: StatsSettings,
     executor: ExecutorSettings,
@@ -614,6 +618,10 @@ def _check_values(
         probs.add("executor.kind", f"expected local or dask, got {executor.kind!r}")
     if executor.workers is not None and executor.workers < 1:
         probs.add("executor.workers", f"expected a positive integer, got {executor.workers}")
+    if trochlea.hinge_poses not in ("all", "calibration"):
+        probs.add(
+            "trochlea.hinge_poses", f"expected all or calibration, got {trochlea.hinge_poses!r}"
+        )
     if reg.init not in ("auto", "file"):
         probs.add("registration.init", f"expected auto or file, got {reg.init!r}")
     if reg.max_iterations < 1:
