@@ -139,6 +139,15 @@ class TrochleaSettings:
 
 
 @dataclass(frozen=True)
+class KinematicsSettings:
+    pf_translations: str = _f(
+        "jcs",
+        "jcs: ml/ap/si along the JCS axes e1/e2/e3 (DESIGN.md, paper Fig. 1) | femur: along the "
+        "femur ACS z/x/y (the reading that reproduces the paper's published AP/SI magnitudes)",
+    )
+
+
+@dataclass(frozen=True)
 class ModelSettings:
     ids: tuple[str, ...] = _f(
         PAPER_MODELS, "models to build, '<tf>-<pf>' (tf: hinge|ma|int; pf: hinge|ma)"
@@ -186,6 +195,9 @@ class StudyConfig:
         default_factory=RegistrationSettings, doc="register stage"
     )
     trochlea: TrochleaSettings = _f(default_factory=TrochleaSettings, doc="trochlea stage")
+    kinematics: KinematicsSettings = _f(
+        default_factory=KinematicsSettings, doc="how the six PF measures are computed"
+    )
     models: ModelSettings = _f(default_factory=ModelSettings, doc="calibrate and predict stages")
     stats: StatsSettings = _f(default_factory=StatsSettings, doc="evaluate stage")
     executor: ExecutorSettings = _f(
@@ -422,6 +434,12 @@ def config_from_dict(
         RegistrationSettings, raw.get("registration"), "registration", probs
     )
     trochlea = _build_simple(TrochleaSettings, raw.get("trochlea"), "trochlea", probs)
+    kinematics = _build_simple(KinematicsSettings, raw.get("kinematics"), "kinematics", probs)
+    if kinematics.pf_translations not in ("jcs", "femur"):
+        probs.add(
+            "kinematics.pf_translations",
+            f"expected jcs or femur, got {kinematics.pf_translations!r}",
+        )
     models = _build_simple(ModelSettings, raw.get("models"), "models", probs)
     stats = _build_simple(StatsSettings, raw.get("stats"), "stats", probs)
     executor = _build_simple(ExecutorSettings, raw.get("executor"), "executor", probs)
@@ -436,6 +454,7 @@ def config_from_dict(
         import_=import_,
         registration=registration,
         trochlea=trochlea,
+        kinematics=kinematics,
         models=models,
         stats=stats,
         executor=executor,
