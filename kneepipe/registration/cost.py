@@ -1,0 +1,189 @@
+"""Point-to-outline residuals of traced outline points against a posed mesh's projected outline.
+
+Frames and units: traced points and projected outlines are detector mm referred to the isocentre
+plane ``(u, v)``; poses ``T_world_bone`` map bone-mesh mm to world mm.
+
+Residual (one per traced point, both views stacked into one least-squares problem)
+-------------------------------------------------------------------------------
+For traced point ``q`` of a view, the nearest OUTER outline sample (cKDTree) names the projected
+silhouette edge ``[p_a, p_b]`` it lies on; the residual is the signed distance from ``q`` to the
+line of that edge, ``r = n . (q - p_a)`` with ``n`` the unit normal of ``p_b - p_a`` (point-to-line,
+the 2-D analogue of point-to-plane ICP: exact where the outline is a polyline, and Gauss-Newton
+converges in a few steps). Matching goes one way only, traced -> projected: projected outline
+where nothing was traced (the mesh's cut end, a stretch hidden by another bone) costs nothing.
+
+Pose increment
+--------------
+``delta = (omega (3), nu (3))``: a rotation vector ``omega`` (rad) about the world point ``centre``
+(the bone's current centroid, which decouples rotation from translation) followed by a translation
+``nu`` (world, mm): ``X' = exp([omega]x) (X - centre) + centre + nu``; applied on the left,
+``T_new = T_delta @ T`` (:func:`apply_increment`).
+
+Jacobian: with ``X`` the world point on the silhouette edge at the foot of ``q`` and ``g = J_pi(X)^T
+n`` (``J_pi`` the (2, 3) projection Jacobian), ``dr/domega = g x (X - centre)`` and ``dr/dnu = -g``.
+The contour generator slides over the surface as the pose changes, but to first order only the
+normal motion of the outline matters, which a fixed point on the generator gives.
+
+Robust loss: Huber with scale ``k`` (mm), ``rho(r) = r^2/2`` for ``|r| <= k`` else ``k|r| - k^2/2``
+(mm^2), minimised by iteratively reweighted least squares (weights ``min(1, k/|r|)``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
+
+from ..geometry.projection import Projection
+from ..geometry.silhouette import Outline, SilhouetteMesh, outline_from_mesh
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class ViewData:
+    """Traced outline points of one view.
+
+    Attributes
+    ----------
+    name : str
+        View name (``frontal`` / ``lateral``).
+    projection : Projection
+    points_uv_mm : (n, 2) float
+        Traced outline points, detector mm (isocentre plane). Order does not matter.
+    endpoints_uv_mm : (k, 2) float or None
+        End points of the traced polylines when the outline is OPEN (None or empty = closed);
+        the automatic initialisation uses them to tell the traced end of a long bone from its
+        open (cut) end.
+    """
+
+    name: str
+    projection: Projection
+    points_uv_mm: FloatArray
+    endpoints_uv_mm: FloatArray | None = None
+
+
+@dataclass(frozen=True)
+class Residuals:
+    """Residuals and Jacobian of all views at one pose.
+
+    Attributes
+    ----------
+    r : (N,) float
+        Signed point-to-outline distances (mm), views stacked in order.
+    J : (N, 6) float or None
+        d r / d delta (mm per rad for omega, dimensionless for nu).
+    view_slices : list of slice
+        Rows of each view in ``r``.
+    outlines : list of Outline
+        Projected outer outline of each view.
+    """
+
+    r: FloatArray
+    J: FloatArray | None
+    view_slices: list[slice]
+    outlines: list[Outline]
+
+
+def apply_increment(
+    T_world_bone: ArrayLike, delta: ArrayLike, centre_world_mm: ArrayLike
+) -> FloatArray:
+    """Left-apply a pose increment (see module docstring): returns ``T_delta @ T`` (4, 4)."""
+    T = np.asarray(T_world_bone, dtype=float)
+    d = np.asarray(delta, dtype=float)
+    c = np.asarray(centre_world_mm, dtype=float)
+    R = Rotation.from_rotvec(d[:3]).as_matrix()
+    Td = np.eye(4)
+    Td[:3, :3] = R
+    Td[:3, 3] = c + d[3:] - R @ c
+    out = Td @ T
+    # re-orthonormalise the rotation (long chains of increments accumulate rounding)
+    u, _, vt = np.linalg.svd(out[:3, :3])
+    out[:3, :3] = u @ vt
+    return out
+
+
+def outline_residuals(
+    smesh: SilhouetteMesh,
+    T_world_bone: ArrayLike,
+    views: Sequence[ViewData],
+    centre_world_mm: ArrayLike,
+    *,
+    jacobian: bool = True,
+    sample_mm: float = 0.25,
+    cell_mm: float = 0.35,
+) -> Residuals:
+    """Residuals of every traced point of every view at one pose.
+
+    Parameters
+    ----------
+    smesh : SilhouetteMesh
+    T_world_bone : (4, 4) float
+        Bone-mesh -> world, mm.
+    views : sequence of ViewData
+    centre_world_mm : (3,) float
+        Rotation centre of the increment (world, mm).
+    jacobian : bool
+        Also return the (N, 6) Jacobian.
+    sample_mm, cell_mm : float
+        Outline sampling and inside/outside raster (:func:`outline_from_mesh`).
+
+    Returns
+    -------
+    Residuals
+    """
+    T = np.asarray(T_world_bone, dtype=float)
+    c = np.asarray(centre_world_mm, dtype=float)
+    rs, Js, slices, outlines = [], [], [], []
+    start = 0
+    for view in views:
+        q = view.points_uv_mm
+        ol = outline_from_mesh(smesh, T, view.projection, sample_mm=sample_mm, cell_mm=cell_mm)
+        outlines.append(ol)
+        if len(ol.uv_mm) == 0:
+            raise ValueError(f"the mesh has no outline in the {view.name} view")
+        _, j = cKDTree(ol.uv_mm).query(q, k=1)
+        e = ol.edge[j]
+        pa = ol.edge_uv_mm[e, 0]
+        seg = ol.edge_uv_mm[e, 1] - pa
+        L2 = np.einsum("ij,ij->i", seg, seg)
+        dq = q - pa
+        s = np.clip(np.einsum("ij,ij->i", dq, seg) / np.maximum(L2, 1e-300), 0.0, 1.0)
+        L = np.sqrt(L2)
+        nrm = np.stack([-seg[:, 1], seg[:, 0]], axis=1) / np.maximum(L, 1e-300)[:, None]
+        # an edge seen end-on projects to a point: fall back to point-to-point there
+        short = L < 1e-9
+        if np.any(short):
+            diff = dq[short]
+            dn = np.linalg.norm(diff, axis=1)
+            nrm[short] = np.where(dn[:, None] > 0, diff / np.maximum(dn, 1e-300)[:, None], 0.0)
+        r = np.einsum("ij,ij->i", nrm, dq)
+        rs.append(r)
+        if jacobian:
+            A = ol.edge_world_mm[e, 0]
+            X = A + s[:, None] * (ol.edge_world_mm[e, 1] - A)
+            _, Jp = view.projection.project_with_jacobian(X)
+            g = np.einsum("nij,ni->nj", Jp, nrm)
+            Js.append(np.concatenate([np.cross(g, X - c), -g], axis=1))
+        slices.append(slice(start, start + len(q)))
+        start += len(q)
+    r_all = np.concatenate(rs) if rs else np.zeros(0)
+    J_all = np.concatenate(Js) if jacobian and Js else None
+    return Residuals(r_all, J_all, slices, outlines)
+
+
+def huber_rho(r: ArrayLike, scale_mm: float) -> FloatArray:
+    """Huber loss (mm^2) of residuals (mm): ``r^2/2`` inside ``scale_mm``, linear outside."""
+    a = np.abs(np.asarray(r, dtype=float))
+    k = float(scale_mm)
+    return np.where(a <= k, 0.5 * a * a, k * a - 0.5 * k * k)
+
+
+def huber_weights(r: ArrayLike, scale_mm: float) -> FloatArray:
+    """IRLS weights of the Huber loss: ``min(1, scale / |r|)``."""
+    a = np.abs(np.asarray(r, dtype=float))
+    return np.minimum(1.0, float(scale_mm) / np.maximum(a, 1e-300))

@@ -1,0 +1,444 @@
+"""Initial poses without a human: candidate orientations, translation from the outlines, refine.
+
+Frames and units as in :mod:`kneepipe.registration.cost` (world and bone-mesh mm, detector mm).
+
+Automatic initialisation (:func:`auto_register`)
+------------------------------------------------
+1. World long-axis direction from the traced outlines: the major principal axis of the traced
+   points in each view, back-projected to the plane holding that view's beam; the two planes meet
+   in a 3-D direction ``w`` (one view only: its in-plane direction). For an OPEN outline (a long
+   bone traced near the knee, whose traced part may be wider than tall) also the direction from
+   the traced centroid towards the open ends, which runs along the shaft.
+2. Candidate orientations: the mesh's longest principal axis ``a1`` (and, for a bone that is not
+   elongated such as the patella, also ``a2``) is mapped onto ``+w`` and ``-w``, and spun about it
+   in ``n_starts / 2`` equal steps. Extra rotations (a neighbouring pose's result) are added.
+3. Translation per candidate, no optimiser: the height comes from the traced outline's extent,
+   shared by both views (EOS: the same row in both views; a traced outline OPEN at one end, a long
+   bone traced near the knee only, is anchored at its closed end); the frontal ``u`` gives world
+   ``y`` and the lateral ``u`` world ``x`` (centres of the traced extent against the projected
+   outline within the same rows). Then a few translation-only ICP steps in 2-D (the outline of a
+   shifted bone is the shifted outline to within the 1-2 % change of magnification).
+4. Score: mean over traced points of ``min(d, 5 mm)^2`` with ``d`` the distance to the candidate's
+   projected outer outline (one direction only, like the cost).
+5. The best ``n_refine`` distinct candidates (>= 20 deg apart; twice as many for a bone that is
+   not elongated, whose outlines have more near-equal minima) are refined by Levenberg-Marquardt
+   (:func:`kneepipe.registration.optimise.refine_pose`); the lowest final cost wins.
+6. Polish: restarts from the winner turned by +-20 deg about each of its principal axes (six
+   refinements), kept when the cost drops, repeated while it does: a candidate grid of 30 deg
+   steps leaves starts up to about 25 deg off, at the edge of the refinement's capture range
+   (measured: the patella's search failures came from there).
+7. Fallback when the winner is not converged or its RMS exceeds ``flag_rms_mm``: the same search
+   with ``a1`` mapped onto each world axis (+-x, +-y, +-z), 12 spins each, refining twice as many.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
+
+from ..geometry.silhouette import SilhouetteMesh, outline_from_mesh
+from ..geometry.transforms import rotation_angle_rad
+from .cost import ViewData
+from .optimise import RegistrationResult, refine_pose
+
+FloatArray = NDArray[np.float64]
+
+_SCORE_CAP_MM = 5.0
+
+
+def outline_direction_world(
+    views: Sequence[ViewData], *, towards_open_end: bool = False
+) -> FloatArray:
+    """Unit world direction (3,) whose projections best match a 2-D direction in every view.
+
+    The 2-D direction is the major principal axis of the traced points, or with
+    ``towards_open_end`` the direction from their centroid to the mean end point of the open
+    polylines (a long bone traced near the knee only: the shaft runs towards the open end; views
+    without end points fall back to the principal axis). The result points up (``z >= 0``).
+    """
+    planes, dirs = [], []
+    for v in views:
+        c = v.points_uv_mm.mean(axis=0)
+        q = v.points_uv_mm - c
+        evals, evecs = np.linalg.eigh(q.T @ q)
+        du, dv = evecs[:, np.argmax(evals)]
+        e = v.endpoints_uv_mm
+        if towards_open_end and e is not None and len(e):
+            d2 = e.mean(axis=0) - c
+            if np.linalg.norm(d2) > 1e-6:
+                du, dv = d2 / np.linalg.norm(d2)
+        d3 = np.zeros(3)
+        d3[v.projection.horizontal_axis] = du
+        d3[2] = dv
+        dirs.append(d3)
+        planes.append(np.cross(v.projection.beam_direction, d3))
+    if len(planes) >= 2:
+        w = np.cross(planes[0], planes[1])
+        if np.linalg.norm(w) > 1e-6:
+            w /= np.linalg.norm(w)
+            return w if w[2] >= 0 else -w
+    w = dirs[0] / np.linalg.norm(dirs[0])
+    return w if w[2] >= 0 else -w
+
+
+def _basis_with(w: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Two unit vectors completing ``w`` to a right-handed orthonormal basis."""
+    helper = np.array([1.0, 0.0, 0.0]) if abs(w[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    p = np.cross(w, helper)
+    p /= np.linalg.norm(p)
+    return p, np.cross(w, p)
+
+
+def candidate_rotations(
+    smesh: SilhouetteMesh, directions: Sequence[ArrayLike], n_spin: int, *, both_axes: bool
+) -> list[FloatArray]:
+    """Rotations R_world_bone (3, 3) mapping a mesh principal axis onto +-each direction, spun.
+
+    Parameters
+    ----------
+    smesh : SilhouetteMesh
+    directions : sequence of (3,) float
+        World directions for the mesh's longest axis.
+    n_spin : int
+        Spins about each direction (equal steps over 360 deg).
+    both_axes : bool
+        Also map the second principal axis onto the directions.
+    """
+    B = smesh.axes  # columns a1, a2, a3 (bone frame), proper rotation
+    perms = [B]
+    if both_axes:
+        perms.append(np.stack([B[:, 1], B[:, 2], B[:, 0]], axis=1))
+    out = []
+    for w in directions:
+        w = np.asarray(w, dtype=float)
+        w = w / np.linalg.norm(w)
+        for sign in (1.0, -1.0):
+            ws = sign * w
+            p, q = _basis_with(ws)
+            for psi in np.arange(n_spin) * (2 * np.pi / n_spin):
+                p2 = np.cos(psi) * p + np.sin(psi) * q
+                W = np.stack([ws, p2, np.cross(ws, p2)], axis=1)
+                for Bp in perms:
+                    out.append(W @ Bp.T)
+    return out
+
+
+def _extent(x: FloatArray) -> tuple[float, float]:
+    return float(x.min()), float(x.max())
+
+
+def _open_ends(view: ViewData, tol_mm: float = 3.0) -> tuple[bool, bool]:
+    """(bottom_open, top_open): does a traced polyline end at the low / high end of the extent."""
+    e = view.endpoints_uv_mm
+    if e is None or len(e) == 0:
+        return False, False
+    lo, hi = _extent(view.points_uv_mm[:, 1])
+    return bool(np.any(e[:, 1] < lo + tol_mm)), bool(np.any(e[:, 1] > hi - tol_mm))
+
+
+def translate_to_outlines(
+    smesh: SilhouetteMesh,
+    views: Sequence[ViewData],
+    R_world_bone: ArrayLike,
+    *,
+    icp_steps: int = 8,
+    sample_mm: float = 0.5,
+    cell_mm: float = 0.7,
+    t_start_mm: ArrayLike | None = None,
+) -> tuple[FloatArray, float]:
+    """Place a bone of given orientation onto the traced outlines (steps 3-4 of the module doc).
+
+    Parameters
+    ----------
+    smesh : SilhouetteMesh
+    views : sequence of ViewData
+    R_world_bone : (3, 3) float
+        Candidate orientation.
+    icp_steps : int
+        Translation-only 2-D ICP steps.
+    sample_mm, cell_mm : float
+        Outline sampling for the search (coarser than the refinement's).
+    t_start_mm : (3,) float, optional
+        Start from this translation (world, mm) instead of steps 1-3 (only the 2-D ICP runs).
+
+    Returns
+    -------
+    T_world_bone : (4, 4) float
+    score_mm2 : float
+        Mean of ``min(d, 5 mm)^2`` over all traced points (lower is better).
+    """
+    R = np.asarray(R_world_bone, dtype=float)
+    # 1. bone centre below the centre of the traced extents
+    g = np.zeros(3)
+    zs = []
+    for v in views:
+        (u0, u1), (v0, v1) = _extent(v.points_uv_mm[:, 0]), _extent(v.points_uv_mm[:, 1])
+        g[v.projection.horizontal_axis] = 0.5 * (u0 + u1)
+        zs.append(0.5 * (v0 + v1))
+    g[2] = float(np.mean(zs))
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = g - R @ smesh.centre if t_start_mm is None else np.asarray(t_start_mm, dtype=float)
+    outlines = [
+        outline_from_mesh(smesh, T, v.projection, sample_mm=sample_mm, cell_mm=cell_mm)
+        for v in views
+    ]
+    if any(len(o.uv_mm) == 0 for o in outlines):
+        return T, np.inf
+    # magnification of a horizontal shift at the bone's depth
+    c_world = T[:3, 3] + R @ smesh.centre
+    mags = []
+    for v in views:
+        if v.projection.kind == "parallel":
+            mags.append(1.0)
+        else:
+            f = v.projection.source_isocentre_mm
+            mags.append(f / (f + c_world[v.projection.depth_axis]))
+    # 2. height: anchor at the closed end of each traced outline
+    dz = []
+    for v, o in zip(views, outlines, strict=True):
+        tv, pv = _extent(v.points_uv_mm[:, 1]), _extent(o.uv_mm[:, 1])
+        bottom_open, top_open = _open_ends(v)
+        if top_open and not bottom_open:
+            dz.append(tv[0] - pv[0])
+        elif bottom_open and not top_open:
+            dz.append(tv[1] - pv[1])
+        else:
+            dz.append(0.5 * (tv[0] + tv[1]) - 0.5 * (pv[0] + pv[1]))
+    shift = np.zeros(3)
+    shift[2] = float(np.mean(dz)) if t_start_mm is None else 0.0
+    # 3. horizontal: centre of the traced u extent vs the projected one in the same rows
+    for v, o, m in zip(views, outlines, mags, strict=True) if t_start_mm is None else ():
+        tv = _extent(v.points_uv_mm[:, 1])
+        pv = o.uv_mm[:, 1] + shift[2]
+        sel = (pv >= tv[0]) & (pv <= tv[1])
+        pu = o.uv_mm[sel, 0] if np.count_nonzero(sel) > 3 else o.uv_mm[:, 0]
+        tu = _extent(v.points_uv_mm[:, 0])
+        shift[v.projection.horizontal_axis] = (
+            0.5 * (tu[0] + tu[1]) - 0.5 * (pu.min() + pu.max())
+        ) / m
+    # 4. translation-only ICP in 2-D
+    trees = [cKDTree(o.uv_mm) for o in outlines]
+    for _ in range(icp_steps):
+        sum_dz, n_dz = 0.0, 0
+        upd = np.zeros(3)
+        for v, o, tr, m in zip(views, outlines, trees, mags, strict=True):
+            off = np.array([m * shift[v.projection.horizontal_axis], shift[2]])
+            q = v.points_uv_mm - off
+            d, j = tr.query(q, k=1)
+            keep = d <= max(3.0 * np.median(d), 2.0)
+            diff = (q - o.uv_mm[j])[keep]
+            if len(diff) == 0:
+                continue
+            upd[v.projection.horizontal_axis] = float(np.mean(diff[:, 0])) / m
+            sum_dz += float(np.sum(diff[:, 1]))
+            n_dz += len(diff)
+        upd[2] = sum_dz / max(n_dz, 1)
+        shift += upd
+        if np.linalg.norm(upd) < 0.05:
+            break
+    total, n = 0.0, 0
+    for v, tr, m in zip(views, trees, mags, strict=True):
+        off = np.array([m * shift[v.projection.horizontal_axis], shift[2]])
+        d, _ = tr.query(v.points_uv_mm - off, k=1)
+        total += float(np.sum(np.minimum(d, _SCORE_CAP_MM) ** 2))
+        n += len(d)
+    T[:3, 3] += shift
+    return T, total / max(n, 1)
+
+
+def _polish(
+    smesh: SilhouetteMesh,
+    views: Sequence[ViewData],
+    best: RegistrationResult,
+    kw: dict,
+    angle_deg: float,
+) -> tuple[RegistrationResult, int]:
+    """Restart from the winner turned by +-angle about each of its principal axes; keep the best.
+
+    Repeated while a restart lowers the cost (at most two rounds).
+    """
+    n = 0
+    for _ in range(2):
+        T = best.T_world_bone
+        c = T[:3, :3] @ smesh.centre + T[:3, 3]
+        axes_world = T[:3, :3] @ smesh.axes
+        improved = False
+        for k in range(3):
+            for sign in (1.0, -1.0):
+                R = Rotation.from_rotvec(
+                    sign * np.deg2rad(angle_deg) * axes_world[:, k]
+                ).as_matrix()
+                D = np.eye(4)
+                D[:3, :3] = R
+                D[:3, 3] = c - R @ c
+                res = refine_pose(smesh, views, D @ T, **kw)
+                n += 1
+                if res.cost < best.cost * (1.0 - 1e-3):
+                    best, improved = res, True
+        if not improved:
+            break
+    return best, n
+
+
+def _finish(
+    smesh: SilhouetteMesh, views: Sequence[ViewData], best: RegistrationResult, kw_full: dict
+) -> RegistrationResult:
+    """Refine the winner with the full stopping rule; iterations add up over its chain."""
+    final = refine_pose(smesh, views, best.T_world_bone, pre_align=False, **kw_full)
+    if final.cost > best.cost:  # cannot happen by construction (accepted steps only lower it)
+        final.T_world_bone, final.cost, final.views = best.T_world_bone, best.cost, best.views
+    final.iterations += best.iterations
+    final.evaluations += best.evaluations
+    return final
+
+
+def _distinct_best(
+    cands: list[tuple[float, FloatArray]], n: int, min_deg: float = 20.0
+) -> list[FloatArray]:
+    chosen: list[FloatArray] = []
+    for _, T in sorted(cands, key=lambda c: c[0]):
+        if all(np.rad2deg(rotation_angle_rad(T[:3, :3].T @ C[:3, :3])) >= min_deg for C in chosen):
+            chosen.append(T)
+        if len(chosen) == n:
+            break
+    return chosen
+
+
+def auto_register(
+    smesh: SilhouetteMesh,
+    views: Sequence[ViewData],
+    *,
+    n_starts: int = 24,
+    n_refine: int = 3,
+    extra_rotations: Sequence[ArrayLike] = (),
+    flag_rms_mm: float = 1.0,
+    max_iterations: int = 60,
+    tolerance_mm: float = 1e-4,
+    robust_scale_mm: float = 1.0,
+    polish_deg: float = 20.0,
+) -> RegistrationResult:
+    """Register a bone with no initial pose (see the module docstring).
+
+    Parameters
+    ----------
+    smesh : SilhouetteMesh
+    views : sequence of ViewData
+    n_starts : int
+        Orientations per long-axis direction (half per sign of the axis).
+    n_refine : int
+        Candidates refined by Levenberg-Marquardt.
+    extra_rotations : sequence of (3, 3) float
+        More candidate orientations (e.g. the neighbouring pose's result), always refined first.
+    flag_rms_mm : float
+        RMS above which the fallback search runs.
+    max_iterations, tolerance_mm, robust_scale_mm :
+        Passed to :func:`refine_pose`.
+    polish_deg : float
+        Rotation of the restarts around the winner (step 6 of the module docstring).
+
+    Returns
+    -------
+    RegistrationResult
+        ``init`` is ``"auto"``; ``info`` holds the number of candidates scored and refined and the
+        search time (s).
+    """
+    if not views or any(len(v.points_uv_mm) == 0 for v in views):
+        raise ValueError("views must be non-empty and every view needs traced points")
+    if n_starts < 1 or n_refine < 1:
+        raise ValueError("need n_starts >= 1 and n_refine >= 1")
+    t0 = time.perf_counter()
+    n_spin = max(n_starts // 2, 2)
+    elongated = smesh.axis_sd_mm[1] < 0.75 * smesh.axis_sd_mm[0]
+    kw_full = dict(
+        max_iterations=max_iterations, tolerance_mm=tolerance_mm, robust_scale_mm=robust_scale_mm
+    )
+    kw = dict(kw_full, ftol=1e-3)  # candidates and restarts: coarse stop, winner refined after
+    best: RegistrationResult | None = None
+    n_scored = n_refined = 0
+    dirs0 = [outline_direction_world(views)]
+    if any(v.endpoints_uv_mm is not None and len(v.endpoints_uv_mm) for v in views):
+        w_open = outline_direction_world(views, towards_open_end=True)
+        if abs(w_open @ dirs0[0]) < np.cos(np.deg2rad(10.0)):
+            dirs0.append(w_open)
+    tiers = [dirs0, [np.eye(3)[i] for i in range(3)]]
+    for tier, dirs in enumerate(tiers):
+        rots = candidate_rotations(
+            smesh, dirs, n_spin if tier == 0 else 12, both_axes=not elongated
+        )
+        if tier == 0:
+            rots = [np.asarray(R, dtype=float) for R in extra_rotations] + rots
+        scored = [(s, T) for T, s in (translate_to_outlines(smesh, views, R) for R in rots)]
+        n_scored += len(scored)
+        starts = []
+        if tier == 0 and extra_rotations:
+            starts = [scored[i][1] for i in range(len(extra_rotations))]
+        starts += _distinct_best(scored, n_refine if elongated and tier == 0 else 2 * n_refine)
+        for T_start in starts:
+            res = refine_pose(smesh, views, T_start, **kw)
+            n_refined += 1
+            if best is None or res.cost < best.cost:
+                best = res
+        if best is not None:
+            best, n_more = _polish(smesh, views, best, kw, polish_deg)
+            n_refined += n_more
+        if best is not None and best.converged and best.rms_mm <= flag_rms_mm:
+            break
+    if best is None:  # pragma: no cover - at least one candidate is always refined
+        raise RuntimeError("no candidate pose was refined")
+    best = _finish(smesh, views, best, kw_full)
+    n_refined += 1
+    best.init = "auto"
+    best.info = {
+        "scored": n_scored,
+        "refined": n_refined,
+        "seconds_search": time.perf_counter() - t0,
+    }
+    return best
+
+
+def register_from(
+    smesh: SilhouetteMesh,
+    views: Sequence[ViewData],
+    T_start: ArrayLike,
+    *,
+    max_iterations: int = 60,
+    tolerance_mm: float = 1e-4,
+    robust_scale_mm: float = 1.0,
+    polish_deg: float = 20.0,
+) -> RegistrationResult:
+    """Register from a given start (init file, neighbouring pose): refine, polish, refine again.
+
+    The polish (step 6 of the module docstring) guards against the near-equal minima of an
+    almost symmetric bone (patella) that a start 10-20 deg off can fall into.
+
+    Parameters
+    ----------
+    smesh : SilhouetteMesh
+    views : sequence of ViewData
+    T_start : (4, 4) float
+        Starting pose, bone-mesh -> world, mm.
+    max_iterations, tolerance_mm, robust_scale_mm :
+        Passed to :func:`refine_pose`.
+    polish_deg : float
+        Rotation of the polishing restarts (deg).
+
+    Returns
+    -------
+    RegistrationResult
+        ``info`` holds the number of refinements.
+    """
+    kw_full = dict(
+        max_iterations=max_iterations, tolerance_mm=tolerance_mm, robust_scale_mm=robust_scale_mm
+    )
+    kw = dict(kw_full, ftol=1e-3)
+    best = refine_pose(smesh, views, T_start, **kw)
+    best, n = _polish(smesh, views, best, kw, polish_deg)
+    best = _finish(smesh, views, best, kw_full)
+    best.info = {"refined": n + 2}
+    return best

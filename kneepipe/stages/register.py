@@ -1,0 +1,413 @@
+"""Stage 2, ``kneepipe register``: 6-DoF pose of every bone in every pose from biplanar outlines.
+
+Reads (per subject)
+    ``import/<s>/<bone>.ply`` (canonical meshes, bone-mesh frame, mm),
+    ``import/<s>/outlines.json`` (``{"outlines": {pose: {view: {bone: {"closed", "polylines"}}}}}``,
+    detector mm at the isocentre plane) and, when present, the user's initial poses
+    ``<subjects.root>/<s>/init/<pose>.json``: ``{"bones": {bone: {"T_world_bone": 4x4}}}`` (a
+    previous register output works as is) or ``{"bones": {bone: 4x4}}``.
+Writes (atomically)
+    ``register/<s>/<pose>.json`` = ``{"bones": {bone: {"T_world_bone", "views": {view: {"rms_mm",
+    "p95_mm", "n_points"}}, "iterations", "converged", "seconds", "flagged", "init",
+    "flag_reasons"}}, "missing": {bone: reason}}`` and QC overlays
+    ``register/<s>/qc/<pose>_<view>.png``
+    (every bone's traced outline over its projected outline at the found pose; RMS per bone in
+    the title). ``register/summary.csv`` is rewritten from every subject's files by
+    :func:`write_summary` (also called at the end of :func:`run`, best effort).
+
+Initial pose per bone (``registration.init``)
+    ``file``: the init file must exist and hold the bone (else InputError); register from it
+    (:func:`kneepipe.registration.register_from`: refinement with restarts that guard against
+    the near-symmetric minima of the patella).
+    ``auto``: the init file's pose when the file holds the bone (if refining from it does not
+    converge within ``flag_rms_mm``, the automatic search runs too and the lower cost wins,
+    ``init`` = ``file+auto``), else automatic
+    (:func:`kneepipe.registration.auto_register`). Poses are processed in order of nominal
+    flexion and the previous pose's unflagged result of the same bone is an extra automatic
+    candidate (its orientation, translation re-solved from the outlines), always refined.
+
+Flagging (never passed on silently)
+    ``flagged`` is true when the fit did not converge, when any view's RMS exceeds
+    ``registration.flag_rms_mm``, or when a view's outline is missing (the bone is then registered
+    with the other view alone); ``flag_reasons`` says which. A bone with no outline in either view
+    is listed under ``missing`` instead of ``bones``.
+
+Outline points: traced polylines are resampled every ``POINT_SPACING_MM`` (1.0 mm; not a
+study.yaml setting yet).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import io
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import trimesh
+
+from ..config import BONES, VIEWS, StudyConfig
+from ..errors import InputError
+from ..geometry.projection import Projection, projection_from_geometry
+from ..geometry.silhouette import SilhouetteMesh, outline_from_mesh
+from ..geometry.transforms import check_transform
+from ..io.atomic import atomic_path, write_json, write_text
+from ..log import get_logger
+from ..paths import StudyPaths
+from ..registration import (
+    RegistrationResult,
+    ViewData,
+    auto_register,
+    points_from_polylines,
+    register_from,
+)
+
+STAGE = "register"
+PER_SUBJECT = True
+POINT_SPACING_MM = 1.0
+ALGORITHM_VERSION = "1"
+log = get_logger("register")
+
+
+def settings(cfg: StudyConfig) -> dict:
+    """The settings this stage depends on (its cache key)."""
+    return {
+        "registration": dataclasses.asdict(cfg.registration),
+        "imaging": {v: dataclasses.asdict(getattr(cfg.imaging, v)) for v in VIEWS},
+        "poses": cfg.active_poses,
+        "point_spacing_mm": POINT_SPACING_MM,
+        "algorithm": ALGORITHM_VERSION,
+    }
+
+
+def inputs(cfg: StudyConfig, paths: StudyPaths, subject: str) -> list[Path]:
+    """Canonical meshes, canonical outlines and any initial-pose files of the subject."""
+    files = [paths.canonical_mesh(subject, b) for b in BONES]
+    files.append(paths.canonical_outlines(subject))
+    files += [
+        p
+        for p in (paths.inputs(subject).init_pose(pose) for pose in cfg.active_poses)
+        if p.is_file()
+    ]
+    return files
+
+
+def outputs(cfg: StudyConfig, paths: StudyPaths, subject: str) -> list[Path]:
+    """One JSON per active pose, and the QC overlays when ``registration.qc_figures``."""
+    out = [paths.registered_pose(subject, p) for p in cfg.active_poses]
+    if cfg.registration.qc_figures:
+        out += [paths.register_qc(subject, p, v) for p in cfg.active_poses for v in VIEWS]
+    return out
+
+
+# ------------------------------------------------------------------------------------------
+def _load_mesh(path: Path) -> SilhouetteMesh:
+    if not path.is_file():
+        raise InputError(path, "canonical mesh missing", "run `kneepipe import` first")
+    try:
+        mesh = trimesh.load(path, process=False, force="mesh")
+        return SilhouetteMesh.from_trimesh(mesh)
+    except (ValueError, OSError) as exc:
+        raise InputError(path, f"cannot read the mesh: {exc}", "re-run `kneepipe import`") from exc
+
+
+def _load_outlines(path: Path) -> dict:
+    if not path.is_file():
+        raise InputError(path, "canonical outlines missing", "run `kneepipe import` first")
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+        return data["outlines"]
+    except (ValueError, KeyError, TypeError) as exc:
+        raise InputError(
+            path, f"invalid outlines file ({exc})", "re-run `kneepipe import`", "outlines"
+        ) from exc
+
+
+def _load_init(path: Path) -> dict[str, np.ndarray]:
+    """Bone -> T_world_bone (4, 4) from an initial-pose file (empty when absent)."""
+    if not path.is_file():
+        return {}
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+        bones = data.get("bones", data)
+        out = {}
+        for bone, entry in bones.items():
+            if bone not in BONES:
+                continue
+            T = entry["T_world_bone"] if isinstance(entry, dict) else entry
+            out[bone] = check_transform(T, f"{bone}.T_world_bone")
+        return out
+    except (ValueError, KeyError, TypeError, AttributeError) as exc:
+        raise InputError(
+            path,
+            f"invalid initial pose file ({exc})",
+            'write {"bones": {"femur": {"T_world_bone": [[...4x4...]]}}} (mm)',
+            "bones",
+        ) from exc
+
+
+def _views_for(
+    outlines: dict, pose: str, bone: str, projections: dict[str, Projection]
+) -> tuple[list[ViewData], list[str]]:
+    views, missing = [], []
+    for view in VIEWS:
+        entry = outlines.get(pose, {}).get(view, {}).get(bone)
+        pts = None
+        if entry:
+            pts, ends = points_from_polylines(
+                entry.get("polylines", []), bool(entry.get("closed", False)), POINT_SPACING_MM
+            )
+        if pts is None or len(pts) < 10:
+            missing.append(view)
+            continue
+        views.append(ViewData(view, projections[view], pts, ends))
+    return views, missing
+
+
+def _entry(
+    res: RegistrationResult, seconds: float, missing_views: list[str], flag_rms: float
+) -> dict:
+    reasons = []
+    if not res.converged:
+        reasons.append("not converged")
+    for v, fit in res.views.items():
+        if not fit.rms_mm <= flag_rms:
+            reasons.append(f"{v} rms {fit.rms_mm:.2f} mm > {flag_rms:g} mm")
+    reasons += [f"{v} outline missing" for v in missing_views]
+    return {
+        "T_world_bone": np.round(res.T_world_bone, 10).tolist(),
+        "views": {
+            v: {"rms_mm": round(f.rms_mm, 6), "p95_mm": round(f.p95_mm, 6), "n_points": f.n_points}
+            for v, f in res.views.items()
+        },
+        "iterations": int(res.iterations),
+        "converged": bool(res.converged),
+        "seconds": round(seconds, 4),
+        "flagged": bool(reasons),
+        "init": res.init,
+        "flag_reasons": reasons,
+    }
+
+
+def register_bone(
+    smesh: SilhouetteMesh,
+    views: list[ViewData],
+    reg: Any,
+    *,
+    T_file: np.ndarray | None = None,
+    T_neighbour: np.ndarray | None = None,
+) -> RegistrationResult:
+    """Register one bone in one pose following ``registration.init`` (see the module docstring)."""
+    kw = dict(
+        max_iterations=reg.max_iterations,
+        tolerance_mm=reg.tolerance_mm,
+        robust_scale_mm=reg.robust_scale_mm,
+    )
+    if T_file is not None:
+        res = register_from(smesh, views, T_file, **kw)
+        res.init = "file"
+        fits = res.converged and all(f.rms_mm <= reg.flag_rms_mm for f in res.views.values())
+        if fits or reg.init == "file":
+            return res
+        # registration.init 'auto' with a file that does not lead to a fit: search as well
+        alt = auto_register(
+            smesh,
+            views,
+            n_starts=reg.n_starts,
+            extra_rotations=[T_file[:3, :3]],
+            flag_rms_mm=reg.flag_rms_mm,
+            **kw,
+        )
+        if alt.cost < res.cost:
+            alt.init = "file+auto"
+            return alt
+        return res
+    extra = [] if T_neighbour is None else [T_neighbour[:3, :3]]
+    return auto_register(
+        smesh,
+        views,
+        n_starts=reg.n_starts,
+        extra_rotations=extra,
+        flag_rms_mm=reg.flag_rms_mm,
+        **kw,
+    )
+
+
+def run(cfg: StudyConfig, paths: StudyPaths, subject: str) -> dict:
+    """Register every bone of every active pose of one subject; write JSON and QC (atomic)."""
+    t_start = time.perf_counter()
+    reg = cfg.registration
+    meshes = {b: _load_mesh(paths.canonical_mesh(subject, b)) for b in BONES}
+    outlines_path = paths.canonical_outlines(subject)
+    outlines = _load_outlines(outlines_path)
+    projections = {v: projection_from_geometry(v, getattr(cfg.imaging, v)) for v in VIEWS}
+    previous: dict[str, np.ndarray] = {}
+    flagged, n_done = [], 0
+    for pose in cfg.active_poses:
+        init_path = paths.inputs(subject).init_pose(pose)
+        init = _load_init(init_path)
+        bones_out: dict[str, dict] = {}
+        missing: dict[str, str] = {}
+        fitted: dict[str, tuple[RegistrationResult, list[ViewData]]] = {}
+        for bone in BONES:
+            views, missing_views = _views_for(outlines, pose, bone, projections)
+            if not views:
+                missing[bone] = "no outline in either view"
+                flagged.append(f"{pose}/{bone}")
+                log.warning(
+                    "%s %s %s: no outline in either view, not registered", subject, pose, bone
+                )
+                continue
+            if reg.init == "file" and bone not in init:
+                raise InputError(
+                    init_path,
+                    f"no initial pose for {bone} (registration.init is 'file')",
+                    "add the bone to the file or set registration.init: auto",
+                    f"bones.{bone}",
+                )
+            t0 = time.perf_counter()
+            res = register_bone(
+                meshes[bone], views, reg, T_file=init.get(bone), T_neighbour=previous.get(bone)
+            )
+            entry = _entry(res, time.perf_counter() - t0, missing_views, reg.flag_rms_mm)
+            bones_out[bone] = entry
+            fitted[bone] = (res, views)
+            n_done += 1
+            if entry["flagged"]:
+                flagged.append(f"{pose}/{bone}")
+                log.warning(
+                    "%s %s %s FLAGGED: %s", subject, pose, bone, "; ".join(entry["flag_reasons"])
+                )
+            else:
+                previous[bone] = res.T_world_bone
+        doc: dict[str, Any] = {"bones": bones_out}
+        if missing:
+            doc["missing"] = missing
+        write_json(paths.registered_pose(subject, pose), doc)
+        if reg.qc_figures:
+            for view in VIEWS:
+                _qc_figure(
+                    paths.register_qc(subject, pose, view),
+                    subject,
+                    pose,
+                    view,
+                    meshes,
+                    fitted,
+                    projections[view],
+                    bones_out,
+                )
+    try:
+        write_summary(cfg, paths)
+    except OSError as exc:  # pragma: no cover - another worker may be writing it
+        log.warning("could not update %s: %s", paths.register_summary, exc)
+    return {
+        "registered": n_done,
+        "flagged": flagged,
+        "seconds": round(time.perf_counter() - t_start, 2),
+    }
+
+
+_COLOURS = {"femur": "tab:blue", "tibia": "tab:green", "patella": "tab:red"}
+
+
+def _qc_figure(
+    dest: Path,
+    subject: str,
+    pose: str,
+    view: str,
+    meshes: dict[str, SilhouetteMesh],
+    fitted: dict[str, tuple[RegistrationResult, list[ViewData]]],
+    projection: Projection,
+    entries: dict[str, dict],
+) -> None:
+    """Traced outline (coloured) over the projected outer outline (grey) of every bone."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 7), dpi=110)
+    parts = []
+    for bone, (res, views) in fitted.items():
+        ol = outline_from_mesh(meshes[bone], res.T_world_bone, projection)
+        ax.plot(ol.uv_mm[:, 0], ol.uv_mm[:, 1], ".", ms=0.8, color="0.55")
+        vd = next((v for v in views if v.name == view), None)
+        if vd is not None:
+            ax.plot(
+                vd.points_uv_mm[:, 0],
+                vd.points_uv_mm[:, 1],
+                ".",
+                ms=1.6,
+                color=_COLOURS[bone],
+                label=bone,
+            )
+            fit = res.views[view]
+            parts.append(f"{bone} {fit.rms_mm:.2f}{'!' if entries[bone]['flagged'] else ''}")
+        else:
+            parts.append(f"{bone} (no outline)")
+    ax.set_aspect("equal")
+    ax.set_xlabel("u (mm, isocentre plane)")
+    ax.set_ylabel("v (mm)")
+    ax.set_title(f"{subject} {pose} {view}\nRMS mm: " + ", ".join(parts), fontsize=8)
+    if fitted:
+        ax.legend(fontsize=7, loc="best", markerscale=6)
+    with atomic_path(dest) as tmp:
+        fig.savefig(tmp)
+    plt.close(fig)
+
+
+SUMMARY_COLUMNS = (
+    "subject",
+    "pose",
+    "bone",
+    "flagged",
+    "converged",
+    "iterations",
+    "seconds",
+    "init",
+    "frontal_rms_mm",
+    "frontal_p95_mm",
+    "frontal_n",
+    "lateral_rms_mm",
+    "lateral_p95_mm",
+    "lateral_n",
+    "flag_reasons",
+)
+
+
+def write_summary(cfg: StudyConfig, paths: StudyPaths, subjects: list[str] | None = None) -> Path:
+    """Rewrite ``register/summary.csv``: one row per subject, pose and bone (flags included)."""
+    root = paths.output / "register"
+    if subjects is None:
+        subjects = sorted(p.name for p in root.iterdir() if p.is_dir()) if root.is_dir() else []
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(SUMMARY_COLUMNS)
+    for s in subjects:
+        for pose in cfg.active_poses:
+            f = paths.registered_pose(s, pose)
+            if not f.is_file():
+                continue
+            doc = json.loads(f.read_text(encoding="utf-8"))
+            for bone, e in doc.get("bones", {}).items():
+                row = [
+                    s,
+                    pose,
+                    bone,
+                    e["flagged"],
+                    e["converged"],
+                    e["iterations"],
+                    e["seconds"],
+                    e["init"],
+                ]
+                for v in VIEWS:
+                    fv = e["views"].get(v)
+                    row += [fv["rms_mm"], fv["p95_mm"], fv["n_points"]] if fv else ["", "", 0]
+                row.append("; ".join(e.get("flag_reasons", [])))
+                w.writerow(row)
+            for bone, reason in doc.get("missing", {}).items():
+                w.writerow([s, pose, bone, True, False, 0, 0, "", "", "", 0, "", "", 0, reason])
+    return write_text(paths.register_summary, buf.getvalue())
