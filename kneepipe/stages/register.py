@@ -13,7 +13,7 @@ Writes (atomically)
     ``register/<s>/qc/<pose>_<view>.png``
     (every bone's traced outline over its projected outline at the found pose; RMS per bone in
     the title). ``register/summary.csv`` is rewritten from every subject's files by
-    :func:`write_summary` (also called at the end of :func:`run`, best effort).
+    :func:`write_summary` (called by ``kneepipe run`` once every subject is done).
 
 Initial pose per bone (``registration.init``)
     ``file``: the init file must exist and hold the bone (else InputError); register from it
@@ -299,10 +299,6 @@ def run(cfg: StudyConfig, paths: StudyPaths, subject: str) -> dict:
                     projections[view],
                     bones_out,
                 )
-    try:
-        write_summary(cfg, paths)
-    except OSError as exc:  # pragma: no cover - another worker may be writing it
-        log.warning("could not update %s: %s", paths.register_summary, exc)
     return {
         "registered": n_done,
         "flagged": flagged,

@@ -289,6 +289,9 @@ def run_study(
             for res in res_list:
                 note(res)
 
+    if "register" in subject_stages and not opts.dry_run:
+        _write_register_summary(cfg, paths, cfg.subject_ids())
+
     study_stages = [s for s in opts.stages if s in STUDY_UNITS]
     if study_stages:
         ok_subjects, excluded = _subjects_for_study(paths, subjects, results)
@@ -326,6 +329,13 @@ def run_study(
     if not opts.dry_run:
         write_manifest(cfg, paths)
     return results
+
+
+def _write_register_summary(cfg: StudyConfig, paths: StudyPaths, subjects: list[str]) -> None:
+    """register/summary.csv across subjects: written once, after every subject chain."""
+    mod = load_stage("register")
+    if mod is not None and hasattr(mod, "write_summary"):
+        mod.write_summary(cfg, paths, subjects)
 
 
 def _subjects_for_study(
