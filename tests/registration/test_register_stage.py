@@ -110,6 +110,7 @@ def test_register_stage_end_to_end(tmp_path: Path, subject_data: dict) -> None:
             )
     for out in register.outputs(cfg, paths, "S01"):
         assert out.is_file(), out
+    register.write_summary(cfg, paths, ["S01"])  # kneepipe run does this after every subject
     rows = list(csv.DictReader(paths.register_summary.open()))
     assert len(rows) == 6 and {r["flagged"] for r in rows} == {"False"}
 
