@@ -2,7 +2,8 @@
 
 Run ``.venv/bin/python benchmarks/bench_kinematics.py`` (``make bench``). Prints the wall time of
 :func:`kneepipe.kinematics.pf_measures_from_poses` (first call, then best of 3 with and without
-input validation), of the TF forward and of the PF inverse. Not a timed test; the target is well
+input validation), of the femur-axes reading of the PF translations (``translations="femur"``),
+of the TF forward and of the PF inverse. Not a timed test; the target is well
 under 1 s for the forward call.
 """
 
@@ -63,6 +64,11 @@ def main() -> None:
     t_checked = _best_of(
         lambda: pf_measures_from_poses(T_world_femur, T_world_patella, T_femur_acs, T_patella_acs)
     )
+    t_femur = _best_of(
+        lambda: pf_measures_from_poses(
+            T_world_femur, T_world_patella, T_femur_acs, T_patella_acs, translations="femur"
+        )
+    )
     q = pf_measures_from_poses(T_world_femur, T_world_patella, T_femur_acs, T_patella_acs)
     ok = np.isfinite(q).all(axis=1)
     t_tf = _best_of(
@@ -78,6 +84,10 @@ def main() -> None:
     print(f"  first call  : {t_cold:6.3f} s  (check=True, cold memory)")
     print(f"  check=False : {t_fast:6.3f} s  ({t_fast / N * 1e9:5.0f} ns/pair)")
     print(f"  check=True  : {t_checked:6.3f} s  ({t_checked / N * 1e9:5.0f} ns/pair)")
+    print(
+        f"  femur axes  : {t_femur:6.3f} s  ({t_femur / N * 1e9:5.0f} ns/pair, check=True,"
+        " translations='femur')"
+    )
     print(f"tf_measures_from_poses, check=True: {t_tf:6.3f} s")
     print(f"pose_from_pf_measures, {int(ok.sum()):,} poses, check=False: {t_inv:6.3f} s")
 

@@ -4,7 +4,8 @@
 * :mod:`kneepipe.kinematics.acs`: femur / patella / tibia anatomical frames, side checks, and the
   left-to-right mirroring.
 * :mod:`kneepipe.kinematics.jcs`: PF (paper Fig. 1) and TF (Grood & Suntay) six-measure kinematics,
-  forward and inverse.
+  forward and inverse; the PF translations in the JCS reading (default) or in femur ACS axes
+  (``translations="femur"``, :data:`PF_TRANSLATIONS`).
 
 Conventions: DESIGN.md "Conventions"; every sign is written out in :mod:`kneepipe.kinematics.jcs`.
 """
@@ -26,6 +27,7 @@ from kneepipe.kinematics.acs import (
 from kneepipe.kinematics.jcs import (
     GIMBAL_COS_TOL,
     PF_MEASURES,
+    PF_TRANSLATIONS,
     TF_MEASURES,
     cardan_zxy_from_matrix,
     jcs_from_relative_acs,
@@ -50,6 +52,7 @@ __all__ = [
     "MIN_SEPARATION_MM",
     "MIRROR_AXIS",
     "PF_MEASURES",
+    "PF_TRANSLATIONS",
     "TF_MEASURES",
     "acs_from_landmarks",
     "cardan_zxy_from_matrix",

@@ -14,13 +14,35 @@ Cardan sequence ``R = Rz(a) @ Rx(b) @ Ry(g)`` (:func:`cardan_zxy_from_matrix`): 
 the distal ACS origin relative to the femoral ACS origin, ``d`` (in femur ACS axes), decomposed in
 the non-orthogonal JCS basis ``d = q1 e1 + q2 e2 + q3 e3`` with the dual basis (mixed products,
 :func:`jcs_translations`; Cheze 2000, Desroches 2010). See research/joint-models.md section 3.
+The PF functions can instead report ``d`` itself (``translations="femur"``, below).
+
+PF translations: two readings (keyword ``translations`` of the PF functions)
+    ``"jcs"`` (default, DESIGN.md "Conventions"): ``ml, ap, si = q1, q2, q3``, the components of
+    ``d`` along the JCS axes e1 (femur z), e2 (floating axis), e3 (patellar long axis). This is
+    what the paper's Fig. 1 caption describes: AP along the floating axis, SI along the patellar
+    axis.
+    ``"femur"``: ``ml, ap, si = d.z_F, d.x_F, d.y_F``, the patella ACS origin relative to the femur
+    ACS origin in femur ACS coordinates (z lateral, x anterior, y superior), as the paper's table
+    captions read ("with respect to femur reference frame"). The paper's published numbers fit this
+    reading: in Supplementary Table 2 at 90 deg TF flexion (AP 18.7 mm, SI -35.6 mm, PF flexion
+    -46.6 deg), read as JCS components they would put the patella origin about 13 mm BEHIND the
+    epicondylar midpoint, which is anatomically impossible; read in femur axes they put it 18.7 mm
+    in front of and 35.6 mm below it. The same femur-axes pose has the JCS reading AP = +38.7 mm,
+    SI = -10.9 mm (checked by the tests).
+    The angles are the same in both readings. At ``a = b = 0`` (e2 = x_F, e3 = y_F) the two
+    readings coincide; in general ``d = ap_jcs e2 + si_jcs e3 + ml_jcs e1`` and
+    ``(ap, si, ml)_femur = (d.x_F, d.y_F, d.z_F)``. The TF functions always use the Grood & Suntay
+    JCS components.
 
 PF measures (:data:`PF_MEASURES`, paper Fig. 1; right knee; mm and deg)
-    ``ml`` = q1: shift of the patella origin along the femoral z axis; positive = LATERAL.
-    ``ap`` = q2: translation along the floating axis; positive = ANTERIOR (about +50 mm at full
-    extension: the patella origin lies in front of the epicondylar midpoint).
-    ``si`` = q3: translation along the patellar long axis; positive = SUPERIOR (about -36 mm at
-    90 deg knee flexion: the patella slides distally).
+    ``ml`` = q1 (femur reading: d.z_F): shift of the patella origin along the femoral z axis;
+    positive = LATERAL.
+    ``ap`` = q2 (femur reading: d.x_F): translation along the floating axis (femur reading: along
+    femur x); positive = ANTERIOR (about +50 mm at full extension: the patella origin lies in front
+    of the epicondylar midpoint).
+    ``si`` = q3 (femur reading: d.y_F): translation along the patellar long axis (femur reading:
+    along femur y); positive = SUPERIOR (about -36 mm at 90 deg knee flexion in the paper: the
+    patella slides distally).
     ``flexion`` = a: rotation about the femoral z axis, right-handed about +z (lateral); positive
     turns the patella's superior pole POSTERIORLY and its inferior pole anteriorly. The paper's PF
     flexion is therefore NEGATIVE when the knee flexes (about +10 deg at 0 deg TF flexion, about
@@ -45,8 +67,9 @@ Gimbal edge
     When ``cos(b) < GIMBAL_COS_TOL`` (the distal long axis parallel to the femoral z axis, b within
     about 6e-5 deg of +-90 deg; never physiological) the floating axis is undefined. The forward
     functions then return ``b = +-90 deg``, put the whole rotation about z into ``a`` (so ``g = 0``)
-    and return NaN for all three translations (the JCS basis is singular). The inverse functions
-    reject ``|b| > 90 deg``.
+    and return NaN for all three translations of the JCS reading (the JCS basis is singular; the
+    PF femur reading needs no floating axis and stays finite). The inverse functions reject
+    ``|b| > 90 deg``.
 
 All functions are pure and vectorised over a leading pose axis, with no per-pose Python loop and no
 scipy Rotation in the hot path.
@@ -75,6 +98,9 @@ TF_MEASURES: tuple[str, ...] = (
 """Column order of the TF measures: flexion, adduction, internal rotation (deg); medial, anterior,
 proximal translations (mm)."""
 
+PF_TRANSLATIONS: tuple[str, ...] = ("jcs", "femur")
+"""Accepted readings of the PF translations (keyword ``translations``; module docstring)."""
+
 _DEG = 180.0 / np.pi
 CHUNK = 32768  # poses per block in the forward hot path
 
@@ -84,6 +110,7 @@ GIMBAL_COS_TOL: float = 1e-6
 __all__ = [
     "GIMBAL_COS_TOL",
     "PF_MEASURES",
+    "PF_TRANSLATIONS",
     "TF_MEASURES",
     "cardan_zxy_from_matrix",
     "jcs_from_relative_acs",
@@ -245,11 +272,14 @@ def _raw_from_rel(
     dy: FloatArray,
     dz: FloatArray,
     out: FloatArray,
+    femur_axes: bool = False,
 ) -> FloatArray:
     """Write ``[q1, q2, q3, a, b, g]`` (mm, rad) into ``out`` (6, n) from entries of T_facs_dacs.
 
     The inputs may be scratch rows: ``r00, r10, r20, r22`` and ``dx, dy`` are overwritten.
     In-place arithmetic keeps the number of fresh 8 MB temporaries per million poses small.
+    With ``femur_axes`` the translations are ``(dz, dx, dy)`` (the PF femur reading) instead of
+    the JCS components; the angles are the same.
     """
     q1, q2, q3, a, b, g = out
     cb = np.multiply(r01, r01)
@@ -266,6 +296,11 @@ def _raw_from_rel(
     if has_gimbal:
         a[gimbal] = np.arctan2(r10[gimbal], r00[gimbal])
         g[gimbal] = 0.0
+    if femur_axes:
+        np.copyto(q1, dz)
+        np.copyto(q2, dx)
+        np.copyto(q3, dy)
+        return out
     # e1 = (0, 0, 1); e3 = R[:, 1] = (r01, r11, r21); e2 = e3 x e1 / cb = (r11, -r01, 0) / cb.
     # Solving d = q1 e1 + q2 e2 + q3 e3 in closed form (identical to the mixed products of
     # jcs_translations): q2 = e2.d, q3 = (e2 x d).z / cb, q1 = dz - q3 r21.
@@ -301,10 +336,13 @@ def _components(T_bone: FloatArray, T_acs: FloatArray, rows: int = 12) -> FloatA
     return np.ascontiguousarray(prod.reshape(-1, 16)[:, :rows].T)
 
 
-def _raw_from_components(A: FloatArray, B: FloatArray, out: FloatArray) -> FloatArray:
+def _raw_from_components(
+    A: FloatArray, B: FloatArray, out: FloatArray, femur_axes: bool = False
+) -> FloatArray:
     """Write (6, n) JCS coordinates into ``out`` from component-major world ACS poses.
 
-    ``A`` (femoral ACS) and ``B`` (distal ACS) are (12, n) or (12, 1) component rows.
+    ``A`` (femoral ACS) and ``B`` (distal ACS) are (12, n) or (12, 1) component rows;
+    ``femur_axes`` as in :func:`_raw_from_rel`.
     """
     # R = Rf^T Rd: R_ij = sum_k Rf_ki Rd_kj = sum_k A[4k+i] B[4k+j]; d = Rf^T (od - of).
     n = out.shape[1]
@@ -332,7 +370,7 @@ def _raw_from_components(A: FloatArray, B: FloatArray, out: FloatArray) -> Float
     ]  # fmt: skip
     # d overwrites rows 7..9 (o stays in rows 10..12 until all three are done).
     args += [dot3(7, 0, o), dot3(8, 1, o), dot3(9, 2, o)]
-    return _raw_from_rel(*args, out=out)
+    return _raw_from_rel(*args, out=out, femur_axes=femur_axes)
 
 
 def jcs_from_relative_acs(T_facs_dacs: ArrayLike) -> FloatArray:
@@ -458,6 +496,7 @@ def _raw_from_poses(
     T_distal_acs: ArrayLike,
     distal: str,
     check: bool,
+    femur_axes: bool = False,
 ) -> tuple[FloatArray, int]:
     names = ("T_world_femur", f"T_world_{distal}", "T_femur_acs", f"T_{distal}_acs")
     Twf, Twd, Tfa, Tda = (
@@ -488,7 +527,7 @@ def _raw_from_poses(
                     # Slow path, also the arbiter near the tolerance (the product's error can
                     # exceed each factor's): raises unless the raw input passes check_transform.
                     check_transform(T, nm)
-        _raw_from_components(A, B, out[:, sl])
+        _raw_from_components(A, B, out[:, sl], femur_axes)
     return out, n
 
 
@@ -515,6 +554,21 @@ def _compose(T_a: FloatArray, T_b: FloatArray) -> FloatArray:
     return T_a @ T_b
 
 
+def _relative_acs_femur_axes(q: FloatArray, angles_rad: FloatArray) -> FloatArray:
+    """``T_facs_dacs`` (n, 4, 4) from the femur reading: ``R = Rz(a) Rx(b) Ry(g)``, ``d`` given.
+
+    ``q`` holds ``(ml, ap, si) = (d.z, d.x, d.y)`` (mm), ``angles_rad`` holds ``(a, b, g)``.
+    """
+    R = matrix_from_cardan_zxy(angles_rad[..., 0], angles_rad[..., 1], angles_rad[..., 2])
+    T = np.zeros((*R.shape[:-2], 4, 4))
+    T[..., :3, :3] = R
+    T[..., 0, 3] = q[..., 1]
+    T[..., 1, 3] = q[..., 2]
+    T[..., 2, 3] = q[..., 0]
+    T[..., 3, 3] = 1.0
+    return T
+
+
 def _world_from_jcs(
     q: FloatArray,
     angles_rad: FloatArray,
@@ -523,8 +577,12 @@ def _world_from_jcs(
     T_distal_acs: ArrayLike,
     distal: str,
     check: bool,
+    femur_axes: bool = False,
 ) -> FloatArray:
-    """``T_world_femur @ T_femur_acs @ T_facs_dacs(q, angles) @ inv(T_distal_acs)``, (n, 4, 4)."""
+    """``T_world_femur @ T_femur_acs @ T_facs_dacs(q, angles) @ inv(T_distal_acs)``, (n, 4, 4).
+
+    ``q`` are JCS components, or with ``femur_axes`` ``(d.z, d.x, d.y)`` in femur ACS axes.
+    """
     Twf = _stack(T_world_femur, "T_world_femur")
     Tfa = _stack(T_femur_acs, "T_femur_acs")
     Tda = _stack(T_distal_acs, f"T_{distal}_acs")
@@ -541,9 +599,23 @@ def _world_from_jcs(
         twf, tfa, tdi = (
             T[sl] if T.ndim == 3 and T.shape[0] == n else T for T in (Twf, Tfa, Tda_inv)
         )
-        T_rel = relative_acs_from_jcs(q[sl], angles_rad[sl])
+        if femur_axes:
+            T_rel = _relative_acs_femur_axes(q[sl], angles_rad[sl])
+        else:
+            T_rel = relative_acs_from_jcs(q[sl], angles_rad[sl])
         out[sl] = _compose(_compose(twf, tfa) @ T_rel, tdi)
     return out
+
+
+def _femur_axes(translations: str) -> bool:
+    """True for the PF femur reading, False for the JCS one; ValueError for anything else."""
+    if translations == "jcs":
+        return False
+    if translations == "femur":
+        return True
+    raise ValueError(
+        f"translations must be one of {', '.join(map(repr, PF_TRANSLATIONS))}, got {translations!r}"
+    )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -556,6 +628,7 @@ def pf_measures_from_poses(
     T_patella_acs: ArrayLike,
     *,
     check: bool = True,
+    translations: str = "jcs",
 ) -> FloatArray:
     """Six patellofemoral measures (paper Fig. 1) from bone poses and anatomical frames.
 
@@ -569,6 +642,14 @@ def pf_measures_from_poses(
         Validate every input as a rigid transform with the tolerances of
         :func:`kneepipe.geometry.transforms.check_transform` (default; about +70 % time). Pass
         False in a hot loop whose inputs were validated at the boundary.
+    translations : {"jcs", "femur"}, keyword-only
+        Reading of ``ml, ap, si`` (:data:`PF_TRANSLATIONS`). ``"jcs"`` (default, DESIGN.md and the
+        paper's Fig. 1 caption): components of the patella origin's displacement along the JCS
+        axes, ml along the femoral z axis, ap along the floating axis, si along the patellar long
+        axis. ``"femur"`` (the paper's table captions, "with respect to femur reference frame",
+        and the reading its published AP/SI numbers fit): the patella ACS origin relative to the
+        femur ACS origin in femur ACS coordinates, ``ml = d.z_F`` (lateral), ``ap = d.x_F``
+        (anterior), ``si = d.y_F`` (superior). The angles do not depend on it.
 
     Returns
     -------
@@ -581,14 +662,20 @@ def pf_measures_from_poses(
         (superior pole posterior; the paper's PF flexion DECREASES as the knee flexes, about +10 deg
         at 0 deg and -47 deg at 90 deg TF flexion); rotation positive = superior pole turned
         laterally, about the floating axis; tilt positive = lateral border turned anteriorly
-        (anterior surface faces medially), about the patellar long axis. Translations are NaN at
-        the gimbal edge (module docstring).
+        (anterior surface faces medially), about the patellar long axis. JCS translations are NaN
+        at the gimbal edge (module docstring); femur-reading translations stay finite.
+
+    Raises
+    ------
+    ValueError
+        Bad shapes, non-rigid inputs (with ``check``), or an unknown ``translations``.
 
     Notes
     -----
     ``R = Rfa^T Rpa`` and ``d = Rfa^T (o_patella - o_femur)`` with ``Rfa``, ``Rpa`` and the origins
     of the femur and patella ACS in the world; ``(flexion, rotation, tilt) = (a, b, g)`` of
-    ``R = Rz(a) Rx(b) Ry(g)`` and ``(ml, ap, si) = (q1, q2, q3)`` of ``d = q1 e1 + q2 e2 + q3 e3``.
+    ``R = Rz(a) Rx(b) Ry(g)`` and ``(ml, ap, si) = (q1, q2, q3)`` of ``d = q1 e1 + q2 e2 + q3 e3``
+    (``translations="jcs"``) or ``(d_z, d_x, d_y)`` (``translations="femur"``; no extra cost).
     Invariant to one rigid motion of the world and to re-expressing a mesh in another frame when its
     pose and ACS move with it.
 
@@ -606,9 +693,16 @@ def pf_measures_from_poses(
     >>> eye = np.eye(4)
     >>> (np.round(pf_measures_from_poses(eye, T_world_patella, eye, eye), 4) + 0.0).tolist()
     [[4.0, 50.6296, -0.8039, 10.0, 0.0, 0.0]]
+
+    In the femur reading the translations are the femur-axes coordinates themselves:
+
+    >>> m = pf_measures_from_poses(eye, T_world_patella, eye, eye, translations="femur")
+    >>> (np.round(m, 4) + 0.0).tolist()
+    [[4.0, 50.0, 8.0, 10.0, 0.0, 0.0]]
     """
+    femur_axes = _femur_axes(translations)
     raw, _n = _raw_from_poses(
-        T_world_femur, T_world_patella, T_femur_acs, T_patella_acs, "patella", check
+        T_world_femur, T_world_patella, T_femur_acs, T_patella_acs, "patella", check, femur_axes
     )
     raw[3:] *= _DEG
     return raw.T  # (n, 6), Fortran-ordered: each measure stays contiguous
@@ -621,6 +715,7 @@ def pose_from_pf_measures(
     T_patella_acs: ArrayLike,
     *,
     check: bool = True,
+    translations: str = "jcs",
 ) -> FloatArray:
     """Patella pose from the six PF measures (inverse of :func:`pf_measures_from_poses`).
 
@@ -635,22 +730,35 @@ def pose_from_pf_measures(
         Anatomical frames in their mesh frames.
     check : bool, keyword-only
         Validate the transforms (default True).
+    translations : {"jcs", "femur"}, keyword-only
+        Reading of ``ml, ap, si`` as in :func:`pf_measures_from_poses`. ``"jcs"``:
+        ``d = ml e1 + ap e2 + si e3`` with the JCS axes of the given angles; ``"femur"``:
+        ``d = (ap, si, ml)`` in femur ACS axes directly. ``R = Rz(a) Rx(b) Ry(g)`` in both.
 
     Returns
     -------
     T_world_patella : (n, 4, 4) float
-        ``T_world_femur @ T_femur_acs @ T_facs_pacs @ inv(T_patella_acs)``; forward of it returns
-        ``measures`` (to rounding; flexion and tilt wrapped to (-180, 180]).
+        ``T_world_femur @ T_femur_acs @ T_facs_pacs @ inv(T_patella_acs)``; forward of it (same
+        ``translations``) returns ``measures`` (to rounding; flexion and tilt wrapped to
+        (-180, 180]).
 
     Raises
     ------
     ValueError
-        Bad shapes, non-finite values, or ``|rotation| > 90`` deg.
+        Bad shapes, non-finite values, ``|rotation| > 90`` deg, or an unknown ``translations``.
     """
+    femur_axes = _femur_axes(translations)
     m = _measures(measures, "measures")
     _check_b(m[:, 4], "rotation")
     return _world_from_jcs(
-        m[:, :3], np.radians(m[:, 3:]), T_world_femur, T_femur_acs, T_patella_acs, "patella", check
+        m[:, :3],
+        np.radians(m[:, 3:]),
+        T_world_femur,
+        T_femur_acs,
+        T_patella_acs,
+        "patella",
+        check,
+        femur_axes,
     )
 
 

@@ -11,7 +11,10 @@ Table layout (docs/CONTRACTS.md, DESIGN.md "Files"): one row per value, columns
 - ``measure``: the PF measures :data:`~kneepipe.kinematics.jcs.PF_MEASURES` (ml, ap, si in mm;
   flexion, rotation, tilt in deg) then the TF measures
   :data:`~kneepipe.kinematics.jcs.TF_MEASURES` (tf_flexion ... in deg and mm), all from the
-  femur, tibia and patella ACS (Grood & Suntay JCS, DESIGN.md Conventions). For the INT TF model
+  femur, tibia and patella ACS (Grood & Suntay JCS, DESIGN.md Conventions). ``pf_translations``
+  chooses the reading of the PF ml/ap/si: ``"jcs"`` (default, along the JCS axes) or ``"femur"``
+  (patella origin in femur ACS axes; :mod:`kneepipe.kinematics.jcs`); the PF angles and every TF
+  measure are the same in both. For the INT TF model
   ``tf_flexion`` can differ slightly from ``tf_flexion_deg`` between knots and is clamped outside
   the measured range; for the hinge and moving axis it equals it.
 - curves: the same per model on a TF flexion grid; ``pose`` is empty. Grid angles where a PF model
@@ -28,6 +31,7 @@ from numpy.typing import ArrayLike
 
 from ..kinematics.jcs import (
     PF_MEASURES,
+    PF_TRANSLATIONS,
     TF_MEASURES,
     pf_measures_from_poses,
     tf_measures_from_poses,
@@ -44,6 +48,8 @@ def measures_from_relative_poses(
     T_femur_acs: ArrayLike,
     T_tibia_acs: ArrayLike,
     T_patella_acs: ArrayLike,
+    *,
+    pf_translations: str = "jcs",
 ) -> FloatArray:
     """PF and TF measures (n, 12) of relative poses (femur mesh frame, mm).
 
@@ -53,16 +59,26 @@ def measures_from_relative_poses(
         Tibia and patella mesh frames -> femur mesh frame (mm).
     T_femur_acs, T_tibia_acs, T_patella_acs : (4, 4) float
         ACS in each bone's mesh frame.
+    pf_translations : {"jcs", "femur"}, keyword-only
+        Reading of the PF ml/ap/si (``translations`` of
+        :func:`~kneepipe.kinematics.jcs.pf_measures_from_poses`); TF measures are unaffected.
 
     Returns
     -------
     (n, 12) float
         Columns :data:`MEASURES` (mm, deg).
+
+    Raises
+    ------
+    ValueError
+        Unknown ``pf_translations``.
     """
     Tt = np.asarray(T_femur_tibia, dtype=float).reshape(-1, 4, 4)
     Tp = np.asarray(T_femur_patella, dtype=float).reshape(-1, 4, 4)
     eye = np.broadcast_to(np.eye(4), Tt.shape)
-    pf = pf_measures_from_poses(eye, Tp, T_femur_acs, T_patella_acs, check=False)
+    pf = pf_measures_from_poses(
+        eye, Tp, T_femur_acs, T_patella_acs, check=False, translations=pf_translations
+    )
     tf = tf_measures_from_poses(eye, Tt, T_femur_acs, T_tibia_acs, check=False)
     return np.concatenate([pf, tf], axis=1)
 
@@ -137,6 +153,8 @@ def predict_subject(
     T_tibia_acs: ArrayLike,
     T_patella_acs: ArrayLike,
     grid_deg: ArrayLike,
+    *,
+    pf_translations: str = "jcs",
 ) -> tuple[pd.DataFrame, pd.DataFrame, dict[str, list[float]]]:
     """Measured and predicted kinematics of one subject.
 
@@ -153,6 +171,9 @@ def predict_subject(
         ACS in each bone's mesh frame.
     grid_deg : (g,) float
         TF flexion grid of the curves (deg).
+    pf_translations : {"jcs", "femur"}, keyword-only
+        Reading of the PF ml/ap/si of every row (EOS, models, curves); see
+        :func:`measures_from_relative_poses`.
 
     Returns
     -------
@@ -167,14 +188,22 @@ def predict_subject(
     ------
     NoTendonRootError
         If a PF model cannot close its tendon at a measured pose's flexion.
+    ValueError
+        Unknown ``pf_translations`` (raised before any model is evaluated).
     """
+    if pf_translations not in PF_TRANSLATIONS:
+        raise ValueError(
+            f"pf_translations must be one of {', '.join(map(repr, PF_TRANSLATIONS))}, "
+            f"got {pf_translations!r}"
+        )
     th = np.asarray(tf_flexion_deg, dtype=float)
     grid = np.asarray(grid_deg, dtype=float)
     acs = (T_femur_acs, T_tibia_acs, T_patella_acs)
+    opt = {"pf_translations": pf_translations}
     blocks = [
         tidy_from_measures(
             subject, "EOS", pose_names, th,
-            measures_from_relative_poses(T_femur_tibia, T_femur_patella, *acs),
+            measures_from_relative_poses(T_femur_tibia, T_femur_patella, *acs, **opt),
         )
     ]
     tf_at_poses = _tf_poses(models, th)
@@ -186,7 +215,8 @@ def predict_subject(
         T_fp = km.pf.pose(th, T_ft)
         blocks.append(
             tidy_from_measures(
-                subject, model_id, pose_names, th, measures_from_relative_poses(T_ft, T_fp, *acs)
+                subject, model_id, pose_names, th,
+                measures_from_relative_poses(T_ft, T_fp, *acs, **opt),
             )
         )
         T_ft_g = tf_on_grid[id(km.tf)]
@@ -197,7 +227,7 @@ def predict_subject(
         curve_blocks.append(
             tidy_from_measures(
                 subject, model_id, None, grid[ok],
-                measures_from_relative_poses(T_ft_g[ok], T_fp_g[ok], *acs),
+                measures_from_relative_poses(T_ft_g[ok], T_fp_g[ok], *acs, **opt),
             )
         )
     kin = pd.concat(blocks, ignore_index=True)

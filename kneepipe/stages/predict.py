@@ -6,6 +6,10 @@ flexion) and ``predict/<s>/curves.csv`` (every model on the ``models.curve_range
 ``curve_step_deg`` grid). Layout: :mod:`kneepipe.models.predict`. ``gather`` concatenates the
 per-subject files of the subjects it is given (the runner passes the ones that succeeded) into
 ``predict/kinematics.csv`` and ``predict/curves.csv``.
+
+``kinematics.pf_translations`` (``jcs`` default | ``femur``) chooses the reading of the PF ml/ap/si
+columns (:mod:`kneepipe.kinematics.jcs`); it is part of the cache key. Calibration does not depend
+on it (the models are fitted to poses, not to measures).
 """
 
 from __future__ import annotations
@@ -31,8 +35,9 @@ PER_SUBJECT = True
 
 
 def settings(cfg: StudyConfig) -> dict[str, Any]:
-    """Settings this stage reads: model ids, curve grid, poses."""
+    """Settings this stage reads: model ids, curve grid, poses, PF translation reading."""
     return {
+        "pf_translations": cfg.kinematics.pf_translations,
         "ids": list(cfg.models.ids),
         "curve_range_deg": list(cfg.models.curve_range_deg),
         "curve_step_deg": cfg.models.curve_step_deg,
@@ -87,7 +92,7 @@ def run(cfg: StudyConfig, paths: StudyPaths, subject: str) -> dict[str, Any]:
     try:
         kin, curves, gaps = predict_subject(
             subject, models, poses.pose_names, th, poses.T_femur_tibia, poses.T_femur_patella,
-            T_facs, T_tacs, T_pacs, grid,
+            T_facs, T_tacs, T_pacs, grid, pf_translations=cfg.kinematics.pf_translations,
         )
     except ModelError as exc:
         raise exc.with_subject(subject) from None
@@ -95,6 +100,7 @@ def run(cfg: StudyConfig, paths: StudyPaths, subject: str) -> dict[str, Any]:
     write_csv(paths.subject_curves(subject), curves)
     return {
         "models": list(models),
+        "pf_translations": cfg.kinematics.pf_translations,
         "rows": len(kin),
         "curve_rows": len(curves),
         "tf_flexion_deg": dict(zip(poses.pose_names, np.round(th, 3).tolist(), strict=True)),

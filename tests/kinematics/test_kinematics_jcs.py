@@ -386,3 +386,177 @@ def test_hot_path_matches_reference_across_chunks() -> None:
     # the inverse across blocks
     back = pose_from_pf_measures(ref, Twf, T_FA, T_PA)
     assert_allclose(back, Twp, atol=1e-9)
+
+
+# --------------------------------------------------------------------------------------------
+# PF translations: the femur-axes reading (translations="femur") against the JCS reading
+# --------------------------------------------------------------------------------------------
+def _femur_frame_translation(Twf, Twp, Tfa, Tpa) -> np.ndarray:
+    """By hand: patella ACS origin minus femur ACS origin, in femur ACS axes, as (z, x, y)."""
+    F = Twf @ Tfa
+    P = Twp @ Tpa
+    d = np.einsum("...ki,...k->...i", F[..., :3, :3], P[..., :3, 3] - F[..., :3, 3])
+    return d[..., [2, 0, 1]]
+
+
+def test_femur_reading_of_a_constructed_pose() -> None:
+    # Patella ACS 18.7 mm anterior, 35.6 mm inferior and 5.4 mm lateral of the femur ACS origin
+    # (femur axes), flexed -46.6 deg with some rotation and tilt.
+    R = matrix_from_cardan_zxy(*np.radians([-46.6, 1.3, -1.1]))
+    T_rel = make_transform(R, [18.7, -35.6, 5.4])
+    Twp = _patella_pose(T_rel)
+    got = pf_measures_from_poses(T_WF, Twp, T_FA, T_PA, translations="femur")[0]
+    assert_allclose(got, [5.4, 18.7, -35.6, -46.6, 1.3, -1.1], atol=1e-9)
+    assert_allclose(got[:3], _femur_frame_translation(T_WF, Twp, T_FA, T_PA), atol=1e-9)
+    # the angles are those of the JCS reading, bit for bit
+    jcs_m = pf_measures_from_poses(T_WF, Twp, T_FA, T_PA)[0]
+    np.testing.assert_array_equal(got[3:], jcs_m[3:])
+
+
+def test_femur_reading_matches_hand_computation_across_chunks() -> None:
+    n = jcs.CHUNK + 17
+    Twf, Twp = random_rigid(RNG, n), random_rigid(RNG, n)
+    Tpa_n = random_rigid(RNG, n, scale_mm=50.0)
+    for tfa, tpa in ((T_FA, T_PA), (T_FA, Tpa_n)):
+        got = pf_measures_from_poses(Twf, Twp, tfa, tpa, translations="femur")
+        assert got.shape == (n, 6)
+        assert_allclose(got[:, :3], _femur_frame_translation(Twf, Twp, tfa, tpa), atol=1e-9)
+        ref = pf_measures_from_poses(Twf, Twp, tfa, tpa)
+        np.testing.assert_array_equal(got[:, 3:], ref[:, 3:])
+        unchecked = pf_measures_from_poses(Twf, Twp, tfa, tpa, check=False, translations="femur")
+        np.testing.assert_array_equal(unchecked, got)
+    # the inverse across blocks, and the relation between the readings: the JCS reading is the
+    # dual-basis decomposition of the femur-axes vector d = (ap, si, ml)_femur
+    back = pose_from_pf_measures(got, Twf, T_FA, Tpa_n, translations="femur")
+    assert_allclose(back, Twp, atol=1e-9)
+    R = matrix_from_cardan_zxy(*np.radians(got[:, 3:]).T)
+    e1 = np.broadcast_to([0.0, 0.0, 1.0], (n, 3))
+    e3 = R[:, :, 1]
+    e2 = np.cross(e3, e1)
+    e2 /= np.linalg.norm(e2, axis=1, keepdims=True)
+    q = jcs_translations(got[:, [1, 2, 0]], e1, e2, e3)
+    assert_allclose(ref[:, :3], q, atol=1e-8)
+
+
+def test_jcs_default_is_unchanged_by_the_option() -> None:
+    n = 300
+    Twf, Twp = random_rigid(RNG, n), random_rigid(RNG, n)
+    default = pf_measures_from_poses(Twf, Twp, T_FA, T_PA)
+    np.testing.assert_array_equal(
+        pf_measures_from_poses(Twf, Twp, T_FA, T_PA, translations="jcs"), default
+    )
+    np.testing.assert_array_equal(
+        pose_from_pf_measures(default, Twf, T_FA, T_PA, translations="jcs"),
+        pose_from_pf_measures(default, Twf, T_FA, T_PA),
+    )
+
+
+@settings(max_examples=200, deadline=None)
+@given(q=PHYSIOLOGICAL_PF, seed=st.integers(0, 2**32 - 1))
+def test_pf_femur_reading_round_trip(q, seed) -> None:
+    rng = np.random.default_rng(seed)
+    Twf, Tfa, Tpa = (
+        random_rigid(rng),
+        random_rigid(rng, scale_mm=50),
+        random_rigid(rng, scale_mm=50),
+    )
+    Twp = pose_from_pf_measures(q, Twf, Tfa, Tpa, translations="femur")
+    assert Twp.shape == (1, 4, 4)
+    assert_allclose(
+        pf_measures_from_poses(Twf, Twp, Tfa, Tpa, translations="femur")[0], q, atol=1e-8
+    )
+    # "d given directly": the femur-frame translation of the built pose is (ap, si, ml)
+    assert_allclose(_femur_frame_translation(Twf, Twp[0], Tfa, Tpa), q[:3], atol=1e-8)
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    ml=st.floats(-30, 30), ap=st.floats(-10, 80), si=st.floats(-60, 40),
+    tilt=st.floats(-40, 40), seed=st.integers(0, 2**32 - 1),
+)  # fmt: skip
+def test_readings_agree_when_flexion_and_rotation_are_zero(ml, ap, si, tilt, seed) -> None:
+    # a = b = 0: e1 = z_F, e2 = x_F, e3 = y_F, so q = (d.z, d.x, d.y) whatever the tilt.
+    rng = np.random.default_rng(seed)
+    Twf, Tfa, Tpa = (
+        random_rigid(rng),
+        random_rigid(rng, scale_mm=50),
+        random_rigid(rng, scale_mm=50),
+    )
+    m = [ml, ap, si, 0.0, 0.0, tilt]
+    Twp = pose_from_pf_measures(m, Twf, Tfa, Tpa, translations="femur")
+    assert_allclose(pose_from_pf_measures(m, Twf, Tfa, Tpa), Twp, atol=1e-9)
+    assert_allclose(
+        pf_measures_from_poses(Twf, Twp, Tfa, Tpa),
+        pf_measures_from_poses(Twf, Twp, Tfa, Tpa, translations="femur"),
+        atol=1e-8,
+    )
+
+
+def test_readings_differ_once_the_patella_flexes() -> None:
+    m = np.array([5.0, 40.0, -20.0, -30.0, 0.0, 0.0])
+    Twp = pose_from_pf_measures(m, T_WF, T_FA, T_PA, translations="femur")
+    jcs_m = pf_measures_from_poses(T_WF, Twp, T_FA, T_PA)[0]
+    a = np.radians(-30.0)
+    # b = 0: the JCS ap/si are the femur (x, y) rotated by -a; ml is unchanged.
+    want_ap = np.cos(a) * 40.0 + np.sin(a) * -20.0
+    want_si = -np.sin(a) * 40.0 + np.cos(a) * -20.0
+    assert_allclose(jcs_m, [5.0, want_ap, want_si, -30.0, 0.0, 0.0], atol=1e-9)
+
+
+def test_paper_90_deg_mean_in_both_readings() -> None:
+    """Supplementary Table 2, EOS mean at 90 deg TF flexion, built in the femur reading.
+
+    Femur reading (ML, AP, SI) = (5.4, 18.7, -35.6) mm, PF (flexion, rotation, tilt) =
+    (-46.6, 1.3, -1.1) deg. The same pose in the JCS reading: ML 5.647, AP 38.715, SI -10.876 mm
+    (AP along the floating axis, which points 46.6 deg below femur x; SI along the patellar long
+    axis, which leans 46.6 deg forward). Conversely the paper's numbers read as JCS components put
+    the patella origin 13.0 mm BEHIND the epicondylar midpoint (d.x = -13.011 mm), which is
+    anatomically impossible: the femur reading is the one the published numbers fit.
+    """
+    Tfa = femur_acs(**FEMUR_LM)
+    Tpa = patella_acs(**PATELLA_LM)
+    Twf = random_rigid(RNG)
+    paper = np.array([5.4, 18.7, -35.6, -46.6, 1.3, -1.1])
+    Twp = pose_from_pf_measures(paper, Twf, Tfa, Tpa, translations="femur")
+    jcs_m = pf_measures_from_poses(Twf, Twp, Tfa, Tpa)[0]
+    assert_allclose(jcs_m[3:], paper[3:], atol=1e-9)
+    assert jcs_m[0] == pytest.approx(5.647, abs=1e-3)
+    assert jcs_m[1] == pytest.approx(38.715, abs=1e-3)
+    assert jcs_m[2] == pytest.approx(-10.876, abs=1e-3)
+    # pin the relation itself: with b, g ~ 0 the JCS (ap, si) is the femur (x, y) turned by -a
+    a = np.radians(paper[3])
+    approx = [np.cos(a) * 18.7 + np.sin(a) * -35.6, -np.sin(a) * 18.7 + np.cos(a) * -35.6]
+    assert_allclose(jcs_m[1:3], approx, atol=0.2)
+    # the reverse reading: the paper's ap/si taken as JCS components
+    Twp_j = pose_from_pf_measures(paper, Twf, Tfa, Tpa)
+    d = _femur_frame_translation(Twf, Twp_j[0], Tfa, Tpa)  # (z, x, y)
+    assert d[1] == pytest.approx(-13.011, abs=1e-3)  # behind the epicondylar midpoint
+    assert d[2] == pytest.approx(-38.041, abs=1e-3)
+    assert_allclose(
+        pf_measures_from_poses(Twf, Twp_j, Tfa, Tpa, translations="femur")[0, :3], d, atol=1e-9
+    )
+
+
+def test_femur_reading_is_finite_at_the_gimbal_edge() -> None:
+    R = matrix_from_cardan_zxy(np.radians(20.0), np.radians(90.0), np.radians(15.0))
+    T_rel = make_transform(R, [1.0, 2.0, 3.0])
+    out = pf_measures_from_poses(T_WF, _patella_pose(T_rel), T_FA, T_PA, translations="femur")[0]
+    assert_allclose(out[:3], [3.0, 1.0, 2.0], atol=1e-9)
+    assert_allclose(out[3:], [35.0, 90.0, 0.0], atol=1e-6)  # same angle split as the JCS reading
+    with pytest.raises(ValueError, match="rotation"):
+        pose_from_pf_measures([0, 0, 0, 0, 91.0, 0], T_WF, T_FA, T_PA, translations="femur")
+
+
+@pytest.mark.parametrize("bad", ["JCS", "femoral", "", None, 1])
+def test_invalid_translations_raise(bad) -> None:
+    good = np.eye(4)
+    with pytest.raises(ValueError, match="translations"):
+        pf_measures_from_poses(good, good, good, good, translations=bad)
+    with pytest.raises(ValueError, match="translations"):
+        pose_from_pf_measures(np.zeros(6), good, good, good, translations=bad)
+
+
+def test_pf_translations_constant() -> None:
+    from kneepipe import kinematics
+
+    assert jcs.PF_TRANSLATIONS == ("jcs", "femur") == kinematics.PF_TRANSLATIONS

@@ -4,9 +4,16 @@ from __future__ import annotations
 
 import numpy as np
 import pandas as pd
+import pytest
 from conftest import GRID, PAPER_IDS
 
-from kneepipe.models.predict import COLUMNS, MEASURES, flexion_grid_deg, predict_subject
+from kneepipe.models.predict import (
+    COLUMNS,
+    MEASURES,
+    flexion_grid_deg,
+    measures_from_relative_poses,
+    predict_subject,
+)
 
 
 def _predict(data, models):
@@ -59,3 +66,68 @@ def test_tidy_table_survives_csv(tmp_path, subject, models):
     kin.to_csv(tmp_path / "k.csv", index=False)
     back = pd.read_csv(tmp_path / "k.csv")
     np.testing.assert_allclose(back["value"], kin["value"], rtol=1e-12)
+
+
+PF_ANGLES = ["flexion", "rotation", "tilt"]
+TF_COLS = ["tf_flexion", "tf_adduction", "tf_internal_rotation", "tf_medial", "tf_anterior",
+           "tf_proximal"]
+
+
+def _wide(kin):
+    return kin.pivot_table(index=["source", "pose"], columns="measure", values="value")
+
+
+def test_pf_translations_femur_changes_only_ap_si_ml(subject, models):
+    data, _ = subject
+    kin_j, cur_j, gaps_j = _predict(data, models)
+    kin_f, cur_f, gaps_f = predict_subject(
+        data.subject, models, data.pose_names, data.tf_flexion_deg, data.T_femur_tibia,
+        data.T_femur_patella, data.T_femur_acs, data.T_tibia_acs, data.T_patella_acs, GRID,
+        pf_translations="femur",
+    )
+    assert gaps_f == gaps_j
+    for a, b in ((kin_j, kin_f), (cur_j, cur_f)):
+        assert list(b.columns) == list(COLUMNS) and len(a) == len(b)
+        keys = ["source", "pose", "tf_flexion_deg", "measure"]
+        pd.testing.assert_frame_equal(a[keys], b[keys])
+        same = a["measure"].isin(PF_ANGLES + TF_COLS).to_numpy()
+        np.testing.assert_array_equal(a["value"][same], b["value"][same])
+        moved = a["measure"].isin(["ap", "si"]).to_numpy()
+        assert not np.allclose(a["value"][moved], b["value"][moved], atol=1e-3)
+    # At the flexion calibration pose (patella flexed ~ -45 deg) every source's (ap, si) vector
+    # turns by roughly the PF flexion (one of the two can coincide by chance); near PF flexion 0
+    # the two readings nearly coincide by construction.
+    wj, wf = _wide(kin_j), _wide(kin_f)
+    at90 = wj.index.get_level_values("pose") == data.flexion_pose
+    diff = wj.loc[at90, ["ap", "si"]].to_numpy() - wf.loc[at90, ["ap", "si"]].to_numpy()
+    assert np.all(np.hypot(diff[:, 0], diff[:, 1]) > 5.0)
+    # EOS rows in the femur reading are the patella-ACS origin in femur-ACS axes, by hand.
+    F, P = data.T_femur_acs, data.T_femur_patella @ data.T_patella_acs
+    d = (P[:, :3, 3] - F[:3, 3]) @ F[:3, :3]  # rows: R_F^T (o_P - o_F)
+    eos = _wide(kin_f).loc["EOS"].loc[list(data.pose_names), ["ml", "ap", "si"]].to_numpy()
+    np.testing.assert_allclose(eos, d[:, [2, 0, 1]], atol=1e-9)
+
+
+def test_pf_translations_invalid_raises(subject, models):
+    data, _ = subject
+    with pytest.raises(ValueError, match="pf_translations"):
+        predict_subject(
+            data.subject, models, data.pose_names, data.tf_flexion_deg, data.T_femur_tibia,
+            data.T_femur_patella, data.T_femur_acs, data.T_tibia_acs, data.T_patella_acs, GRID,
+            pf_translations="floating",
+        )
+    with pytest.raises(ValueError, match="translations"):
+        measures_from_relative_poses(
+            data.T_femur_tibia, data.T_femur_patella, data.T_femur_acs, data.T_tibia_acs,
+            data.T_patella_acs, pf_translations="Femur",
+        )
+
+
+def test_measures_from_relative_poses_default_is_jcs(subject):
+    data, _ = subject
+    args = (data.T_femur_tibia, data.T_femur_patella, data.T_femur_acs, data.T_tibia_acs,
+            data.T_patella_acs)
+    np.testing.assert_array_equal(
+        measures_from_relative_poses(*args),
+        measures_from_relative_poses(*args, pf_translations="jcs"),
+    )

@@ -11,7 +11,7 @@ from conftest import PAPER_IDS
 from scipy.spatial.transform import Rotation
 
 from kneepipe.config import config_from_dict
-from kneepipe.errors import InputError
+from kneepipe.errors import ConfigError, InputError
 from kneepipe.geometry.transforms import make_transform
 from kneepipe.models.synthetic import synthetic_subject
 from kneepipe.paths import StudyPaths
@@ -108,3 +108,56 @@ def test_missing_pose_file_is_an_input_error(study):
     paths.registered_pose("S01", "EOS_45").unlink()
     with pytest.raises(InputError, match="registered pose is missing"):
         calibrate.run(cfg, paths, "S01")
+
+
+def _config(tmp_path, **kinematics):
+    raw = {"study": "t", "subjects": {"root": str(tmp_path / "subjects")},
+           "output": str(tmp_path / "out")}
+    if kinematics:
+        raw["kinematics"] = kinematics
+    return config_from_dict(raw, tmp_path / "study.yaml", check_files=False)
+
+
+def test_pf_translations_is_in_the_predict_cache_key_not_calibrate(study, tmp_path):
+    cfg, _ = study
+    femur = _config(tmp_path, pf_translations="femur")
+    assert cfg.kinematics.pf_translations == "jcs"
+    assert predict.settings(cfg)["pf_translations"] == "jcs"
+    assert predict.settings(femur)["pf_translations"] == "femur"
+    assert predict.settings(cfg) != predict.settings(femur)
+    assert calibrate.settings(cfg) == calibrate.settings(femur)
+
+
+def test_predict_stage_with_femur_translations(study, tmp_path):
+    cfg, paths = study
+    calibrate.run(cfg, paths, "S01")
+    models_json = paths.models_file("S01").read_text()
+    predict.run(cfg, paths, "S01")
+    kin_j = pd.read_csv(paths.subject_kinematics("S01"), keep_default_na=False)
+    cur_j = pd.read_csv(paths.subject_curves("S01"), keep_default_na=False)
+    femur = _config(tmp_path, pf_translations="femur")
+    assert StudyPaths.from_config(femur).models_file("S01") == paths.models_file("S01")
+    summary = predict.run(femur, paths, "S01")
+    assert summary["pf_translations"] == "femur"
+    assert paths.models_file("S01").read_text() == models_json  # calibration untouched
+    kin_f = pd.read_csv(paths.subject_kinematics("S01"), keep_default_na=False)
+    cur_f = pd.read_csv(paths.subject_curves("S01"), keep_default_na=False)
+    angles_tf = ["flexion", "rotation", "tilt", "tf_flexion", "tf_adduction",
+                 "tf_internal_rotation", "tf_medial", "tf_anterior", "tf_proximal"]
+    for a, b in ((kin_j, kin_f), (cur_j, cur_f)):
+        keys = ["subject", "source", "pose", "tf_flexion_deg", "measure"]
+        pd.testing.assert_frame_equal(a[keys], b[keys])
+        same = a["measure"].isin(angles_tf).to_numpy()
+        np.testing.assert_array_equal(a["value"][same], b["value"][same])  # identical
+        moved = a["measure"].isin(["ap", "si"]).to_numpy()
+        assert not np.allclose(a["value"][moved], b["value"][moved], atol=1e-3)
+    wj = kin_j.pivot_table(index=["source", "pose"], columns="measure", values="value")
+    wf = kin_f.pivot_table(index=["source", "pose"], columns="measure", values="value")
+    diff = wj.xs("EOS_90", level="pose")[["ap", "si"]] - wf.xs("EOS_90", level="pose")[["ap", "si"]]
+    assert (np.hypot(diff["ap"], diff["si"]) > 5.0).all()
+
+
+def test_invalid_pf_translations_is_a_config_error(tmp_path):
+    (tmp_path / "subjects").mkdir(exist_ok=True)
+    with pytest.raises(ConfigError, match="pf_translations"):
+        _config(tmp_path, pf_translations="floating")
