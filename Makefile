@@ -38,10 +38,10 @@ tables: $(STAMP)
 
 ## Benchmarks: speed and accuracy figures, printed (not timed tests).
 bench: $(STAMP)
-	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done
+	@for b in tests/benchmarks/bench_*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done
 
 lint: $(STAMP)
-	$(BIN)/ruff check kneepipe tests benchmarks
+	$(BIN)/ruff check kneepipe tests
 
 ## Regenerate the regression golden files from data-samples/ (review the diff before committing).
 golden: $(STAMP)

@@ -1,4 +1,4 @@
-"""PF hinge and moving axis on one real knee (Lenhart 2015 dynamic MRI; benchmarks/bench_models.py).
+"""PF hinge and moving axis on one real knee (Lenhart 2015 dynamic MRI; tests/benchmarks/bench_models.py).
 
 Reports the errors (printed, ``pytest -s``); asserts only what must hold whatever the data show:
 the calibration frames are reproduced and the predictions are finite. Skips cleanly without

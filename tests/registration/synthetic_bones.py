@@ -3,7 +3,7 @@
 Independent of ``kneepipe.synth`` and of ``kneepipe.geometry.silhouette``: outlines are made by
 filling every projected triangle on a fine pixel grid (``skimage.draw.polygon``) and tracing the
 mask's outer contour (``skimage.measure.find_contours``), converted back to detector mm. Only
-``kneepipe.geometry.projection`` is shared. Also used by benchmarks/bench_registration.py.
+``kneepipe.geometry.projection`` is shared. Also used by tests/benchmarks/bench_registration.py.
 """
 
 from __future__ import annotations

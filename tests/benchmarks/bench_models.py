@@ -66,7 +66,9 @@ from kneepipe.models.synthetic import synthetic_subject
 
 PAPER_IDS = ("hinge-hinge", "hinge-ma", "ma-hinge", "ma-ma", "int-hinge", "int-ma")
 REAL_KNEE = (
-    Path(__file__).resolve().parents[1].parent / "shared" / "real-geometry"
+    Path(__file__).resolve().parents[2].parent
+    / "shared"
+    / "real-geometry"
     / "opensim-jam-lenhart2015"
 )
 PATELLA_MESH_OFFSET_MM = np.array([53.0, 5.0, 4.0])
@@ -120,7 +122,7 @@ def read_sto_poses(path: Path) -> dict[str, np.ndarray]:
     lines = path.read_text().splitlines()
     start = next(i for i, line in enumerate(lines) if line.strip() == "endheader") + 1
     header = lines[start].split("\t")
-    values = np.array([[float(v) for v in line.split("\t")] for line in lines[start + 1:] if line])
+    values = np.array([[float(v) for v in line.split("\t")] for line in lines[start + 1 :] if line])
     out = {}
     for body in ("femur_distal_r", "tibia_proximal_r", "patella_r"):
         cols = [header.index(f"{body}_T{i}{j}") for i in range(1, 5) for j in range(1, 5)]
@@ -148,8 +150,9 @@ def _axes_simple(sub, patella, T_fp, i0, i1) -> dict:
     def axis_from_patch(points: np.ndarray, split_z: float) -> tuple[np.ndarray, np.ndarray]:
         centres = []
         for side in (points[points[:, 2] < split_z], points[points[:, 2] >= split_z]):
-            fit = cylinder_from_points(side, initial_direction=[0.0, 0.0, 1.0], robust=True,
-                                       warn=False)
+            fit = cylinder_from_points(
+                side, initial_direction=[0.0, 0.0, 1.0], robust=True, warn=False
+            )
             centres.append(facet_centre(fit, side))
         return centres[0], centres[1]
 
@@ -169,8 +172,15 @@ def _axes_trochlea(femur, patella, tibia, T_fp, T_ft, i0, i1, ml_dir) -> dict:
     F, P, T = (Surface(v, f) for v, f in (femur, patella, tibia))
     poses = {"ext": i0, "flex": i1}
     sel = select_surfaces(
-        F, P, T, {k: T_fp[i] for k, i in poses.items()}, {k: T_ft[i] for k, i in poses.items()},
-        extension_pose="ext", flexion_pose="flex", ml_dir=ml_dir, gap_margin_mm=2.5,
+        F,
+        P,
+        T,
+        {k: T_fp[i] for k, i in poses.items()},
+        {k: T_ft[i] for k, i in poses.items()},
+        extension_pose="ext",
+        flexion_pose="flex",
+        ml_dir=ml_dir,
+        gap_margin_mm=2.5,
         hinge_poses=["ext", "flex"],
     )
     facets = {}
@@ -234,13 +244,21 @@ def real_knee_inputs(root: Path) -> dict:
         acs_source = "kneepipe.kinematics.acs"
     except ImportError:
         acs = {
-            "femur": _simple_acs(mid_f, lm_f["hip_centre"] - mid_f,
-                                 lm_f["lateral_epicondyle"] - lm_f["medial_epicondyle"]),
-            "tibia": _simple_acs(mid_t, mid_t - lm_t["ankle_centre"],
-                                 lm_t["lateral_condyle"] - lm_t["medial_condyle"]),
+            "femur": _simple_acs(
+                mid_f,
+                lm_f["hip_centre"] - mid_f,
+                lm_f["lateral_epicondyle"] - lm_f["medial_epicondyle"],
+            ),
+            "tibia": _simple_acs(
+                mid_t,
+                mid_t - lm_t["ankle_centre"],
+                lm_t["lateral_condyle"] - lm_t["medial_condyle"],
+            ),
             "patella": _simple_acs(
                 np.mean([lm_p[k] for k in ("superior", "inferior", "medial", "lateral")], axis=0),
-                lm_p["superior"] - lm_p["inferior"], lm_p["lateral"] - lm_p["medial"]),
+                lm_p["superior"] - lm_p["inferior"],
+                lm_p["lateral"] - lm_p["medial"],
+            ),
         }
         acs_source = "fallback (DESIGN.md construction; kneepipe.kinematics.acs not available)"
 
@@ -253,16 +271,25 @@ def real_knee_inputs(root: Path) -> dict:
         warnings.simplefilter("ignore")
         try:
             axes = _axes_trochlea(femur_m, patella_m, tibia_m, T_fp, T_ft, i0, i1, ml_dir)
-            axes_source = ("kneepipe.trochlea (contact regions at the two calibration frames, "
-                           "gap margin 2.5 mm; hinge = their union)")
+            axes_source = (
+                "kneepipe.trochlea (contact regions at the two calibration frames, "
+                "gap margin 2.5 mm; hinge = their union)"
+            )
         except (ImportError, ValueError) as exc:
             sub = mesh("femur_subchondral_bone.stl")[0]
             axes = _axes_simple(sub, patella, T_fp, i0, i1)
             axes_source = f"fallback gap-selected cylinder fits ({type(exc).__name__}: {exc})"
     return {
-        "T_femur_tibia": T_ft, "T_femur_patella": T_fp, "tf_flexion_deg": flex,
-        "i_ext": i0, "i_flex": i1, "landmarks": landmarks, "acs": acs, "axes": axes,
-        "acs_source": acs_source, "axes_source": axes_source,
+        "T_femur_tibia": T_ft,
+        "T_femur_patella": T_fp,
+        "tf_flexion_deg": flex,
+        "i_ext": i0,
+        "i_flex": i1,
+        "landmarks": landmarks,
+        "acs": acs,
+        "axes": axes,
+        "acs_source": acs_source,
+        "axes_source": axes_source,
     }
 
 
@@ -281,11 +308,18 @@ def real_knee_report(root: Path = REAL_KNEE, inputs: dict | None = None) -> dict
     n = flex.size
     names = tuple(f"f{k:02d}" for k in range(n))
     data = CalibrationData(
-        pose_names=names, tf_flexion_deg=flex, T_femur_tibia=inp["T_femur_tibia"],
-        T_femur_patella=inp["T_femur_patella"], extension_pose=names[inp["i_ext"]],
-        flexion_pose=names[inp["i_flex"]], T_femur_acs=inp["acs"]["femur"],
-        T_tibia_acs=inp["acs"]["tibia"], T_patella_acs=inp["acs"]["patella"],
-        landmarks=inp["landmarks"], axes=inp["axes"], subject="lenhart2015",
+        pose_names=names,
+        tf_flexion_deg=flex,
+        T_femur_tibia=inp["T_femur_tibia"],
+        T_femur_patella=inp["T_femur_patella"],
+        extension_pose=names[inp["i_ext"]],
+        flexion_pose=names[inp["i_flex"]],
+        T_femur_acs=inp["acs"]["femur"],
+        T_tibia_acs=inp["acs"]["tibia"],
+        T_patella_acs=inp["acs"]["patella"],
+        landmarks=inp["landmarks"],
+        axes=inp["axes"],
+        subject="lenhart2015",
     )
     # TF interpolated through every measured tibia pose (distinct flexions; repeated cycles give
     # near-equal ones, of which the first is kept).
@@ -305,15 +339,21 @@ def real_knee_report(root: Path = REAL_KNEE, inputs: dict | None = None) -> dict
     others = np.array([k for k in range(n) if k not in (inp["i_ext"], inp["i_flex"])])
     th = flex[others]
     eye = np.broadcast_to(np.eye(4), (others.size, 4, 4))
-    measured = pf_measures_from_poses(eye, inp["T_femur_patella"][others], data.T_femur_acs,
-                                      data.T_patella_acs)
-    L = tendon_length_from_poses(inp["T_femur_patella"], inp["T_femur_tibia"],
-                                 inp["landmarks"]["patella"]["tendon_origin"],
-                                 inp["landmarks"]["tibia"]["tuberosity"])
-    print(f"\nreal knee (Lenhart 2015 dynamic MRI, passive trial): {n} frames (the header says "
-          f"nRows=48), TF flexion {flex.min():.1f}..{flex.max():.1f} deg; calibration frames "
-          f"{names[inp['i_ext']]} ({flex[inp['i_ext']]:.1f} deg) and {names[inp['i_flex']]} "
-          f"({flex[inp['i_flex']]:.1f} deg); {others.size} predicted frames")
+    measured = pf_measures_from_poses(
+        eye, inp["T_femur_patella"][others], data.T_femur_acs, data.T_patella_acs
+    )
+    L = tendon_length_from_poses(
+        inp["T_femur_patella"],
+        inp["T_femur_tibia"],
+        inp["landmarks"]["patella"]["tendon_origin"],
+        inp["landmarks"]["tibia"]["tuberosity"],
+    )
+    print(
+        f"\nreal knee (Lenhart 2015 dynamic MRI, passive trial): {n} frames (the header says "
+        f"nRows=48), TF flexion {flex.min():.1f}..{flex.max():.1f} deg; calibration frames "
+        f"{names[inp['i_ext']]} ({flex[inp['i_ext']]:.1f} deg) and {names[inp['i_flex']]} "
+        f"({flex[inp['i_flex']]:.1f} deg); {others.size} predicted frames"
+    )
     print(f"  ACS: {inp['acs_source']}")
     print(f"  axes: {inp['axes_source']}")
     z_f = data.T_femur_acs[:3, 2]
@@ -322,11 +362,15 @@ def real_knee_report(root: Path = REAL_KNEE, inputs: dict | None = None) -> dict
         ang = np.degrees(np.arccos(np.clip(d @ z_f, -1, 1)))
         centre = np.round(0.5 * (m + lat), 1)
         print(f"    {name:13s} centre {centre} mm, {ang:5.1f} deg from femur z")
-    print(f"  measured tendon length (apex -> tuberosity): {L.min():.2f}..{L.max():.2f} mm "
-          f"(SD {L.std():.2f} mm); TF INT knots: {keep.size}")
+    print(
+        f"  measured tendon length (apex -> tuberosity): {L.min():.2f}..{L.max():.2f} mm "
+        f"(SD {L.std():.2f} mm); TF INT knots: {keep.size}"
+    )
     result = {"n_frames": n, "flexion_range_deg": [float(flex.min()), float(flex.max())]}
-    print("  errors model - measured at the predicted frames (ml ap si mm; flexion rotation "
-          "tilt deg):")
+    print(
+        "  errors model - measured at the predicted frames (ml ap si mm; flexion rotation "
+        "tilt deg):"
+    )
     print("  model           stat " + " ".join(f"{m:>9s}" for m in PF_MEASURES))
     for tf_name in ("int", "ma", "hinge"):
         if tf_name not in tfs:
@@ -336,14 +380,17 @@ def real_knee_report(root: Path = REAL_KNEE, inputs: dict | None = None) -> dict
             label = f"{tf_name}-{pf_name}"
             T_fp = pf.pose(th, T_ft, on_no_root="nan")
             ok = np.all(np.isfinite(T_fp), axis=(1, 2))
-            pred = pf_measures_from_poses(eye[ok], T_fp[ok], data.T_femur_acs,
-                                          data.T_patella_acs, check=False)
+            pred = pf_measures_from_poses(
+                eye[ok], T_fp[ok], data.T_femur_acs, data.T_patella_acs, check=False
+            )
             err = pred - measured[ok]
             rmse = np.sqrt(np.mean(err**2, axis=0))
             mean = err.mean(axis=0)
-            result[label] = {"rmse": dict(zip(PF_MEASURES, rmse.tolist(), strict=True)),
-                             "mean": dict(zip(PF_MEASURES, mean.tolist(), strict=True)),
-                             "n_no_root": int((~ok).sum())}
+            result[label] = {
+                "rmse": dict(zip(PF_MEASURES, rmse.tolist(), strict=True)),
+                "mean": dict(zip(PF_MEASURES, mean.tolist(), strict=True)),
+                "n_no_root": int((~ok).sum()),
+            }
             note = "" if ok.all() else f"   ({(~ok).sum()} frames without a tendon root)"
             print(f"  {label:15s} RMSE " + " ".join(f"{v:9.2f}" for v in rmse) + note)
             print(f"  {'':15s} mean " + " ".join(f"{v:9.2f}" for v in mean))
