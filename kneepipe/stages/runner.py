@@ -142,6 +142,28 @@ def _gather_outputs(cfg: StudyConfig, paths: StudyPaths, subjects: list[str]) ->
     return [paths.kinematics, paths.curves]
 
 
+def _path_key(path: Path, paths: StudyPaths) -> str:
+    """Record key of a file: relative to the subjects root or the output folder when inside one,
+    so that a study folder can be moved or copied without invalidating its cache."""
+    p = Path(path).resolve()
+    for tag, root in (
+        ("output", paths.output.resolve()),
+        ("subjects", paths.subjects_root.resolve()),
+    ):
+        if p == root or root in p.parents:
+            return f"{tag}:{p.relative_to(root).as_posix()}"
+    return str(p)
+
+
+def _path_from_key(key: str, paths: StudyPaths) -> Path:
+    tag, sep, rel = key.partition(":")
+    if sep and tag == "output":
+        return paths.output / rel
+    if sep and tag == "subjects":
+        return paths.subjects_root / rel
+    return Path(key)
+
+
 def _why_run(record: dict | None, s_hash: str, inputs: dict[str, str], paths: StudyPaths) -> str:
     """'' when the unit is up to date, else the reason it must run."""
     if record is None:
@@ -157,12 +179,13 @@ def _why_run(record: dict | None, s_hash: str, inputs: dict[str, str], paths: St
         return "input files added or removed"
     changed = [p for p, h in inputs.items() if old.get(p) != h]
     if changed:
-        return f"input changed: {Path(changed[0]).name}" + (
+        return f"input changed: {Path(changed[0].partition(':')[2] or changed[0]).name}" + (
             f" (+{len(changed) - 1})" if len(changed) > 1 else ""
         )
-    for p, h in record.get("outputs", {}).items():
-        if file_sha256(Path(p)) != h:
-            return f"output missing or modified: {Path(p).name}"
+    for key, h in record.get("outputs", {}).items():
+        p = _path_from_key(key, paths)
+        if file_sha256(p) != h:
+            return f"output missing or modified: {p.name}"
     return ""
 
 
@@ -192,7 +215,7 @@ def run_unit(
         return UnitResult(
             stage, subject, "failed", error=str(exc), error_file=str(getattr(exc, "path", "") or "")
         )
-    inputs = {str(p): file_sha256(p, hash_cache) for p in input_paths}
+    inputs = {_path_key(p, paths): file_sha256(p, hash_cache) for p in input_paths}
     if stage == "gather":
         inputs["subjects"] = ",".join(study_subjects or [])
     reason = (
@@ -216,7 +239,9 @@ def run_unit(
     try:
         summary = run_fn(cfg, paths, target) or {}
         result.summary = json.loads(json.dumps(summary, default=str))
-        result.outputs = {str(p): file_sha256(Path(p)) for p in outputs_fn(cfg, paths, target)}
+        result.outputs = {
+            _path_key(Path(p), paths): file_sha256(Path(p)) for p in outputs_fn(cfg, paths, target)
+        }
     except KneepipeError as exc:
         result.status, result.error = "failed", str(exc)
         result.error_file = str(getattr(exc, "path", "") or "")
@@ -273,7 +298,8 @@ def run_study(
 ) -> list[UnitResult]:
     """Run the requested stages for the study; returns every unit result in order."""
     paths = StudyPaths.from_config(cfg)
-    paths.output.mkdir(parents=True, exist_ok=True)
+    if not opts.dry_run:
+        paths.output.mkdir(parents=True, exist_ok=True)
     subjects = list(opts.subjects) if opts.subjects else cfg.subject_ids()
     forced = _forced(opts)
     subject_stages = tuple(s for s in opts.stages if s in SUBJECT_STAGES)
@@ -295,7 +321,8 @@ def run_study(
     study_stages = [s for s in opts.stages if s in STUDY_UNITS]
     if study_stages:
         ok_subjects, excluded = _subjects_for_study(paths, subjects, results)
-        write_json(paths.excluded_subjects, {"excluded": excluded})
+        if not opts.dry_run:
+            write_json(paths.excluded_subjects, {"excluded": excluded})
         blocked = ""
         for stage in study_stages:
             if blocked:

@@ -173,3 +173,23 @@ def test_process_pool_gives_identical_outputs(monkeypatch, study_dir: Path) -> N
     monkeypatch.setattr(runner, "load_stage", lambda name: None)
     res = run_study(cfg, RunOptions(workers=2, stages=("import",)))
     assert {r.status for r in res} == {"not_built"}
+
+
+def test_a_moved_study_keeps_its_cache(fake_pipeline, study_dir: Path, tmp_path_factory) -> None:
+    import shutil
+
+    cfg, calls, _, _ = fake_pipeline
+    run_study(cfg, RunOptions(workers=1))
+    n = len(calls)
+    moved = tmp_path_factory.mktemp("moved") / "study"
+    shutil.copytree(study_dir, moved)
+    res = run_study(load_config(moved / "study.yaml"), RunOptions(workers=1))
+    assert len(calls) == n
+    assert {r.status for r in res} == {"skipped", "not_built"}
+
+
+def test_dry_run_writes_nothing(fake_pipeline) -> None:
+    cfg, calls, _, _ = fake_pipeline
+    res = run_study(cfg, RunOptions(workers=1, dry_run=True))
+    assert not cfg.output.exists() and not calls
+    assert {r.status for r in res if r.stage == "import"} == {"would_run"}
