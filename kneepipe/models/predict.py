@@ -24,6 +24,7 @@ Table layout (docs/CONTRACTS.md, DESIGN.md "Files"): one row per value, columns
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -36,7 +37,7 @@ from ..kinematics.jcs import (
     pf_measures_from_poses,
     tf_measures_from_poses,
 )
-from .base import FloatArray, KneeModel
+from .base import FloatArray, KneeModel, TFFlexionUnreachable
 
 MEASURES: tuple[str, ...] = (*PF_MEASURES, *TF_MEASURES)
 COLUMNS: tuple[str, ...] = ("subject", "source", "pose", "tf_flexion_deg", "measure", "value")
@@ -134,12 +135,31 @@ def flexion_grid_deg(range_deg: tuple[float, float], step_deg: float) -> FloatAr
 
 
 def _tf_poses(models: Mapping[str, KneeModel], th: FloatArray) -> dict[int, FloatArray]:
-    """Each distinct TF model evaluated once (models share TF parts)."""
+    """Each distinct TF model evaluated once (models share TF parts).
+
+    Flexions a TF model cannot produce (its axis is too far from the femoral ML axis to reach
+    that JCS flexion) give NaN poses: that model then has no prediction there, and the other
+    models and angles are unaffected.
+    """
     out: dict[int, FloatArray] = {}
     for km in models.values():
         if id(km.tf) not in out:
-            out[id(km.tf)] = km.tf.pose(th)
+            try:
+                out[id(km.tf)] = km.tf.pose(th)
+            except TFFlexionUnreachable:
+                out[id(km.tf)] = _pose_each_or_nan(km.tf, th)
     return out
+
+
+def _pose_each_or_nan(tf: object, th: FloatArray) -> FloatArray:
+    # Only on the rare failure path: one angle at a time, NaN where unreachable.
+    poses = np.full((len(th), 4, 4), np.nan)
+    for i, t in enumerate(th):
+        try:
+            poses[i] = tf.pose(np.array([t]))[0]
+        except TFFlexionUnreachable:
+            continue
+    return poses
 
 
 def predict_subject(
@@ -155,7 +175,7 @@ def predict_subject(
     grid_deg: ArrayLike,
     *,
     pf_translations: str = "jcs",
-) -> tuple[pd.DataFrame, pd.DataFrame, dict[str, list[float]]]:
+) -> tuple[pd.DataFrame, pd.DataFrame, dict[str, Any]]:
     """Measured and predicted kinematics of one subject.
 
     Parameters
@@ -182,7 +202,9 @@ def predict_subject(
     curves : DataFrame
         Each model on the grid (empty pose).
     curve_gaps : dict model id -> list of float
-        Grid angles (deg) left out because the tendon could not be closed there.
+        Grid angles (deg) left out because the tendon could not be closed there or the TF
+        model cannot reach that flexion; under ``"unreachable_poses"``, model id -> poses
+        whose measured flexion the TF model cannot reach (those rows are absent).
 
     Raises
     ------
@@ -209,18 +231,25 @@ def predict_subject(
     tf_at_poses = _tf_poses(models, th)
     tf_on_grid = _tf_poses(models, grid)
     curve_blocks = []
-    gaps: dict[str, list[float]] = {}
+    gaps: dict[str, Any] = {}
+    missing: dict[str, list[str]] = {}
+    names = np.asarray(pose_names, dtype=object)
     for model_id, km in models.items():
         T_ft = tf_at_poses[id(km.tf)]
-        T_fp = km.pf.pose(th, T_ft)
+        reach = np.all(np.isfinite(T_ft), axis=(1, 2))
+        if not np.all(reach):
+            missing[model_id] = [str(p) for p in names[~reach]]
+        T_fp = km.pf.pose(th[reach], T_ft[reach])
         blocks.append(
             tidy_from_measures(
-                subject, model_id, pose_names, th,
-                measures_from_relative_poses(T_ft, T_fp, *acs, **opt),
+                subject, model_id, list(names[reach]), th[reach],
+                measures_from_relative_poses(T_ft[reach], T_fp, *acs, **opt),
             )
         )
         T_ft_g = tf_on_grid[id(km.tf)]
-        T_fp_g = km.pf.pose(grid, T_ft_g, on_no_root="nan")
+        ok_tf = np.all(np.isfinite(T_ft_g), axis=(1, 2))
+        T_fp_g = np.full_like(T_ft_g, np.nan)
+        T_fp_g[ok_tf] = km.pf.pose(grid[ok_tf], T_ft_g[ok_tf], on_no_root="nan")
         ok = np.all(np.isfinite(T_fp_g), axis=(1, 2))
         if not np.all(ok):
             gaps[model_id] = grid[~ok].tolist()
@@ -236,4 +265,6 @@ def predict_subject(
         if curve_blocks
         else pd.DataFrame(columns=list(COLUMNS))
     )
+    if missing:
+        gaps["unreachable_poses"] = missing
     return kin, curves, gaps

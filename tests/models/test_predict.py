@@ -131,3 +131,31 @@ def test_measures_from_relative_poses_default_is_jcs(subject):
         measures_from_relative_poses(*args),
         measures_from_relative_poses(*args, pf_translations="jcs"),
     )
+
+
+def test_unreachable_tf_flexion_leaves_that_model_out_only(subject, models, monkeypatch):
+    """A TF axis that cannot reach some flexions: no rows there for its models, others intact."""
+    from kneepipe.models.base import TFFlexionUnreachable
+
+    data, _ = subject
+    ma_tf = models["ma-ma"].tf
+    limit = float(np.sort(data.tf_flexion_deg)[-2]) + 0.5  # the deepest pose is out of reach
+    real_pose = type(ma_tf).pose
+
+    def limited(self, th):
+        th = np.atleast_1d(th)
+        if self is ma_tf and np.any(th > limit):
+            raise TFFlexionUnreachable("axis cannot reach")
+        return real_pose(self, th)
+
+    monkeypatch.setattr(type(ma_tf), "pose", limited)
+    kin, curves, gaps = _predict(data, models)
+    deepest = data.pose_names[int(np.argmax(data.tf_flexion_deg))]
+    for mid in ("ma-hinge", "ma-ma"):
+        assert gaps["unreachable_poses"][mid] == [deepest]
+        assert deepest not in set(kin.loc[kin["source"] == mid, "pose"])
+        assert curves.loc[curves["source"] == mid, "tf_flexion_deg"].max() <= limit
+        assert all(g > limit for g in gaps[mid])
+    for mid in ("hinge-hinge", "int-ma"):
+        assert (kin["source"] == mid).sum() == len(data.pose_names) * 12
+    assert kin["value"].notna().all()

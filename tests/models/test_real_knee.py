@@ -1,4 +1,4 @@
-"""PF hinge and moving axis on one real knee (Lenhart 2015 dynamic MRI; tests/benchmarks/bench_models.py).
+"""PF hinge and moving axis on one real knee (Lenhart 2015 dynamic MRI; see bench_models.py).
 
 Reports the errors (printed, ``pytest -s``); asserts only what must hold whatever the data show:
 the calibration frames are reproduced and the predictions are finite. Skips cleanly without
@@ -17,7 +17,7 @@ REAL_KNEE = (
     Path(__file__).resolve().parents[2].parent / "shared" / "real-geometry"
     / "opensim-jam-lenhart2015"
 )
-BENCH = Path(__file__).resolve().parents[2] / "benchmarks" / "bench_models.py"
+BENCH = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_models.py"
 
 
 def _bench():
