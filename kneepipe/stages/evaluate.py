@@ -61,7 +61,7 @@ def read_kinematics(path: Path) -> pd.DataFrame:
     path = Path(path)
     fix_schema = (
         "give a CSV with header subject,source,pose,tf_flexion_deg,measure,value "
-        "(docs/CONTRACTS.md 'Kinematics measures')"
+        "(kneepipe/CONTRACTS.md 'Kinematics measures')"
     )
     if not path.is_file():
         raise InputError(
@@ -254,7 +254,7 @@ def evaluate_file(
         )  # fmt: skip
     except ValueError as exc:
         raise InputError(
-            kinematics_csv, str(exc), "check the table against docs/CONTRACTS.md"
+            kinematics_csv, str(exc), "check the table against kneepipe/CONTRACTS.md"
         ) from None
     out_dir = Path(out_dir)
     files: dict[str, Path] = {}

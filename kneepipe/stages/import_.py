@@ -80,7 +80,7 @@ PER_SUBJECT = True
 
 log = get_logger("import")
 
-#: Landmark names per bone (docs/CONTRACTS.md), used when kneepipe.kinematics.landmarks is absent.
+#: Landmark names per bone (kneepipe/CONTRACTS.md), used when kinematics.landmarks is absent.
 CONTRACT_LANDMARKS: dict[str, tuple[str, ...]] = {
     "femur": ("medial_epicondyle", "lateral_epicondyle", "hip_centre"),
     "patella": ("superior", "inferior", "medial", "lateral", "tendon_origin"),
@@ -94,7 +94,7 @@ WORLD_MIRROR_AXIS = 2  # z (vertical) of the EOS world
 
 
 # ------------------------------------------------------------------------------------------
-# stage API (docs/CONTRACTS.md)
+# stage API (kneepipe/CONTRACTS.md)
 # ------------------------------------------------------------------------------------------
 def settings(cfg: StudyConfig) -> dict[str, Any]:
     """Settings the import depends on (cache key)."""
@@ -325,7 +325,7 @@ def _landmark_api() -> tuple[Any, Any, Any]:
     """(read_landmarks, estimate_landmarks, LANDMARKS) from the kinematics helpers.
 
     Each is None when that module is not installed yet; then only JSON landmark files are read
-    (docs/CONTRACTS.md schema) and every landmark must be in the file.
+    (kneepipe/CONTRACTS.md schema) and every landmark must be in the file.
     """
     try:
         from ..io.landmarks import read_landmarks
@@ -381,7 +381,7 @@ def _read_contract_json(path: Path) -> dict[str, dict[str, np.ndarray]]:
     """Minimal reader of the CONTRACTS.md landmark JSON (when kneepipe.io.landmarks is absent)."""
     if path.suffix.lower() != ".json":
         raise InputError(path, "only JSON landmark files can be read by this installation",
-                         "convert the landmarks to landmarks.json (docs/CONTRACTS.md)")
+                         "convert the landmarks to landmarks.json (kneepipe/CONTRACTS.md)")
     try:
         doc = json.loads(path.read_text(encoding="utf-8"))
     except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as exc:

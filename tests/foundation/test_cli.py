@@ -9,8 +9,18 @@ from click.testing import CliRunner
 from kneepipe import __version__
 from kneepipe.cli import main
 
-COMMANDS = ["run", "import", "register", "trochlea", "calibrate", "predict", "evaluate", "report",
-            "synth", "validate"]
+COMMANDS = [
+    "run",
+    "import",
+    "register",
+    "trochlea",
+    "calibrate",
+    "predict",
+    "evaluate",
+    "report",
+    "synth",
+    "validate",
+]
 
 
 def test_version() -> None:
@@ -31,8 +41,11 @@ def test_validate_good_and_bad(study_dir: Path) -> None:
     assert res.exit_code == 0, res.output
     assert "valid" in res.output and "S01, S02" in res.output
     bad = study_dir / "bad.yaml"
-    bad.write_text(yaml.safe_dump({"study": "t", "subjects": {"root": "nowhere"}, "output": "o",
-                                   "stats": {"famly": 3}}))
+    bad.write_text(
+        yaml.safe_dump(
+            {"study": "t", "subjects": {"root": "nowhere"}, "output": "o", "stats": {"famly": 3}}
+        )
+    )
     res = CliRunner().invoke(main, ["validate", str(bad)])
     assert res.exit_code == 1
     assert "subjects.root: folder" in res.output and "does not exist" in res.output

@@ -66,7 +66,10 @@ def test_five_mistakes_give_five_precise_messages(study_dir: Path) -> None:
         "output": "subjects/out",
         "registration": {"max_iteratons": 10},
         "stats": {"alpha": "five percent"},
-        "poses": {"EOS_0": {"nominal_flexion_deg": 0}, "EOS_90": {"role": "evaluation", "nominal_flexion_deg": 90}},
+        "poses": {
+            "EOS_0": {"nominal_flexion_deg": 0},
+            "EOS_90": {"role": "evaluation", "nominal_flexion_deg": 90},
+        },
     }
     msgs = problems(write(study_dir / "bad.yaml", doc))
     text = "\n".join(msgs)
@@ -114,7 +117,9 @@ def test_missing_required_and_bad_yaml(tmp_path: Path) -> None:
 
 
 def test_yaml_is_loaded_safely(tmp_path: Path) -> None:
-    (msg,) = problems(write(tmp_path / "evil.yaml", "study: !!python/object/apply:os.system ['true']\n"))
+    (msg,) = problems(
+        write(tmp_path / "evil.yaml", "study: !!python/object/apply:os.system ['true']\n")
+    )
     assert "not valid YAML" in msg
 
 
@@ -127,8 +132,12 @@ def test_output_containing_inputs_is_rejected(study_dir: Path) -> None:
 def test_pose_without_role_and_wrong_number_of_calibration_poses() -> None:
     with pytest.raises(ConfigError) as info:
         config_from_dict(
-            {"study": "t", "subjects": {"root": "."}, "output": "/tmp/x",
-             "poses": {"A": {"role": "calibration", "nominal_flexion_deg": 0}}},
+            {
+                "study": "t",
+                "subjects": {"root": "."},
+                "output": "/tmp/x",
+                "poses": {"A": {"role": "calibration", "nominal_flexion_deg": 0}},
+            },
             check_files=False,
         )
     assert any("exactly 2 calibration poses, got 1" in p for p in info.value.problems)
@@ -136,8 +145,18 @@ def test_pose_without_role_and_wrong_number_of_calibration_poses() -> None:
 
 def test_schema_reference_documents_every_section() -> None:
     keys = [k for k, _, _ in schema_reference()]
-    for key in ("study", "subjects.root", "imaging.frontal.source_isocentre_mm", "poses",
-                "import.outline_spacing_mm", "registration.flag_rms_mm", "trochlea.gap_margin_mm",
-                "models.ids", "stats.family", "executor.kind", "output"):
+    for key in (
+        "study",
+        "subjects.root",
+        "imaging.frontal.source_isocentre_mm",
+        "poses",
+        "import.outline_spacing_mm",
+        "registration.flag_rms_mm",
+        "trochlea.gap_margin_mm",
+        "models.ids",
+        "stats.family",
+        "executor.kind",
+        "output",
+    ):
         assert key in keys
     assert all(doc for _, _, doc in schema_reference())

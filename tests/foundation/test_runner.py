@@ -1,4 +1,4 @@
-"""The runner's caching, fault isolation and manifest, on fake stages (real ones: tests/pipeline)."""
+"""The runner: caching, fault isolation and manifest on fake stages (real ones: tests/pipeline)."""
 
 from __future__ import annotations
 
@@ -22,8 +22,12 @@ def fake_stage(name: str, per_subject: bool, calls: list, fail_for: set[str] = f
     def src(cfg, paths, subject):
         if name == "import":
             return paths.inputs(subject).folder / "input.txt"
-        prev = {"register": "import", "trochlea": "register", "calibrate": "trochlea",
-                "predict": "calibrate"}[name]
+        prev = {
+            "register": "import",
+            "trochlea": "register",
+            "calibrate": "trochlea",
+            "predict": "calibrate",
+        }[name]
         return paths.output / prev / subject / "out.txt"
 
     def out(cfg, paths, subject):
@@ -39,17 +43,22 @@ def fake_stage(name: str, per_subject: bool, calls: list, fail_for: set[str] = f
         return {"summary": f"{name} ok"}
 
     mod = types.SimpleNamespace(
-        STAGE=name, PER_SUBJECT=per_subject,
+        STAGE=name,
+        PER_SUBJECT=per_subject,
         settings=lambda cfg: {"margin": cfg.trochlea.gap_margin_mm} if name == "trochlea" else {},
         inputs=lambda cfg, paths, s: [src(cfg, paths, s)],
         outputs=lambda cfg, paths, s: [out(cfg, paths, s)],
         run=run,
     )
     if name == "predict":
+
         def gather(cfg, paths, subjects):
             calls.append(("gather", tuple(subjects)))
-            write_text(paths.kinematics,
-                       ",".join(paths.subject_kinematics(s).read_text() for s in subjects))
+            write_text(
+                paths.kinematics,
+                ",".join(paths.subject_kinematics(s).read_text() for s in subjects),
+            )
+
         mod.gather = gather
     return mod
 
@@ -60,17 +69,23 @@ def study_level(name: str, calls: list):
         write_text(paths.output / name / "done.txt", ",".join(subjects))
 
     return types.SimpleNamespace(
-        STAGE=name, PER_SUBJECT=False, settings=lambda cfg: {},
+        STAGE=name,
+        PER_SUBJECT=False,
+        settings=lambda cfg: {},
         inputs=lambda cfg, paths, s: [paths.kinematics],
-        outputs=lambda cfg, paths, s: [paths.output / name / "done.txt"], run=run)
+        outputs=lambda cfg, paths, s: [paths.output / name / "done.txt"],
+        run=run,
+    )
 
 
 @pytest.fixture
 def fake_pipeline(monkeypatch, study_dir: Path):
     calls: list = []
     fail: set[str] = set()
-    mods = {n: fake_stage(n, True, calls, fail) for n in
-            ("import", "register", "trochlea", "calibrate", "predict")}
+    mods = {
+        n: fake_stage(n, True, calls, fail)
+        for n in ("import", "register", "trochlea", "calibrate", "predict")
+    }
     mods["evaluate"] = study_level("evaluate", calls)
     mods["report"] = None  # not built
     monkeypatch.setattr(runner, "load_stage", lambda name: mods[name])
@@ -103,8 +118,15 @@ def test_cold_then_warm_then_incremental(fake_pipeline, study_dir: Path) -> None
     run_study(cfg, opts)
     new = calls[n_cold:]
     assert [c for c in new if c[1] == "S02"] == []
-    assert [c[0] for c in new] == ["import", "register", "trochlea", "calibrate", "predict",
-                                   "gather", "evaluate"]
+    assert [c[0] for c in new] == [
+        "import",
+        "register",
+        "trochlea",
+        "calibrate",
+        "predict",
+        "gather",
+        "evaluate",
+    ]
     manifest = json.loads(StudyPaths.from_config(cfg).manifest.read_text())
     assert manifest["stages"]["register"]["S01"]["status"] == "ok"
     assert manifest["config_hash"] and manifest["kneepipe_version"]
