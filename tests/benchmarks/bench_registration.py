@@ -7,7 +7,7 @@ Usage::
     python benchmarks/bench_registration.py --real 5        # the real knee in ../shared, 5 frames
     python benchmarks/bench_registration.py PATH [--study study.yaml]
         PATH = one subject folder of the input layout, or a folder of subject folders:
-        <subject>/eos/<pose>/<view>_<bone>.json (outline JSON, docs/CONTRACTS.md),
+        <subject>/eos/<pose>/<view>_<bone>.json (outline JSON, kneepipe/CONTRACTS.md),
         <subject>/mri/<bone>.stl|.ply, truth in <subject>/truth/poses.json = {pose: {bone: 4x4}}.
         Imaging geometry from --study (study.yaml ``imaging``), else the EOS defaults.
 
