@@ -204,12 +204,11 @@ def predict_subject(
     curve_gaps : dict model id -> list of float
         Grid angles (deg) left out because the tendon could not be closed there or the TF
         model cannot reach that flexion; under ``"unreachable_poses"``, model id -> poses
-        whose measured flexion the TF model cannot reach (those rows are absent).
+        where the model has no prediction for either reason (those rows are absent, so the
+        evaluation drops that subject from those cells and says so).
 
     Raises
     ------
-    NoTendonRootError
-        If a PF model cannot close its tendon at a measured pose's flexion.
     ValueError
         Unknown ``pf_translations`` (raised before any model is evaluated).
     """
@@ -236,14 +235,17 @@ def predict_subject(
     names = np.asarray(pose_names, dtype=object)
     for model_id, km in models.items():
         T_ft = tf_at_poses[id(km.tf)]
-        reach = np.all(np.isfinite(T_ft), axis=(1, 2))
+        T_fp = np.full_like(T_ft, np.nan)
+        tf_ok = np.all(np.isfinite(T_ft), axis=(1, 2))
+        T_fp[tf_ok] = km.pf.pose(th[tf_ok], T_ft[tf_ok], on_no_root="nan")
+        reach = np.all(np.isfinite(T_fp), axis=(1, 2))
         if not np.all(reach):
             missing[model_id] = [str(p) for p in names[~reach]]
-        T_fp = km.pf.pose(th[reach], T_ft[reach])
+        T_ft, T_fp = T_ft[reach], T_fp[reach]
         blocks.append(
             tidy_from_measures(
                 subject, model_id, list(names[reach]), th[reach],
-                measures_from_relative_poses(T_ft[reach], T_fp, *acs, **opt),
+                measures_from_relative_poses(T_ft, T_fp, *acs, **opt),
             )
         )
         T_ft_g = tf_on_grid[id(km.tf)]

@@ -159,3 +159,26 @@ def test_unreachable_tf_flexion_leaves_that_model_out_only(subject, models, monk
     for mid in ("hinge-hinge", "int-ma"):
         assert (kin["source"] == mid).sum() == len(data.pose_names) * 12
     assert kin["value"].notna().all()
+
+
+def test_unclosable_tendon_at_a_pose_leaves_that_model_out_only(subject, models, monkeypatch):
+    data, _ = subject
+    pf = models["hinge-hinge"].pf
+    limit = float(np.sort(data.tf_flexion_deg)[-2]) + 0.5
+    real_pose = type(pf).pose
+
+    def no_root_deep(self, th, T_ft, *, on_no_root="raise"):
+        out = real_pose(self, th, T_ft, on_no_root=on_no_root)
+        if self is pf:
+            out = out.copy()
+            out[np.atleast_1d(th) > limit] = np.nan
+        return out
+
+    monkeypatch.setattr(type(pf), "pose", no_root_deep)
+    kin, _, gaps = _predict(data, models)
+    deepest = data.pose_names[int(np.argmax(data.tf_flexion_deg))]
+    affected = [m for m in PAPER_IDS if models[m].pf is pf]
+    assert affected and set(gaps["unreachable_poses"]) == set(affected)
+    for mid in affected:
+        assert deepest not in set(kin.loc[kin["source"] == mid, "pose"])
+    assert kin["value"].notna().all()
