@@ -7,7 +7,7 @@ STAMP  := $(VENV)/.installed
 COHORT := build/cohort10
 PYTEST_ARGS ?=
 
-.PHONY: demo test test-all tables bench lint golden clean venv
+.PHONY: demo test test-fast tables bench lint golden clean venv
 
 venv: $(STAMP)
 
@@ -21,13 +21,13 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/kneepipe run configs/sample-study.yaml
 
-## The test suite (what CI runs). Slow tests run too when they fit the ~10 min budget.
+## The test suite (what CI runs), slow tests included (about 6 min on 2 cores).
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -n 2 $(PYTEST_ARGS)
+	$(BIN)/python -m pytest -q -n 2 --dist loadfile $(PYTEST_ARGS)
 
-## Everything, including tests marked slow.
-test-all: $(STAMP)
-	$(BIN)/python -m pytest -q -n 2 -m "slow or not slow"
+## Quick check while developing: everything except the tests marked slow.
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -q -n 2 --dist loadfile -m "not slow" $(PYTEST_ARGS)
 
 ## Generate the 10-subject synthetic cohort, run the whole pipeline and write the paper's tables.
 tables: $(STAMP)
