@@ -537,6 +537,7 @@ def generate_subject(
                 "tf_gap_mm": seated.tf_gap,
                 "patella_tibia_gap_mm": seated.pt_gap,
                 "tendon_length_mm": seated.tendon_mm,
+                "tuberosity_unit": seated.tuberosity_unit,
                 "face_counts": {b: len(meshes[b].faces) for b in BONES},
                 "T_mri_canonical": T_mri_c,
             },
@@ -547,45 +548,57 @@ def generate_subject(
 
 
 def _trochlea_truth(seated: _Seated, T_mri_fc: FloatArray) -> dict:
+    """truth/trochlea.json content (definition: :mod:`kneepipe.synth.truth`), femur MRI frame."""
     poses = list(seated.kin.poses)
-    i0, i90 = poses.index("EOS_0"), poses.index("EOS_90")
-    eos = [poses.index(p) for p in kinematics.POSES]
-    f, p, t = seated.femur, seated.patella, seated.tibia
-    zs = seated.shape.groove_z * seated.shape.scale
-    specs = {  # name: (other mesh, pose indices, relative poses, gaps, medial/lateral split z)
-        "hinge": (p, eos, seated.T_fp, seated.pf_gap, zs),
-        "efc": (p, [i0], seated.T_fp, seated.pf_gap, zs),
-        "ffc": (p, [i90], seated.T_fp, seated.pf_gap, zs),
-        "tf_extension": (t, [i0], seated.T_ft, seated.tf_gap, 0.5 * zs),
-        "tf_flexion": (t, [i90], seated.T_ft, seated.tf_gap, 0.5 * zs),
-    }
-    patches, split, margins = {}, {}, {}
-    for name, (other, idx, T_rel, gaps, z_split) in specs.items():
-        for margin in truth.GAP_MARGINS_MM:
-            mask = np.any(
-                [truth.contact_vertices(f, other, T_rel[i], gaps[i], margin) for i in idx], axis=0
-            )
-            z = f.vertices[mask, 2]
-            if min((z < z_split).sum(), (z >= z_split).sum()) >= truth.MIN_PATCH_POINTS:
-                break
-        patches[name], split[name], margins[name] = mask, z_split, margin
-    axes_c, surf_c = truth.axes_from_patches(f, patches, split)
+    sh = seated.shape
+    sc = sh.scale
+    tilt = np.radians(sh.troch_tilt_deg)
+
+    def field(P: FloatArray) -> FloatArray:
+        return anatomy.femur_sdf(P / sc, sh) * sc
+
+    def medial_trochlea(P: FloatArray) -> NDArray[np.bool_]:
+        zt = (P[:, 2] * np.cos(tilt) + P[:, 1] * np.sin(tilt) * 0.3) / sc
+        return zt < sh.groove_z
+
+    def medial_condyle(P: FloatArray) -> NDArray[np.bool_]:
+        return P[:, 2] / sc < 0.5 * sh.groove_z
+
+    lm = seated.lm["femur"]
+    tub = seated.tuberosity_unit
+    axes_c, surf_c, selection = truth.trochlea_truth(
+        seated.femur,
+        seated.patella,
+        seated.tibia,
+        field,
+        lambda P: anatomy.patella_sdf(P / sc, sh) * sc,
+        lambda P: anatomy.tibia_sdf(P / sc, sh, tub) * sc,
+        {p: seated.T_fp[poses.index(p)] for p in kinematics.POSES},
+        {p: seated.T_ft[poses.index(p)] for p in ("EOS_0", "EOS_90")},
+        lm["lateral_epicondyle"] - lm["medial_epicondyle"],
+        medial_trochlea,
+        medial_condyle,
+    )
     axes = {k: {s: _transform(T_mri_fc, v) for s, v in a.items()} for k, a in axes_c.items()}
     R = T_mri_fc[:3, :3]
     surfaces = {
         k: {
+            **v,
             "point": _transform(T_mri_fc, v["point"]),
             "direction": R @ v["direction"],
-            "radius": v["radius"],
-            "rms_mm": v["rms_mm"],
-            "n_points": v["n_points"],
+            "centre": _transform(T_mri_fc, v["centre"]),
+            "sphere": {**v["sphere"], "centre": _transform(T_mri_fc, v["sphere"]["centre"])},
         }
         for k, v in surf_c.items()
     }
     return {
         "frame": "femur mesh (MRI)",
         "units": "mm",
-        "gap_margin_mm": margins,
+        "definition": "kneepipe.synth.truth module docstring (dense exact contact patches, "
+        "constructed medial/lateral split, kneepipe.trochlea.axes.fit_facet)",
+        "dense_spacing_mm": truth.DENSE_SPACING_MM,
+        "gap_margin_mm": {k: v["gap_margin_mm"] for k, v in selection.items()},
+        "selection": selection,
         "axes": axes,
         "surfaces": surfaces,
     }

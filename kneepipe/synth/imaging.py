@@ -27,7 +27,17 @@ Segmentation error (:class:`NoiseModel`), in this order
     3. pixel quantisation: coordinates rounded to the ``pixel_mm`` grid (error SD pixel/sqrt(12));
     4. missing stretches (open outlines only; the patella is always traced in full): where the
        outline runs inside another bone's projection, each such run loses, with probability
-       ``p_missing_overlap``, one stretch of U(``missing_mm``) length.
+       ``p_missing_overlap``, one stretch of U(``missing_mm``) length;
+    5. clean-up to a tracing a radiologist could have drawn (:func:`simple_polyline`):
+       coordinates rounded to the file precision (0.001 mm), consecutive duplicates and
+       back-and-forth spikes removed, and every small loop the normal offsets create where
+       the outline turns sharply (two non-adjacent segments crossing or touching) cut out
+       between the two segments, until the polyline is simple (shapely ``is_simple``, closing
+       segment included when closed: what ``kneepipe import`` requires); pieces shorter than
+       :data:`MIN_POLYLINE_POINTS` points (e.g. between a missing stretch and the cut end) are
+       dropped and counted as missing. The removed loop points are a few per mille of the
+       outline and the points kept are the noisy points themselves, so the realised error
+       statistics are those of the model (``noise.json`` records ``loop_points_removed``).
     Expected total RMS distance to the true outline = sqrt(white^2 + correlated^2 + pixel^2/12),
     :attr:`NoiseModel.expected_rms_mm` (0.34 mm with the defaults).
 """
@@ -48,6 +58,10 @@ from kneepipe.geometry.transforms import make_transform, rot_x, rot_z
 FloatArray = NDArray[np.float64]
 
 DETECTOR_WIDTH_MM = 450.0
+#: Fewest points of a written polyline (kneepipe.io.outlines.MIN_POINTS).
+MIN_POLYLINE_POINTS = 10
+#: Coordinates are written with this many decimals (mm) and cleaned at that precision.
+OUTLINE_DECIMALS = 3
 SCAN_HEIGHT_MM = 540.0
 
 # canonical bone axes (x anterior, y superior, z lateral) -> world for a subject facing -x
@@ -226,7 +240,7 @@ def true_outline(
 
 
 def _runs(
-    pts: FloatArray, keep: NDArray[np.bool_], closed: bool, min_points: int = 4
+    pts: FloatArray, keep: NDArray[np.bool_], closed: bool, min_points: int = MIN_POLYLINE_POINTS
 ) -> list[FloatArray]:
     """Split points into the contiguous runs where ``keep`` is True (wrapping if closed)."""
     n = len(pts)
@@ -284,6 +298,7 @@ def noisy_outline(
     """
     out: list[FloatArray] = []
     missing = 0.0
+    n_removed = 0
     true_lines = [shapely.LinearRing(p) if closed else shapely.LineString(p) for p in polylines]
     dists: list[FloatArray] = []
     sigma = noise.correlation_mm / noise.spacing_mm
@@ -303,6 +318,7 @@ def noisy_outline(
         q = pts + offset[:, None] * nrm
         if noise.pixel_mm > 0:
             q = np.round(q / noise.pixel_mm) * noise.pixel_mm
+        q = np.round(q, OUTLINE_DECIMALS)
         keep = np.ones(k, dtype=bool)
         if others and noise.p_missing_overlap > 0 and not closed:
             inside = np.zeros(k, dtype=bool)
@@ -315,7 +331,16 @@ def noisy_outline(
                     s0 = int(rng.integers(0, len(run) - length + 1))
                     keep[run[s0 : s0 + length]] = False
         missing += float((~keep).sum()) * noise.spacing_mm
-        out.extend(_runs(q, keep, closed=False))
+        pieces = [q] if closed else _runs(q, keep, closed=False, min_points=1)
+        if not closed:  # points of too-short runs count as missing
+            missing += float(keep.sum() - sum(len(r) for r in pieces)) * noise.spacing_mm
+        for piece in pieces:
+            clean = simple_polyline(piece, closed)
+            n_removed += len(piece) - len(clean)
+            if len(clean) >= MIN_POLYLINE_POINTS:
+                out.append(clean)
+            else:
+                missing += float(len(piece)) * noise.spacing_mm
     if out:
         allp = np.concatenate(out)
         union = shapely.union_all(true_lines)
@@ -326,8 +351,98 @@ def noisy_outline(
         "rms_mm": float(np.sqrt(np.mean(d**2))) if len(d) else 0.0,
         "sum_sq_mm2": float(np.sum(d**2)),
         "missing_mm": missing,
+        "loop_points_removed": int(n_removed),
     }
     return out, stats
+
+
+def _drop_duplicates_and_spikes(p: FloatArray, closed: bool) -> FloatArray:
+    """Remove consecutive duplicate points and spike tips (a segment doubling back on itself)."""
+    while len(p) >= 3:
+        nxt = np.roll(p, -1, axis=0)
+        dup = np.all(p == nxt, axis=1)
+        if not closed:
+            dup[-1] = False
+        if dup.any():
+            p = p[~dup]
+            continue
+        a = p - np.roll(p, 1, axis=0)  # incoming segment
+        b = np.roll(p, -1, axis=0) - p  # outgoing segment
+        cross = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+        spike = (np.abs(cross) <= 1e-12 * (np.abs(a).sum(1) * np.abs(b).sum(1))) & (
+            np.einsum("ij,ij->i", a, b) < 0
+        )
+        if not closed:
+            spike[[0, -1]] = False
+        if not spike.any():
+            break
+        p = p[~spike]
+    return p
+
+
+def _crossings(p: FloatArray, closed: bool) -> list[tuple[int, int]]:
+    """Pairs ``(i, j)``, ``i < j``, of non-adjacent segments that cross or touch.
+
+    Segment ``i`` joins ``p[i]`` and ``p[i + 1]`` (``p[0]`` for the closing segment of a closed
+    polyline, index ``len(p) - 1``).
+    """
+    ends = np.roll(p, -1, axis=0) if closed else p[1:]
+    starts = p if closed else p[:-1]
+    m = len(starts)
+    segs = shapely.linestrings(np.stack([starts, ends], axis=1))
+    tree = shapely.STRtree(segs)
+    a, b = tree.query(segs, predicate="intersects")
+    keep = a < b
+    a, b = a[keep], b[keep]
+    adjacent = b == a + 1
+    if closed:
+        adjacent |= (a == 0) & (b == m - 1)
+    a, b = a[~adjacent], b[~adjacent]
+    return list(zip(a.tolist(), b.tolist(), strict=True))
+
+
+def simple_polyline(points: FloatArray, closed: bool, max_iterations: int = 10_000) -> FloatArray:
+    """Remove the small self-intersection loops of a noisy traced polyline.
+
+    Parameters
+    ----------
+    points : (k, 2) float
+        Polyline (detector mm); a closed one does not repeat its first point.
+    closed : bool
+        Whether the closing segment ``points[-1] -> points[0]`` belongs to the polyline.
+    max_iterations : int
+        Safety cap on the number of loops cut.
+
+    Returns
+    -------
+    (m, 2) float
+        The kept points, in order (a subset of ``points``): consecutive duplicates and spike
+        tips are dropped, and for every pair of non-adjacent segments ``i < j`` that cross or
+        touch, the points ``i + 1 .. j`` between them (the loop) are removed (for a closed
+        polyline the shorter of the two parts is removed), smallest loop first, until the
+        polyline is simple (shapely ``is_simple``) or has fewer than 4 points.
+    """
+    p = np.asarray(points, dtype=float)
+    p = _drop_duplicates_and_spikes(p, closed)
+    for _ in range(max_iterations):
+        if len(p) < 4:
+            break
+        geom = shapely.LinearRing(p) if closed else shapely.LineString(p)
+        if geom.is_simple:
+            break
+        pairs = _crossings(p, closed)
+        if not pairs:  # pragma: no cover - is_simple and the segment test disagree
+            break
+        n = len(p)
+        inner = np.array([j - i for i, j in pairs])
+        size = np.minimum(inner, n - inner) if closed else inner
+        i, j = pairs[int(np.argmin(size))]
+        if closed and n - (j - i) < j - i:
+            p = p[i + 1 : j + 1]  # the wrapped part j+1 .. i is the loop
+        else:
+            p = np.concatenate([p[: i + 1], p[j + 1 :]])
+        p = _drop_duplicates_and_spikes(p, closed)
+    return p
 
 
 def _index_runs(mask: NDArray[np.bool_]) -> list[NDArray[np.int64]]:

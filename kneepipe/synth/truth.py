@@ -4,156 +4,428 @@ Everything here is written under ``<subject>/truth/`` only; no pipeline stage re
 (:class:`kneepipe.paths.SubjectInputs.all_files` excludes it from input hashing too).
 
 Trochlear and condylar axes (``truth/trochlea.json``)
-    "What a perfect selection and fit would give on the noise-free geometry", defined as follows
-    (the paper's definitions, Dzialo et al. 2019 Fig. 2, with the contact-based selection the
-    trochlea stage uses, gap margin 2.5 mm):
+    "The axes a perfect selection and fit would give on the noise-free geometry". The paper
+    (Dzialo et al. 2019, Fig. 2) defines every surface by contact: EFC = the trochlear facets the
+    patella articulates with at EOS_0, FFC = at EOS_90, hinge = the trochlear facet surface the
+    patella visits, and the condylar TF extension / flexion axes from where the tibia
+    articulates at EOS_0 / EOS_90. The generator knows the exact surfaces (the implicit fields of
+    :mod:`kneepipe.synth.anatomy`) and the exact poses, so each truth axis is defined on them by
+    these steps (:func:`trochlea_truth`), in the femur CANONICAL frame and then mapped rigidly to
+    the femur mesh (MRI) frame:
 
-    * contact patch at a pose = the femur-mesh vertices whose distance to the patella mesh (PF)
-      or tibia mesh (TF), at the TRUE pose, is below that pose's true minimum gap + a margin:
-      2.5 mm (the trochlea stage's default), widened in steps (4, 6, 8, 10 mm; the margin used is
-      recorded per axis) until the medial and the lateral part each have >= 30 vertices (a
-      laterally shifted or tilted patella at EOS_0 may touch only the lateral facet);
-    * medial / lateral split: trochlea at the sulcus (canonical z < groove_z * scale is medial),
-      condyles at the notch centre line (z < 0.5 groove_z * scale);
-    * ``efc`` = PF contact at EOS_0, ``ffc`` = PF contact at EOS_90, ``hinge`` = union of the PF
-      contact patches of all five EOS poses (the whole articulating trochlear facet surface);
-      ``tf_extension`` = TF contact at EOS_0, ``tf_flexion`` = TF contact at EOS_90;
-    * each medial or lateral patch is fitted with a least-squares cylinder (free axis, started
-      from the ML axis through the sagittal circle fit); the facet CENTRE is the patch centroid
-      projected onto the cylinder axis (as msk-STAPLE's CS_femur_CylinderOnCondyles); the axis
-      joins the medial and lateral centres.
+    1. Dense exact samples of the femoral surface (:func:`dense_surface`): the femur-mesh faces
+       within ``REGION_PAD_MM`` of the patella (any EOS pose) or of the tibia (EOS_0, EOS_90) are
+       covered with barycentric grids (points <= 0.35 mm apart), thinned to one point per
+       ``DENSE_SPACING_MM`` (0.5 mm) cube, and every point is moved onto the zero level set of
+       the noise-free implicit femur by Newton steps along the field gradient, whose direction
+       is its normal. This is an even, area-uniform sampling (as mesh vertices are) with
+       1,000-6,000 points per facet against 30-300 vertices of the written mesh. The facing
+       bone is sampled the same way (``OTHER_SPACING_MM`` = 0.35 mm), so a nearest-sample
+       distance is the surface distance to within ~0.01 mm at cartilage-gap range.
+    2. Contact region at a pose (:func:`contact_region`), the trochlea stage's rule
+       (:mod:`kneepipe.trochlea.selection`, rule 1) applied to the exact geometry: a femoral
+       point belongs to it when its distance to the facing bone (patella or tibia at the TRUE
+       relative pose) is at most that pose's smallest distance (over the dense points) + margin,
+       and it faces the bone: the angle between its normal and the direction to its closest
+       point, and between the facing bone's normal there and the reverse direction, are both
+       below ``FACING_ANGLE_DEG`` (60 deg).
+    3. Margin (:func:`select_patch`): ``GAP_MARGINS_MM`` = 2.5 mm (the stage default
+       ``trochlea.gap_margin_mm``), widened through 4, 6, 8, 10 mm (the stage's
+       ``MARGIN_STEPS_MM``) until the medial and the lateral part each cover the area of
+       ``MIN_PATCH_VERTICES`` (30 = ``trochlea.min_points``) vertices of the written femur mesh
+       (its area / vertex count): the stage's vertex-count criterion expressed as an area. A
+       side still below ``MIN_DENSE_POINTS`` (200) points at 10 mm takes its 200 facing points
+       closest to the bone instead (``"fallback": true`` in ``selection``), so generation never
+       fails for lack of truth points.
+    4. Medial/lateral split by construction, not estimated: trochlear surfaces at the sulcus of
+       the trochlear profile (medial when ``z cos(tilt) + 0.3 y sin(tilt) < groove_z``, unit
+       canonical mm, :func:`kneepipe.synth.anatomy.femur_sdf`), condyles at the notch centre
+       plane ``z < 0.5 groove_z``.
+    5. Surfaces: ``efc`` = PF contact at EOS_0, ``ffc`` = PF contact at EOS_90, ``hinge`` = the
+       union of the PF contact regions of all five EOS poses (one margin for all, widened
+       together; the stage default ``trochlea.hinge_poses: all``), ``tf_extension`` /
+       ``tf_flexion`` = TF contact at EOS_0 / EOS_90.
+    6. Fit: the stage's own procedure, :func:`kneepipe.trochlea.axes.fit_facet` with the stage
+       defaults (Huber-robust multi-start :func:`kneepipe.geometry.fits.cylinder_from_points`
+       from the normals and from the ML direction rotated by -30/0/+30 deg, no ML prior), ML
+       direction = lateral minus medial epicondyle (exact landmarks). Facet centre =
+       :func:`kneepipe.geometry.fits.facet_centre` (point of the cylinder axis nearest the
+       patch centroid); each axis runs from the medial to the lateral facet centre.
 
-    The fits are by this module's own cylinder routine (not :mod:`kneepipe.geometry.fits`), so
-    the truth does not share code with the stage it checks.
+    Truth and pipeline therefore share the contact criterion and the fitting code; what differs
+    is what the pipeline cannot know: the registration error of the poses, the resolution of the
+    selection (mesh vertices instead of dense exact samples) and an estimated instead of the
+    constructed groove / notch split. The truth is insensitive to its own sampling (fitting the
+    even or the odd half of the dense points moves the PF axes by < 0.5 deg and < 0.7 mm), but
+    a free-axis cylinder is a poor model of some surfaces of this anatomy, and then small patch
+    differences move the pipeline's fit far from the truth: the proximal trochlea at EOS_0 (the
+    sagittal profile spirals, so a patch can fit a cylinder along the groove as well as across
+    it) and the condyles, which are nearly spherical (sagittal radius r_g + h ~ 22-29 mm,
+    coronal radius of the condylar hump (half_width + 2)^2 / (2 h) ~ 25 mm), so a per-condyle
+    cylinder axis is ill-posed (the fitted cylinders lie 50-90 deg from ML). Every surface entry
+    carries ``radius``, ``rms_mm``, ``axis_sd_deg``, ``angle_to_ml_deg`` and, for comparison, a
+    least-squares ``sphere`` (centre, radius, rms) of the same dense patch.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 import trimesh
 from numpy.typing import NDArray
-from scipy.optimize import least_squares
 from scipy.spatial import cKDTree
 
 FloatArray = NDArray[np.float64]
 
 GAP_MARGINS_MM = (2.5, 4.0, 6.0, 8.0, 10.0)
-MIN_PATCH_POINTS = 30
+FACING_ANGLE_DEG = 60.0
+MIN_PATCH_VERTICES = 30
+MIN_DENSE_POINTS = 200
+#: ``fit_facet(max_angle_to_ml_deg=...)`` of the truth fits: None, as the trochlea stage (an
+#: ML prior helps some facets and hurts others on this anatomy; the truth follows the stage).
+MAX_ANGLE_TO_ML_DEG: float | None = None
+DENSE_SPACING_MM = 0.5
+#: Spacing of the dense samples of the facing bone (patella, tibia) used for distances (mm).
+OTHER_SPACING_MM = 0.35
+#: Femoral points farther than this from the facing bone are never in a contact region (mm).
+SEARCH_RADIUS_MM = 25.0
+#: Femur mesh vertices within (gap + this) of a facing bone seed the dense sampling (mm).
+REGION_PAD_MM = 14.0
 
 
-def fit_cylinder(points: FloatArray, direction0: FloatArray) -> dict:
-    """Least-squares cylinder through points.
+def project_to_surface(
+    field: Callable[[FloatArray], FloatArray], points: FloatArray, iterations: int = 3
+) -> tuple[FloatArray, FloatArray]:
+    """Move points onto the zero level set of ``field`` by Newton steps along its gradient.
 
     Parameters
     ----------
+    field : callable
+        ``field(points (n, 3)) -> (n,)``, negative inside, in the frame and units of ``points``.
     points : (n, 3) float
-        Surface points (mm), n >= 10.
-    direction0 : (3,) float
-        Initial axis direction (unit or not); the returned direction has a positive dot product
-        with it.
+        Points near the surface (mm).
+    iterations : int
+        Newton steps ``p <- p - f grad / |grad|^2`` (central differences, step 0.02 mm).
 
     Returns
     -------
-    dict
-        ``point`` (3,) a point on the axis (mm), ``direction`` (3,) unit, ``radius`` (mm),
-        ``rms_mm`` (RMS radial residual), ``n_points``, ``centre`` (3,) = the points' centroid
-        projected onto the axis.
-
-    Raises
-    ------
-    ValueError
-        With fewer than 10 points.
+    points : (n, 3) float
+        Projected points.
+    normals : (n, 3) float
+        Unit outward normals (normalised field gradient) at the projected points.
     """
-    P = np.asarray(points, dtype=float)
-    if P.ndim != 2 or P.shape[1] != 3 or len(P) < 10:
-        raise ValueError("fit_cylinder needs an (n, 3) array with n >= 10")
-    d0 = np.asarray(direction0, dtype=float)
-    d0 = d0 / np.linalg.norm(d0)
-    c = P.mean(axis=0)
-    # local frame: w = d0, u, v orthonormal
-    tmp = np.array([1.0, 0.0, 0.0]) if abs(d0[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    u = np.cross(d0, tmp)
-    u /= np.linalg.norm(u)
-    v = np.cross(d0, u)
-    L = (P - c) @ np.stack([u, v, d0], axis=1)  # (n, 3) local coordinates
-    # Kasa circle fit in the (u, v) plane for the start
-    A = np.column_stack([2 * L[:, 0], 2 * L[:, 1], np.ones(len(L))])
-    b = (L[:, :2] ** 2).sum(axis=1)
-    sol = np.linalg.lstsq(A, b, rcond=None)[0]
-    r0 = float(np.sqrt(max(sol[2] + sol[0] ** 2 + sol[1] ** 2, 1e-6)))
+    p = np.asarray(points, dtype=float).copy()
+    h = 0.02
+    eye = np.eye(3) * h
 
-    def residual(p: FloatArray) -> FloatArray:
-        d = np.array([p[0], p[1], 1.0])
-        d /= np.linalg.norm(d)
-        q = L - np.array([p[2], p[3], 0.0])
-        return np.linalg.norm(np.cross(q, d), axis=1) - p[4]
+    def grad(q: FloatArray) -> FloatArray:
+        return np.stack(
+            [(field(q + eye[k]) - field(q - eye[k])) / (2 * h) for k in range(3)], axis=-1
+        )
 
-    res = least_squares(residual, np.array([0.0, 0.0, sol[0], sol[1], r0]), method="lm")
-    p = res.x
-    d_loc = np.array([p[0], p[1], 1.0])
-    d_loc /= np.linalg.norm(d_loc)
-    M = np.stack([u, v, d0], axis=1)
-    direction = M @ d_loc
-    point = c + M @ np.array([p[2], p[3], 0.0])
-    centre = point + ((c - point) @ direction) * direction
-    return {
-        "point": point,
-        "direction": direction,
-        "radius": float(abs(p[4])),
-        "rms_mm": float(np.sqrt(np.mean(res.fun**2))),
-        "n_points": len(P),
-        "centre": centre,
-    }
+    for _ in range(iterations):
+        f = field(p)
+        g = grad(p)
+        g2 = np.maximum(np.einsum("ij,ij->i", g, g), 1e-12)
+        step = (f / g2)[:, None] * g
+        # never move more than 1 mm per step (the points start within a fraction of a mm)
+        ln = np.linalg.norm(step, axis=1, keepdims=True)
+        p -= step * np.minimum(1.0, 1.0 / np.maximum(ln, 1e-12))
+    g = grad(p)
+    return p, g / np.maximum(np.linalg.norm(g, axis=1, keepdims=True), 1e-12)
 
 
-def contact_vertices(
-    femur: trimesh.Trimesh,
-    other: trimesh.Trimesh,
+def dense_surface(
+    mesh: trimesh.Trimesh,
+    vertex_mask: NDArray[np.bool_],
+    field: Callable[[FloatArray], FloatArray],
+    spacing_mm: float = DENSE_SPACING_MM,
+) -> tuple[FloatArray, FloatArray, float]:
+    """Dense, even samples of the exact surface over the faces touching ``vertex_mask``.
+
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh
+        The bone mesh (marching cubes of ``field``), same frame as ``field``.
+    vertex_mask : (n_vertices,) bool
+        Region of interest (faces with at least one such vertex are sampled).
+    field : callable
+        Implicit surface, negative inside (mm).
+    spacing_mm : float
+        Sample spacing: each face gets a barycentric grid of points at most 0.7 spacing apart;
+        they are thinned to one point per cube of this size, then projected onto the zero level
+        set.
+
+    Returns
+    -------
+    points : (k, 3) float
+    normals : (k, 3) float
+        Outward unit normals (field gradient).
+    area_per_point_mm2 : float
+        Area of the sampled faces over the number of points.
+    """
+    faces = mesh.faces[np.any(vertex_mask[mesh.faces], axis=1)]
+    if len(faces) == 0:
+        return np.zeros((0, 3)), np.zeros((0, 3)), 0.0
+    tri = mesh.vertices[faces]  # (f, 3, 3)
+    area = float(trimesh.triangles.area(tri).sum())
+    longest = np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=2).max(axis=1)
+    n_sub = np.maximum(np.ceil(longest / (0.7 * spacing_mm)).astype(int), 1)
+    chunks = []
+    for n in np.unique(n_sub):  # barycentric grid with n intervals per edge
+        i, j = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
+        ok = i + j <= n
+        w = np.stack([i[ok], j[ok], n - i[ok] - j[ok]], axis=-1) / n  # (m, 3)
+        chunks.append(np.einsum("mk,fkd->fmd", w, tri[n_sub == n]).reshape(-1, 3))
+    v = np.concatenate(chunks)
+    # thin first (the projection moves points by well under a tenth of the spacing)
+    key = np.floor(v / spacing_mm).astype(np.int64)
+    _, first = np.unique(key, axis=0, return_index=True)
+    p, n = project_to_surface(field, v[np.sort(first)])
+    return p, n, area / max(len(p), 1)
+
+
+def contact_region(
+    points: FloatArray,
+    normals: FloatArray,
+    other_points: FloatArray,
+    other_normals: FloatArray,
     T_femur_other: FloatArray,
-    gap_mm: float,
-    margin_mm: float,
-) -> NDArray[np.bool_]:
-    """Mask of femur vertices within ``gap_mm + margin_mm`` of ``other`` posed in the femur
-    frame by ``T_femur_other`` (4, 4)."""
-    verts_o = trimesh.transform_points(other.vertices, T_femur_other)
-    posed = trimesh.Trimesh(verts_o, other.faces, process=False)
-    limit = gap_mm + margin_mm
-    d_vert, _ = cKDTree(verts_o).query(femur.vertices)
-    cand = np.flatnonzero(d_vert < limit + 3.0)
-    mask = np.zeros(len(femur.vertices), dtype=bool)
-    if len(cand):
-        _, dist, _ = trimesh.proximity.closest_point(posed, femur.vertices[cand])
-        mask[cand[dist < limit]] = True
-    return mask
+    facing_angle_deg: float = FACING_ANGLE_DEG,
+    tree: cKDTree | None = None,
+) -> tuple[FloatArray, float]:
+    """Distance of dense femoral points above the smallest distance to a facing bone.
+
+    Parameters
+    ----------
+    points, normals : (k, 3) float
+        Dense femoral samples and outward normals (femur frame, mm).
+    other_points, other_normals : (m, 3) float
+        Dense samples and outward normals of the facing bone in its own frame (spacing
+        ``OTHER_SPACING_MM``: the nearest sample is the closest surface point to within
+        ~0.01 mm at cartilage-gap distances).
+    T_femur_other : (4, 4) float
+        Pose of the facing bone in the femur frame.
+    facing_angle_deg : float
+        Facing tolerance (deg), both normals.
+    tree : scipy.spatial.cKDTree, optional
+        k-d tree of ``other_points`` (built when not given).
+
+    Returns
+    -------
+    excess_mm : (k,) float
+        Distance minus the smallest distance over the points; inf for points that do not face
+        the bone. A contact region at margin ``m`` is ``excess_mm <= m``.
+    gap_mm : float
+        Smallest distance over the dense points (mm).
+    """
+    if tree is None:
+        tree = cKDTree(other_points)
+    inv = np.linalg.inv(T_femur_other)
+    q = points @ inv[:3, :3].T + inv[:3, 3]  # femoral points in the other bone's frame
+    qn = normals @ inv[:3, :3].T
+    d, j = tree.query(q, distance_upper_bound=SEARCH_RADIUS_MM)
+    near = np.isfinite(d)
+    gap = float(d[near].min()) if near.any() else float("inf")
+    jn = np.where(near, j, 0)
+    to = (other_points[jn] - q) / np.maximum(d, 1e-12)[:, None]
+    cos_lim = np.cos(np.radians(facing_angle_deg))
+    facing = (
+        near
+        & (np.einsum("ij,ij->i", qn, to) >= cos_lim)
+        & (np.einsum("ij,ij->i", other_normals[jn], -to) >= cos_lim)
+    )
+    return np.where(facing, d - gap, np.inf), gap
 
 
-def axes_from_patches(
-    femur: trimesh.Trimesh, patches: dict[str, NDArray[np.bool_]], split_z: dict[str, float]
-) -> tuple[dict, dict]:
-    """Medial/lateral cylinder fits of each named patch (femur canonical frame).
+def trochlea_truth(
+    femur: trimesh.Trimesh,
+    patella: trimesh.Trimesh,
+    tibia: trimesh.Trimesh,
+    femur_field: Callable[[FloatArray], FloatArray],
+    patella_field: Callable[[FloatArray], FloatArray],
+    tibia_field: Callable[[FloatArray], FloatArray],
+    T_femur_patella: dict[str, FloatArray],
+    T_femur_tibia: dict[str, FloatArray],
+    ml_dir: FloatArray,
+    medial_trochlea: Callable[[FloatArray], NDArray[np.bool_]],
+    medial_condyle: Callable[[FloatArray], NDArray[np.bool_]],
+    *,
+    extension_pose: str = "EOS_0",
+    flexion_pose: str = "EOS_90",
+    spacing_mm: float = DENSE_SPACING_MM,
+) -> tuple[dict, dict, dict]:
+    """Truth hinge, EFC, FFC and condylar axes (module docstring, steps 1-5), femur frame.
+
+    Parameters
+    ----------
+    femur, patella, tibia : trimesh.Trimesh
+        Noise-free meshes in their own (canonical) frames, mm.
+    femur_field, patella_field, tibia_field : callable
+        The exact implicit bones, each in its mesh frame (mm, negative inside).
+    T_femur_patella : dict of str to (4, 4) float
+        True patella pose in the femur frame at every EOS pose (the hinge uses all of them).
+    T_femur_tibia : dict of str to (4, 4) float
+        True tibia pose in the femur frame, at least at the extension and flexion poses.
+    ml_dir : (3,) float
+        Medial-to-lateral direction (epicondyles).
+    medial_trochlea, medial_condyle : callable
+        ``f(points (k, 3)) -> (k,) bool``: the constructed medial/lateral splits.
+    extension_pose, flexion_pose : str
+    spacing_mm : float
+        Dense sample spacing (mm).
 
     Returns
     -------
     axes : dict
-        name -> {"medial_centre", "lateral_centre"} (3,) arrays.
+        ``{name: {"medial_centre": (3,), "lateral_centre": (3,)}}``.
     surfaces : dict
-        "<name>_medial" / "<name>_lateral" -> fit dict (:func:`fit_cylinder`).
+        ``"<name>_<side>" -> fits.json-style dict`` (point, direction, radius, rms_mm, n_points,
+        axis_sd_deg, centre, angle_to_ml_deg, area_mm2).
+    selection : dict
+        Per axis: margin, gaps, fall-back flag, side areas.
     """
-    axes, surfaces = {}, {}
-    for name, mask in patches.items():
-        pts = femur.vertices[mask]
-        med = pts[pts[:, 2] < split_z[name]]
-        lat = pts[pts[:, 2] >= split_z[name]]
-        if len(med) < 10 or len(lat) < 10:
-            raise RuntimeError(
-                f"truth patch {name!r} has too few points ({len(med)} medial, {len(lat)} lateral)"
-            )
-        fm = fit_cylinder(med, np.array([0.0, 0.0, 1.0]))
-        fl = fit_cylinder(lat, np.array([0.0, 0.0, 1.0]))
-        surfaces[f"{name}_medial"] = fm
-        surfaces[f"{name}_lateral"] = fl
-        axes[name] = {"medial_centre": fm["centre"], "lateral_centre": fl["centre"]}
-    return axes, surfaces
+    import warnings
+
+    from kneepipe.geometry.fits import FitWarning, sphere_from_points
+    from kneepipe.trochlea.axes import fit_facet
+
+    ml = np.asarray(ml_dir, dtype=float)
+    ml = ml / np.linalg.norm(ml)
+    roi = np.zeros(len(femur.vertices), dtype=bool)
+    roi_o = {
+        "patella": np.zeros(len(patella.vertices), bool),
+        "tibia": np.zeros(len(tibia.vertices), bool),
+    }
+    pairs = [("patella", patella, T) for T in T_femur_patella.values()] + [
+        ("tibia", tibia, T_femur_tibia[p]) for p in (extension_pose, flexion_pose)
+    ]
+    f_tree = cKDTree(femur.vertices)
+    for key, other, T in pairs:
+        d, _ = cKDTree(trimesh.transform_points(other.vertices, T)).query(femur.vertices)
+        roi |= d < d.min() + REGION_PAD_MM
+        d_o, _ = f_tree.query(trimesh.transform_points(other.vertices, T))
+        roi_o[key] |= d_o < d_o.min() + REGION_PAD_MM
+    pts, nrm, area_pp = dense_surface(femur, roi, femur_field, spacing_mm)
+    dense_p = dense_surface(patella, roi_o["patella"], patella_field, OTHER_SPACING_MM)[:2]
+    dense_p = (*dense_p, cKDTree(dense_p[0]))
+    dense_t = dense_surface(tibia, roi_o["tibia"], tibia_field, OTHER_SPACING_MM)[:2]
+    dense_t = (*dense_t, cKDTree(dense_t[0]))
+    vertex_area = float(femur.area) / len(femur.vertices)
+    min_area = MIN_PATCH_VERTICES * vertex_area
+    med_t, med_c = medial_trochlea(pts), medial_condyle(pts)
+    specs = {
+        "hinge": (dense_p, list(T_femur_patella.values()), med_t),
+        "efc": (dense_p, [T_femur_patella[extension_pose]], med_t),
+        "ffc": (dense_p, [T_femur_patella[flexion_pose]], med_t),
+        "tf_extension": (dense_t, [T_femur_tibia[extension_pose]], med_c),
+        "tf_flexion": (dense_t, [T_femur_tibia[flexion_pose]], med_c),
+    }
+    axes, surfaces, selection = {}, {}, {}
+    for name, (other, T_list, medial) in specs.items():
+        mask, info = select_patch(pts, nrm, medial, other, T_list, min_area, area_pp)
+        centres = {}
+        for side, sm in (("medial", medial), ("lateral", ~medial)):
+            sel = mask & sm
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", FitWarning)
+                fit = fit_facet(
+                    pts[sel],
+                    nrm[sel],
+                    ml,
+                    robust=True,
+                    min_points=MIN_PATCH_VERTICES,
+                    max_angle_to_ml_deg=MAX_ANGLE_TO_ML_DEG,
+                )
+            c = fit.cylinder
+            sph = sphere_from_points(pts[sel])
+            surfaces[f"{name}_{side}"] = {
+                "point": c.point,
+                "direction": c.direction,
+                "radius": c.radius,
+                "rms_mm": c.rms_mm,
+                "n_points": c.n_points,
+                "axis_sd_deg": c.axis_sd_deg,
+                "centre": fit.centre,
+                "angle_to_ml_deg": fit.angle_to_ml_deg,
+                "area_mm2": info["area_mm2"][side],
+                "warnings": list(c.warnings),
+                "sphere": {"centre": sph.centre, "radius": sph.radius, "rms_mm": sph.rms_mm},
+            }
+            centres[f"{side}_centre"] = fit.centre
+        axes[name] = centres
+        selection[name] = info
+    return axes, surfaces, selection
+
+
+def select_patch(
+    points: FloatArray,
+    normals: FloatArray,
+    medial: NDArray[np.bool_],
+    other: tuple[FloatArray, FloatArray, cKDTree],
+    T_list: list[FloatArray],
+    min_area_mm2: float,
+    area_per_point_mm2: float,
+) -> tuple[NDArray[np.bool_], dict]:
+    """Union of the contact regions at the given poses, margin widened as in the module notes.
+
+    Parameters
+    ----------
+    points, normals : (k, 3) float
+        Dense femoral samples (femur frame, mm).
+    medial : (k,) bool
+        Constructed medial side.
+    other : (points, normals, tree)
+        Dense samples of the facing bone in its own frame and their k-d tree.
+    T_list : list of (4, 4) float
+        Poses of the facing bone in the femur frame whose regions are united.
+    min_area_mm2 : float
+        Area each side must cover before the margin stops widening.
+    area_per_point_mm2 : float
+        Area represented by one dense femoral point.
+
+    Returns
+    -------
+    mask : (k,) bool
+        Selected dense points (both sides).
+    info : dict
+        ``gap_margin_mm``, ``gap_mm`` per pose, ``fallback`` (bool), ``area_mm2`` per side.
+    """
+    excess, gaps = [], []
+    for T in T_list:
+        e, g = contact_region(points, normals, other[0], other[1], T, tree=other[2])
+        excess.append(e)
+        gaps.append(g)
+    best = np.min(excess, axis=0)  # distance above the gap at the closest pose (inf: never)
+    min_pts = max(min_area_mm2 / max(area_per_point_mm2, 1e-9), 1.0)
+    for margin in GAP_MARGINS_MM:
+        mask = best <= margin
+        if min((mask & medial).sum(), (mask & ~medial).sum()) >= min_pts:
+            break
+    fallback = False
+    for side in (medial, ~medial):
+        if (mask & side).sum() < MIN_DENSE_POINTS:
+            fallback = True
+            idx = np.flatnonzero(side & np.isfinite(best))
+            if len(idx) < MIN_DENSE_POINTS:  # not even facing points: nearest of the side
+                idx = np.flatnonzero(side)
+                score = np.min([np.linalg.norm(points - T[:3, 3], axis=1) for T in T_list], axis=0)[
+                    idx
+                ]
+            else:
+                score = best[idx]
+            mask[idx[np.argsort(score, kind="stable")[:MIN_DENSE_POINTS]]] = True
+    info = {
+        "gap_margin_mm": float(margin),
+        "gap_mm": [float(g) for g in gaps],
+        "fallback": fallback,
+        "area_mm2": {
+            "medial": float((mask & medial).sum() * area_per_point_mm2),
+            "lateral": float((mask & ~medial).sum() * area_per_point_mm2),
+        },
+    }
+    return mask, info
 
 
 def tidy_rows(

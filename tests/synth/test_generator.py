@@ -205,7 +205,10 @@ def test_trochlea_truth_schema(subject: Path) -> None:
 
 
 def test_same_seed_byte_identical_different_seed_differs(
-    cohort: Path, tmp_path: Path, cohort_settings: tuple[int, int]
+    cohort: Path,
+    tmp_path: Path,
+    cohort_settings: tuple[int, int],
+    monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     SEED, TARGET_FACES = cohort_settings
     again = tmp_path / "again"
@@ -215,6 +218,10 @@ def test_same_seed_byte_identical_different_seed_differs(
     for rel in files:
         assert (cohort / rel).read_bytes() == (again / rel).read_bytes(), rel
     other = tmp_path / "other"
+    # the files compared below do not depend on the (slow) trochlea truth: skip it here
+    import kneepipe.synth as synth
+
+    monkeypatch.setattr(synth, "_trochlea_truth", lambda seated, T: {"skipped": True})
     generate_cohort(other, 1, SEED + 1, target_faces=TARGET_FACES)
     for rel in (
         "subjects/S01/mri/femur.stl",

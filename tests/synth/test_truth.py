@@ -1,0 +1,73 @@
+"""truth/trochlea.json: dense exact patches, the stage's fit, never short of points."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from kneepipe.synth import truth
+
+SURFACES = ("hinge", "efc", "ffc", "tf_extension", "tf_flexion")
+
+
+def _sphere_field(radius: float):
+    return lambda P: np.linalg.norm(P, axis=1) - radius
+
+
+def test_dense_surface_lies_on_the_implicit_surface() -> None:
+    mesh = trimesh.creation.icosphere(subdivisions=2, radius=20.0)  # coarse: 1.7 mm chords off
+    mask = mesh.vertices[:, 2] > 10.0
+    p, n, area_pp = truth.dense_surface(mesh, mask, _sphere_field(20.0), spacing_mm=0.5)
+    assert len(p) > 1500
+    assert np.abs(np.linalg.norm(p, axis=1) - 20.0).max() < 1e-6
+    assert np.abs(np.einsum("ij,ij->i", n, p / 20.0) - 1.0).max() < 1e-6
+    # even sampling: about one point per 0.5 mm cube crossing
+    assert 0.1 < area_pp < 0.5
+
+
+def test_contact_region_of_two_spheres() -> None:
+    big = trimesh.creation.icosphere(subdivisions=4, radius=20.0)
+    p, n, _ = truth.dense_surface(big, np.ones(len(big.vertices), bool), _sphere_field(20.0))
+    small = trimesh.creation.icosphere(subdivisions=4, radius=10.0)
+    q, m, _ = truth.dense_surface(
+        small, np.ones(len(small.vertices), bool), _sphere_field(10.0), spacing_mm=0.35
+    )
+    T = np.eye(4)
+    T[:3, 3] = [0.0, 0.0, 35.0]  # 5 mm gap along +z
+    excess, gap = truth.contact_region(p, n, q, m, T)
+    assert abs(gap - 5.0) < 0.02
+    sel = excess <= 2.5
+    assert sel.any() and np.all(p[sel, 2] > 15.0)  # the cap facing the small sphere
+    assert np.isinf(excess[p[:, 2] < 0]).all()  # the far side does not face it
+
+
+def test_trochlea_truth_patches_are_dense_and_fitted(subject: Path) -> None:
+    doc = json.loads((subject / "truth" / "trochlea.json").read_text())
+    assert set(doc["axes"]) == set(SURFACES)
+    for name in SURFACES:
+        sel = doc["selection"][name]
+        assert sel["gap_margin_mm"] in truth.GAP_MARGINS_MM
+        assert isinstance(sel["fallback"], bool)
+        for side in ("medial", "lateral"):
+            s = doc["surfaces"][f"{name}_{side}"]
+            assert s["n_points"] >= truth.MIN_DENSE_POINTS, (name, side)
+            assert s["radius"] > 0 and s["rms_mm"] >= 0
+            # the facet centre written with the fit is the axis end point
+            assert np.allclose(s["centre"], doc["axes"][name][f"{side}_centre"])
+            d = np.asarray(s["direction"])
+            assert abs(np.linalg.norm(d) - 1.0) < 1e-5
+            # every point of the entry is in the femur MESH frame: the sphere centre lies
+            # within a few radii of the facet centre
+            sph = s["sphere"]
+            gap = np.linalg.norm(np.subtract(sph["centre"], s["centre"]))
+            assert gap < 2.0 * sph["radius"] + s["radius"], (name, side)
+    # the PF axes are close to the epicondylar (ML) direction on this anatomy
+    lm = json.loads((subject / "truth" / "landmarks.json").read_text())["landmarks"]["femur"]
+    ml = np.subtract(lm["lateral_epicondyle"], lm["medial_epicondyle"])
+    ml /= np.linalg.norm(ml)
+    for name in ("hinge", "ffc"):
+        a = np.subtract(doc["axes"][name]["lateral_centre"], doc["axes"][name]["medial_centre"])
+        assert np.degrees(np.arccos(a @ ml / np.linalg.norm(a))) < 20.0, name
