@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import logging
 import sys
+import warnings
 from pathlib import Path
 
 LOGGER_NAME = "kneepipe"
@@ -36,6 +37,7 @@ def setup_logging(verbosity: int = 0, log_file: str | Path | None = None) -> log
     console.setLevel({-1: logging.WARNING, 0: logging.INFO}.get(verbosity, logging.DEBUG))
     console.setFormatter(logging.Formatter("%(message)s"))
     logger.addHandler(console)
+    warnings.showwarning = _log_warning
     if log_file is not None:
         Path(log_file).parent.mkdir(parents=True, exist_ok=True)
         fh = logging.FileHandler(log_file, encoding="utf-8")
@@ -43,6 +45,11 @@ def setup_logging(verbosity: int = 0, log_file: str | Path | None = None) -> log
         fh.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
         logger.addHandler(fh)
     return logger
+
+
+def _log_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """Route ``warnings.warn`` (e.g. a poorly determined fit) through the kneepipe logger."""
+    get_logger("warnings").warning(f"warning: {message}")
 
 
 def progress_enabled(quiet: bool) -> bool:

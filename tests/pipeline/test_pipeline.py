@@ -116,7 +116,8 @@ def test_dry_run_after_an_input_change(reference_run: dict, tmp_path: Path) -> N
     doc = study.read_text().replace(str(tmp_path / "output"), str(reference_run["output"]))
     study.write_text(doc)
     res = kneepipe("run", str(study), "--dry-run", "--verbose")
-    assert "would run" not in res.stderr.replace("would run: 0", "")  # same content, new path
+    would = [ln for ln in res.stderr.splitlines() if ln.strip().startswith("would run")]
+    assert would == []  # same content under a new path: the cache holds
     outline = tmp_path / "subjects" / "S02" / "eos" / "EOS_20" / "frontal_patella.json"
     data = json.loads(outline.read_text())
     data["polylines"][0][0][0] += 0.5
