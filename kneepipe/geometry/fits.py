@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -80,6 +81,9 @@ class CylinderFit:
         Gauss-Newton iterations used (all robust passes together).
     warnings : tuple of str
         Human-readable problems (poorly pinned axis, no convergence).
+    point_sd_mm : float
+        Standard deviation of the axis point in the plane normal to the axis (mm, square root of
+        the trace of its 2x2 covariance); set by :func:`cylinder_with_axis` only (NaN otherwise).
     """
 
     point: FloatArray
@@ -92,6 +96,7 @@ class CylinderFit:
     converged: bool
     iterations: int
     warnings: tuple[str, ...] = field(default_factory=tuple)
+    point_sd_mm: float = float("nan")
 
     def to_dict(self) -> dict:
         """JSON-able dict with the trochlea ``fits.json`` surface keys (mm, deg)."""
@@ -106,6 +111,7 @@ class CylinderFit:
             "converged": bool(self.converged),
             "iterations": int(self.iterations),
             "warnings": list(self.warnings),
+            **({} if np.isnan(self.point_sd_mm) else {"point_sd_mm": float(self.point_sd_mm)}),
         }
 
 
@@ -606,6 +612,213 @@ def cylinder_from_points(
         converged=bool(converged),
         iterations=int(iters),
         warnings=tuple(notes),
+    )
+
+
+def circle_from_points_2d(
+    uv: ArrayLike,
+    *,
+    robust: bool = False,
+    scale_mm: float | None = None,
+    max_iterations: int = 100,
+    tol: float = 1e-12,
+    radius_basis: ArrayLike | None = None,
+) -> tuple[FloatArray, float, FloatArray, int, bool]:
+    """Geometric least-squares (optionally Huber-robust) circle through 2-D points.
+
+    Parameters
+    ----------
+    uv : (n, 2) float
+        Points in a plane (mm), ``n >= 3``, not collinear.
+    robust : bool
+        Huber M-estimate by IRLS after the least-squares fit (threshold ``HUBER_K * scale``,
+        scale ``1.4826 * median |d|`` re-estimated until it settles, or ``scale_mm``).
+    scale_mm : float, optional
+        Fixed robust residual scale (mm).
+    max_iterations : int
+        Levenberg-Marquardt iteration cap per pass.
+    tol : float
+        Stop when the step (mm) is below ``tol * (1 + radius)``.
+    radius_basis : (n, k) float, optional
+        Radius varying per point as ``radius_basis @ beta`` (first column all ones, so that
+        ``beta[0]`` is the radius where the other columns vanish); default: one constant radius.
+
+    Returns
+    -------
+    centre : (2,) float
+        Circle centre (mm).
+    radius : float
+        Radius (mm): ``beta[0]``.
+    cov : (2 + k, 2 + k) float
+        Covariance of ``(cx, cy, beta)``: ``s^2 (J^T W J)^-1``, ``s^2 = sum(w d^2) / (n - 2 - k)``.
+    iterations : int
+        Iterations used (all passes).
+    converged : bool
+        True when the last pass converged.
+
+    Raises
+    ------
+    ValueError
+        Fewer than 3 points, or collinear points (radius -> infinity).
+
+    Notes
+    -----
+    Residual ``d_i = |p_i - c| - r_i``; start from the algebraic (Kasa) circle, which is well
+    conditioned even on a short arc (its bias there is removed by the geometric refinement).
+    This is the 2-D core of a cylinder fit whose axis direction is known: the points projected
+    onto the plane normal to the axis lie on the cross-section circle.
+    """
+    q = np.asarray(uv, dtype=float)
+    if q.ndim != 2 or q.shape[1] != 2 or len(q) < 3 or not np.all(np.isfinite(q)):
+        raise ValueError(f"uv must be a finite (n >= 3, 2) array, got shape {q.shape}")
+    mean = q.mean(axis=0)
+    q = q - mean
+    B = np.ones((len(q), 1)) if radius_basis is None else np.asarray(radius_basis, dtype=float)
+    if B.ndim != 2 or len(B) != len(q) or len(q) < 2 + B.shape[1]:
+        raise ValueError(f"radius_basis must be (n, k) with n >= k + 2, got {B.shape}")
+    c, r0 = _circle_2d(q)
+    r = np.zeros(B.shape[1])
+    r[0] = r0
+
+    def solve(c: FloatArray, r: FloatArray, k: float | None) -> tuple[FloatArray, Any, int, bool]:
+        lam = 1e-4
+        for it in range(1, max_iterations + 1):
+            diff = q - c
+            dist = np.maximum(np.linalg.norm(diff, axis=1), np.finfo(float).tiny)
+            res = dist - B @ r
+            w = np.ones(len(q)) if k is None else _huber_weights(res, k)
+            J = np.column_stack([-diff / dist[:, None], -B])
+            Jw = J * w[:, None]
+            JtJ, g, cost = Jw.T @ J, Jw.T @ res, _huber_cost(res, k)
+            D = np.diag(np.maximum(np.diag(JtJ), 1e-12 * np.trace(JtJ)))
+            for _ in range(40):
+                step = np.linalg.solve(JtJ + lam * D, -g)
+                c_n, r_n = c + step[:2], r + step[2:]
+                if _huber_cost(np.linalg.norm(q - c_n, axis=1) - B @ r_n, k) <= cost:
+                    lam = max(lam / 10.0, 1e-15)
+                    break
+                lam *= 10.0
+            else:
+                return c, r, it, True  # no decrease possible: a minimum to rounding
+            c, r = c_n, r_n
+            if np.max(np.abs(step)) <= tol * (1.0 + abs(r[0])):
+                return c, r, it, True
+        return c, r, max_iterations, False
+
+    c, r, iters, converged = solve(c, r, None)
+    k: float | None = None
+    if robust:
+        scale_prev = np.inf
+        for _ in range(20):
+            res = np.linalg.norm(q - c, axis=1) - B @ r
+            scale = (
+                float(scale_mm) if scale_mm is not None else 1.4826 * float(np.median(np.abs(res)))
+            )
+            scale = max(scale, _SCALE_FLOOR)
+            k = HUBER_K * scale
+            c, r, it2, converged = solve(c, r, k)
+            iters += it2
+            if scale_mm is not None or abs(scale - scale_prev) <= 1e-3 * scale:
+                break
+            scale_prev = scale
+    diff = q - c
+    dist = np.maximum(np.linalg.norm(diff, axis=1), np.finfo(float).tiny)
+    res = dist - B @ r
+    w = np.ones(len(q)) if k is None else _huber_weights(res, k)
+    J = np.column_stack([-diff / dist[:, None], -B])
+    s2 = float(np.sum(w * res**2)) / max(len(q) - 2 - B.shape[1], 1)
+    cov = s2 * np.linalg.pinv((J * w[:, None]).T @ J)
+    return c + mean, abs(float(r[0])), cov, int(iters), bool(converged)
+
+
+def cylinder_with_axis(
+    points: ArrayLike,
+    direction: ArrayLike,
+    *,
+    robust: bool = False,
+    scale_mm: float | None = None,
+    min_points: int = 6,
+    radius_degree: int = 0,
+) -> CylinderFit:
+    """Cylinder with a GIVEN axis direction: a circle fit of the points projected along it.
+
+    Parameters
+    ----------
+    points : (n, 3) float
+        Surface points of one patch (any frame; kneepipe: femur mesh frame, mm).
+    direction : (3,) float
+        Axis direction (kept, with its sign; for knee facets the epicondylar ML axis).
+    robust : bool
+        Huber-robust circle fit (:func:`circle_from_points_2d`).
+    scale_mm : float, optional
+        Fixed robust residual scale (mm).
+    min_points : int
+        Fewest points accepted (at least 6, as :func:`cylinder_from_points`).
+    radius_degree : int
+        0: a cylinder. 1 or 2: a surface of revolution about the axis whose radius is a
+        polynomial of that degree in the coordinate along the axis (from the patch centroid):
+        a cone or a barrel, the local shape of a condyle (rounded across, circular along the
+        sagittal plane). Its points then do not all project onto ONE circle, which would bias
+        a plain circle fit; the centre stays shared.
+
+    Returns
+    -------
+    CylinderFit
+        ``radius`` is the radius at the centroid's coordinate along the axis; ``point`` =
+        circle centre in the plane through the patch centroid normal to
+        ``direction`` (so it is also the facet centre of :func:`facet_centre`);
+        ``axis_sd_deg`` = 0 (the axis is not estimated); ``radius_sd_mm`` and ``point_sd_mm``
+        from the circle fit's covariance.
+
+    Raises
+    ------
+    ValueError
+        Bad input, fewer than ``max(min_points, 6)`` points, or a profile that is (nearly)
+        straight along ``direction`` (radius above ``MAX_RADIUS_TO_EXTENT`` x the extent).
+
+    Notes
+    -----
+    Three parameters (centre in the plane, radius) instead of five: a short arc pins a circle
+    centre far better than a free cylinder axis, whose tilt trades off against the radius and
+    the centre on a small doubly curved patch.
+    """
+    p = _check_points(points, "points", max(int(min_points), 6))
+    a = _unit(direction, "direction")
+    e1, e2 = _basis(a)
+    centroid = p.mean(axis=0)
+    q = p - centroid
+    t = q @ a
+    t_scale = max(float(np.abs(t).max()), 1e-9)
+    basis = np.column_stack([(t / t_scale) ** j for j in range(int(radius_degree) + 1)])
+    c2, r, cov, iters, converged = circle_from_points_2d(
+        np.column_stack([q @ e1, q @ e2]), robust=robust, scale_mm=scale_mm, radius_basis=basis
+    )
+    length = _extent(p)
+    if r > MAX_RADIUS_TO_EXTENT * length:
+        raise ValueError(
+            f"points: nearly straight profile along the axis (radius {r:.3g} > "
+            f"{MAX_RADIUS_TO_EXTENT:g} x extent {length:.3g}): a cylinder is not defined"
+        )
+    x0 = centroid + c2[0] * e1 + c2[1] * e2
+    beta = np.zeros(basis.shape[1])
+    beta[0] = r
+    if basis.shape[1] > 1:  # refit the profile at the final centre (linear least squares)
+        dist = np.linalg.norm(np.cross(p - x0, a), axis=1)
+        beta = np.linalg.lstsq(basis, dist, rcond=None)[0]
+    res = np.linalg.norm(np.cross(p - x0, a), axis=1) - basis @ beta
+    notes = () if converged else ("circle fit did not converge",)
+    return CylinderFit(
+        point=x0,
+        direction=a,
+        radius=float(beta[0]),
+        rms_mm=float(np.sqrt(np.mean(res**2))),
+        n_points=len(p),
+        axis_sd_deg=0.0,
+        radius_sd_mm=float(np.sqrt(max(cov[2, 2], 0.0))),
+        converged=converged,
+        iterations=iters,
+        warnings=notes,
+        point_sd_mm=float(np.sqrt(max(cov[0, 0] + cov[1, 1], 0.0))),
     )
 
 

@@ -19,6 +19,13 @@ active pose with a registration file; ``"calibration"`` uses only the calibratio
 no evaluation pose informs a model that is later evaluated at it. A study.yaml setting
 ``trochlea.hinge_poses`` is honoured when the config schema has it.
 
+Fits. Each surface gets the free multi-start cylinder of :func:`kneepipe.trochlea.axes.fit_facet`
+unless it is a condylar surface whose free fit is anatomically implausible (radius, angle to the
+epicondylar axis, axis SD; ``FALLBACK_AXES``) or its axis is in ``ML_CONSTRAINED_AXES``; then the
+axis is fixed to the epicondylar (ML) direction (policy: :func:`kneepipe.trochlea.axes.fit_policy`).
+``fits.json`` records per surface ``"fit": "free" | "ml_constrained"``, ``"fit_reason"`` and the
+rejected ``"free_fit"``; a fallback is also listed in ``"warnings"``.
+
 Margins. The selection margin is ``trochlea.gap_margin_mm``; when the medial or lateral part of a
 single-pose region (efc, ffc, tf_extension, tf_flexion) has fewer than ``trochlea.min_points``
 vertices it is widened through ``MARGIN_STEPS_MM`` (a patella riding laterally at EOS_0 may face
@@ -60,7 +67,16 @@ from ..geometry.fits import FitWarning
 from ..geometry.mesh import Surface
 from ..geometry.transforms import check_transform, relative_transform
 from ..io.atomic import atomic_path, write_json
-from ..trochlea.axes import AXIS_SURFACES, SURFACE_NAMES, FacetFit, axes_from_facets, fit_facet
+from ..trochlea.axes import (
+    AXIS_SURFACES,
+    FALLBACK_AXES,
+    ML_CONSTRAINED_AXES,
+    SURFACE_NAMES,
+    FacetFit,
+    axes_from_facets,
+    fit_facet,
+    fit_policy,
+)
 from ..trochlea.selection import SurfaceSelection, select_surfaces, vertex_ids_from_patch
 
 STAGE = "trochlea"
@@ -73,7 +89,7 @@ HINGE_POSES = "all"
 #: Wider selection margins tried when a single-pose facet has too few vertices (mm).
 MARGIN_STEPS_MM = (4.0, 6.0, 8.0, 10.0)
 #: Bump when the algorithm changes results (part of the cache key).
-ALGORITHM_VERSION = 1
+ALGORITHM_VERSION = 3
 USER_SELECTIONS = "selections.json"
 
 
@@ -115,6 +131,8 @@ def settings(cfg: Any) -> dict:
         "hinge_poses": _hinge_poses_mode(cfg),
         "facing_angle_deg": FACING_ANGLE_DEG,
         "margin_steps_mm": list(MARGIN_STEPS_MM),
+        "ml_constrained_axes": list(ML_CONSTRAINED_AXES),
+        "fallback_axes": list(FALLBACK_AXES),
         "algorithm_version": ALGORITHM_VERSION,
     }
 
@@ -370,6 +388,7 @@ def run(cfg: Any, paths: Any, subject: str) -> dict:
                     robust=st.robust,
                     min_points=st.min_points,
                     axis_sd_warn_deg=st.axis_sd_warn_deg,
+                    **fit_policy(name),
                 )
             except ValueError as exc:
                 raise InputError(

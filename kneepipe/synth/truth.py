@@ -289,7 +289,7 @@ def trochlea_truth(
     import warnings
 
     from kneepipe.geometry.fits import FitWarning, sphere_from_points
-    from kneepipe.trochlea.axes import fit_facet
+    from kneepipe.trochlea.axes import fit_facet, fit_policy
 
     ml = np.asarray(ml_dir, dtype=float)
     ml = ml / np.linalg.norm(ml)
@@ -337,6 +337,7 @@ def trochlea_truth(
                     robust=True,
                     min_points=MIN_PATCH_VERTICES,
                     max_angle_to_ml_deg=MAX_ANGLE_TO_ML_DEG,
+                    **fit_policy(name),
                 )
             c = fit.cylinder
             sph = sphere_from_points(pts[sel])

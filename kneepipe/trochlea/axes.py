@@ -23,6 +23,55 @@ cylinder has several local minima. Each facet is fitted from the normals-based i
 from the medial-lateral direction rotated by ``seed_angles_deg`` about the facet's mean normal;
 the fit with the smallest residual scale (robust: ``1.4826 * median |d|``; otherwise the RMS)
 is kept. Nothing here opens a file.
+
+Plausibility and the ML-constrained fallback
+--------------------------------------------
+A free five-parameter cylinder is well posed on a trochlear facet (a long, singly curved strip)
+but not on a small or doubly curved patch: the condyles are nearly spherical (sagittal and
+coronal radii of the same order), so the least-squares axis can swing anywhere in the patch's
+tangent plane and the facet centre (on that axis) runs off with it; on the sample cohort the free
+condylar cylinders lay 50-90 deg from the ML axis, with radii up to 120 mm and facet centres up
+to 600 mm from the truth. The free fit is therefore accepted only when it is anatomically
+plausible (:func:`plausibility`):
+
+- radius in :data:`RADIUS_RANGE_MM` (8-60 mm). Sagittal radii of the femoral articular surface
+  are about 15-40 mm: trochlear facets 15-40 mm (issue 7's acceptance range; the real
+  Lenhart 2015 knee gives 15-22 mm), posterior condyles (flexion facets) about 20 mm and distal
+  condyles (extension facets) about 30-40 mm (Iwaki, Pinskerova & Freeman 2000, J Bone Joint
+  Surg Br 82:1189; Freeman & Pinskerova 2005, J Biomech 38:197). The range leaves a factor of
+  about two either side for size and pathology; outside it the "cylinder" is a fit of the
+  patch's noise or of a flat piece, not of the articular curvature;
+- axis within :data:`MAX_AXIS_ANGLE_TO_ML_DEG` (45 deg) of the epicondylar axis. Facet axes
+  tilt from ML by roughly the facet slope (15-25 deg on trochlear facets); an axis nearer to AP
+  or SI than to ML is not a flexion axis of that surface;
+- axis SD at most :data:`MAX_AXIS_SD_DEG` (10 deg): the fit itself says the axis is unpinned.
+
+Otherwise the facet is refitted with the axis direction fixed to the ML direction
+(:func:`kneepipe.geometry.fits.cylinder_with_axis`): a robust circle fit of the points projected
+onto the sagittal plane, well conditioned even on a short arc, whose radius may vary
+quadratically with the ML coordinate (:data:`CONSTRAINED_RADIUS_DEGREE` = 2: a surface of
+revolution about an ML-parallel axis). A pure circle (degree 0) is biased wherever the sagittal
+radius changes across the patch: a trochlear facet slopes towards the groove (a cone: this is
+why its free axis tilts 15-30 deg from ML) and a condyle is rounded coronally (a barrel), so
+the projected points form a thick band, not one circle. On the real Lenhart 2015 knee the
+degree-0 circle gave radii of 4-220 mm and RMS residuals of 1.2-2.3 mm, the degree-2 profile
+radii of 18-57 mm and RMS 0.1-0.6 mm on the same patches. Its facet
+centre is the circle centre in the sagittal plane through the patch centroid, i.e. the point of
+that ML-parallel axis line nearest the centroid. The medial-lateral axis through two such
+centres is NOT forced to ML: it tilts by the centres' AP/SI offsets, as the paper's axes do. The
+result records ``fit`` (``"free"`` or ``"ml_constrained"``) and ``fit_reason``; a fallback is
+reported as a :class:`FitWarning`. When even the constrained radius is outside the range the
+fit is kept but warned about (the selection is then the likely problem).
+
+Why not a sphere for the distal condyles (tf_extension)? A sphere centre is also well posed
+on a small patch, and the distal condyle is nearly spherical. But (1) the joint axes are lines
+through two centres of SAGITTAL curvature (the paper's cylinders; the TF moving-axis model
+rotates about them), and the distal condyle's coronal radius (about 25 mm on the synthetic
+anatomy, larger on real condyles) differs from its sagittal one, so a sphere centre lies
+between the two centres of curvature, displaced proximally or distally by a fraction of their
+difference; (2) one constrained method for every surface keeps the five axes comparable and
+the fallback predictable. The sphere fit (:func:`kneepipe.geometry.fits.sphere_from_points`) is
+kept as a diagnostic only.
 """
 
 from __future__ import annotations
@@ -34,7 +83,13 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ..geometry.fits import CylinderFit, FitWarning, cylinder_from_points, facet_centre
+from ..geometry.fits import (
+    CylinderFit,
+    FitWarning,
+    cylinder_from_points,
+    cylinder_with_axis,
+    facet_centre,
+)
 from ..geometry.transforms import axis_angle_matrix
 from .selection import unit_vector
 
@@ -48,6 +103,55 @@ AXIS_SURFACES: dict[str, tuple[str, str]] = {
     "tf_flexion": ("tf_flexion_medial", "tf_flexion_lateral"),
 }
 SURFACE_NAMES: tuple[str, ...] = tuple(s for pair in AXIS_SURFACES.values() for s in pair)
+
+#: Anatomically plausible facet radius (mm): trochlear facets and condyles (module docstring).
+RADIUS_RANGE_MM: tuple[float, float] = (8.0, 60.0)
+#: Largest plausible angle between a facet's free cylinder axis and the ML axis (deg).
+MAX_AXIS_ANGLE_TO_ML_DEG = 45.0
+#: Largest plausible axis SD of a free fit (deg); above it the axis is not pinned by the patch.
+MAX_AXIS_SD_DEG = 10.0
+#: Degree of the radius profile along ML of the ML-constrained refit (module docstring):
+#: 2 = a surface of revolution whose radius is quadratic in the ML coordinate (cone + barrel).
+CONSTRAINED_RADIUS_DEGREE = 2
+
+
+def plausibility(
+    fit: CylinderFit,
+    angle_to_ml_deg: float,
+    *,
+    radius_range_mm: tuple[float, float] = RADIUS_RANGE_MM,
+    max_angle_to_ml_deg: float = MAX_AXIS_ANGLE_TO_ML_DEG,
+    max_axis_sd_deg: float = MAX_AXIS_SD_DEG,
+) -> list[str]:
+    """Reasons why a free facet cylinder is anatomically implausible (empty: plausible).
+
+    Parameters
+    ----------
+    fit : CylinderFit
+        Free cylinder fit of one facet (mm).
+    angle_to_ml_deg : float
+        Angle between its axis and the ML direction (deg, 0..90).
+    radius_range_mm : (2,) float
+        Plausible radius range (mm).
+    max_angle_to_ml_deg : float
+        Largest plausible axis angle to ML (deg).
+    max_axis_sd_deg : float
+        Largest plausible axis SD (deg).
+
+    Returns
+    -------
+    list of str
+        Human-readable reasons, e.g. ``"radius 112.0 mm outside 8-60 mm"``.
+    """
+    lo, hi = radius_range_mm
+    reasons = []
+    if not lo <= fit.radius <= hi:
+        reasons.append(f"radius {fit.radius:.1f} mm outside {lo:g}-{hi:g} mm")
+    if angle_to_ml_deg > max_angle_to_ml_deg:
+        reasons.append(f"axis {angle_to_ml_deg:.1f} deg from ML > {max_angle_to_ml_deg:g} deg")
+    if not fit.axis_sd_deg <= max_axis_sd_deg:
+        reasons.append(f"axis SD {fit.axis_sd_deg:.1f} deg > {max_axis_sd_deg:g} deg")
+    return reasons
 
 
 @dataclass(frozen=True)
@@ -64,12 +168,21 @@ class FacetFit:
         Start that produced it: ``"normals"`` or ``"ml<angle>"`` (ML rotated by angle deg).
     angle_to_ml_deg : float
         Angle between the cylinder axis and the medial-lateral direction (deg, 0..90).
+    fit : str
+        ``"free"`` (five-parameter cylinder) or ``"ml_constrained"`` (axis fixed to ML).
+    fit_reason : str
+        Why the free fit was rejected (empty for ``"free"``).
+    free : CylinderFit or None
+        The rejected free fit when ``fit == "ml_constrained"`` (diagnostics).
     """
 
     cylinder: CylinderFit
     centre: FloatArray
     seed: str
     angle_to_ml_deg: float
+    fit: str = "free"
+    fit_reason: str = ""
+    free: CylinderFit | None = None
 
     def to_dict(self) -> dict:
         """fits.json surface entry: the contract keys first, then diagnostics."""
@@ -77,6 +190,14 @@ class FacetFit:
         d["centre"] = [float(v) for v in self.centre]
         d["seed"] = self.seed
         d["angle_to_ml_deg"] = float(self.angle_to_ml_deg)
+        d["fit"] = self.fit
+        d["fit_reason"] = self.fit_reason
+        if self.free is not None:
+            d["free_fit"] = {
+                k: v
+                for k, v in self.free.to_dict().items()
+                if k in ("point", "direction", "radius", "rms_mm", "axis_sd_deg")
+            }
         return d
 
 
@@ -84,6 +205,54 @@ def _score(fit: CylinderFit, points: FloatArray, robust: bool) -> float:
     q = points - fit.point
     res = np.linalg.norm(np.cross(q, fit.direction), axis=1) - fit.radius
     return float(1.4826 * np.median(np.abs(res))) if robust else float(np.sqrt(np.mean(res**2)))
+
+
+def _constrained(p: FloatArray, m: FloatArray, robust: bool, min_points: int) -> CylinderFit:
+    """ML-constrained refit: the radius profile of :data:`CONSTRAINED_RADIUS_DEGREE`, else a
+    lower degree when that one's radius is outside :data:`RADIUS_RANGE_MM` (a short patch can
+    let the profile trade curvature against the centre); the plausible fit with the smallest
+    RMS residual wins (the highest degree when none is plausible)."""
+    lo, hi = RADIUS_RANGE_MM
+    fits: list[tuple[int, float, CylinderFit]] = []
+    last: ValueError | None = None
+    for deg in sorted({CONSTRAINED_RADIUS_DEGREE, 0}, reverse=True):
+        try:
+            f = cylinder_with_axis(p, m, robust=robust, min_points=min_points, radius_degree=deg)
+        except ValueError as exc:
+            last = exc
+            continue
+        if deg != CONSTRAINED_RADIUS_DEGREE:
+            f = dataclasses.replace(
+                f, warnings=(*f.warnings, f"radius profile of degree {deg} used")
+            )
+        fits.append((0 if lo <= f.radius <= hi else 1, len(fits), f))
+        if not fits[-1][0]:
+            break
+    if not fits:
+        assert last is not None
+        raise last
+    return min(fits, key=lambda t: (t[0], t[1]))[2]
+
+
+#: Axes whose facets always use the ML-constrained fit. tf_extension: the distal condyles facing
+#: the plateau at extension are nearly spherical patches (sagittal and coronal radii alike), on
+#: which a free cylinder axis is ill-posed by geometry even when the fit looks plausible.
+ML_CONSTRAINED_AXES: tuple[str, ...] = ("tf_extension",)
+#: Axes whose implausible free fits fall back to the ML-constrained fit: the condylar (TF) axes,
+#: which are by definition flexion axes close to ML. The trochlear facets (hinge, efc, ffc) are
+#: inclined surfaces whose free cylinder axis legitimately deviates from ML (45-48 deg on the real
+#: Lenhart knee's lateral EFC facet), so they keep their free fit.
+FALLBACK_AXES: tuple[str, ...] = ("tf_extension", "tf_flexion")
+
+
+def fit_policy(surface: str) -> dict[str, bool]:
+    """``fit_facet`` options for a surface name such as ``'tf_flexion_medial'``.
+
+    One policy for the trochlea stage and the synthetic truth (kneepipe.synth.truth), so that
+    the truth differs from the pipeline only by selection and registration.
+    """
+    axis = surface.rpartition("_")[0] if surface.endswith(("_medial", "_lateral")) else surface
+    return {"ml_constrained": axis in ML_CONSTRAINED_AXES, "fallback": axis in FALLBACK_AXES}
 
 
 def fit_facet(
@@ -96,6 +265,8 @@ def fit_facet(
     axis_sd_warn_deg: float = 5.0,
     seed_angles_deg: tuple[float, ...] = (-30.0, 0.0, 30.0),
     max_angle_to_ml_deg: float | None = None,
+    fallback: bool = True,
+    ml_constrained: bool = False,
 ) -> FacetFit:
     """Multi-start cylinder fit of one facet patch and its facet centre.
 
@@ -118,10 +289,17 @@ def fit_facet(
     max_angle_to_ml_deg : float, optional
         Anatomical prior: prefer the best start whose axis is within this angle of ``ml_dir``;
         if none is, the best overall is kept and a warning recorded. None: no preference.
+    fallback : bool
+        When the chosen free fit is implausible (:func:`plausibility`), refit with the axis
+        fixed to ``ml_dir`` (module docstring) and warn. False: always keep the free fit.
+    ml_constrained : bool
+        Use the ML-constrained fit whatever the free fit gives (``fit_reason`` says so; no
+        warning). The free fit is still computed and reported as ``free_fit``.
 
     Returns
     -------
     FacetFit
+        ``fit`` says which fit was used and ``fit_reason`` why.
 
     Raises
     ------
@@ -202,9 +380,53 @@ def fit_facet(
         iterations=fit.iterations,
         warnings=fit.warnings,
     )
+    angle = float(np.degrees(np.arccos(np.clip(abs(direction @ m), 0.0, 1.0))))
+    reasons = plausibility(fit, angle) if fallback else []
+    if reasons or ml_constrained:
+        reason = "; ".join(reasons) if reasons else "ML-constrained fit requested"
+        try:
+            con = _constrained(p, m, robust, min_points)
+        except ValueError as exc:
+            note = (
+                f"free cylinder implausible ({reason}) and the ML-constrained refit failed: {exc}"
+            )
+            warnings.warn(note, FitWarning, stacklevel=2)
+            fit = dataclasses.replace(fit, warnings=(*fit.warnings, note))
+            return FacetFit(
+                cylinder=fit,
+                centre=facet_centre(fit, p),
+                seed=seed_name,
+                angle_to_ml_deg=angle,
+                fit="free",
+                fit_reason=f"implausible ({reason}); constrained refit failed",
+            )
+        notes = [
+            f"free cylinder implausible ({reason}): refitted with the axis fixed to ML "
+            f"(radius {con.radius:.1f} mm, rms {con.rms_mm:.2f} mm)",
+            *con.warnings,
+        ]
+        lo, hi = RADIUS_RANGE_MM
+        if not lo <= con.radius <= hi:
+            notes.append(
+                f"ML-constrained radius {con.radius:.1f} mm is also outside {lo:g}-{hi:g} mm: "
+                "check the selection"
+            )
+        if not reasons:
+            notes = notes[1:]  # requested, not a fallback: nothing to warn about
+        con = dataclasses.replace(con, warnings=tuple(notes))
+        for note in con.warnings:
+            warnings.warn(note, FitWarning, stacklevel=2)
+        return FacetFit(
+            cylinder=con,
+            centre=facet_centre(con, p),
+            seed="ml",
+            angle_to_ml_deg=0.0,
+            fit="ml_constrained",
+            fit_reason=reason,
+            free=fit,
+        )
     for note in fit.warnings:
         warnings.warn(note, FitWarning, stacklevel=2)
-    angle = float(np.degrees(np.arccos(np.clip(abs(direction @ m), 0.0, 1.0))))
     return FacetFit(
         cylinder=fit, centre=facet_centre(fit, p), seed=seed_name, angle_to_ml_deg=angle
     )

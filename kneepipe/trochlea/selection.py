@@ -32,10 +32,16 @@ Rules (the paper selected by hand in 3-Matic; these are kneepipe's automatic equ
    femur: it is located on the union of the patellar regions of all registered poses (the
    whole trochlea the patella visits) and then splits every patellar surface (hinge, efc, ffc),
    so that a one-sided contact at one pose (a patella riding laterally at EOS_0) cannot move
-   it. The condyles are split the same way at the intercondylar notch, located on the union of
-   the tibial regions at the extension and flexion poses. If a union lies (almost, < 10 %) on
-   one side of its plane, the femur's ML midline (``ml_midpoint``, the epicondyle midpoint) is
-   used instead.
+   it. If a union lies (almost, < 10 %) on one side of its plane, the femur's ML midline
+   (``ml_midpoint``, the epicondyle midpoint) is used instead.
+2b. The condyles are split at the intercondylar notch (:func:`notch_position`), located on the
+   union of the tibial regions at the extension and flexion poses: the longest run of empty
+   1 mm ML bins within ``NOTCH_SEARCH_MM`` (12 mm) of the epicondyle midpoint (no femoral
+   surface faces the plateau over the notch), else the least-populated bin there. The
+   trochlear valley rule (2) is not used for the condyles: against a flat plateau both condyles
+   stand at the same height and the facing region has no valley; on the sample it put the
+   split inside the medial condyle (lateral patches reaching 15 mm medial). Without
+   ``ml_midpoint`` rule 2 is used.
 3. Hinge region (:func:`union_of_regions`): the union over the hinge poses of the patellar
    contact regions (1). Which poses are hinge poses is the caller's choice
    (``select_surfaces(hinge_poses=...)``; the stage default is every registered pose, as the
@@ -43,7 +49,19 @@ Rules (the paper selected by hand in 3-Matic; these are kneepipe's automatic equ
 4. Condyles: rule 1 with the tibia as the facing bone at the extension pose (EOS_0, distal
    condyles: ``tf_extension``) and at the flexion pose (EOS_90, posterior condyles:
    ``tf_flexion``), split by rule 2.
-5. A user selection (vertex ids of the canonical femur mesh, or a patch mesh in its frame)
+5. Condylar arc window (:func:`sagittal_window`; tf_extension and tf_flexion only, when the
+   epicondylar midpoint is known). A convex condyle of sagittal radius ``R`` facing a (nearly
+   flat) plateau lies within ``margin`` of its closest approach only over the half-angle
+   ``acos(1 - margin / R)`` about its centre: 29 deg for R = 20 mm and a 2.5 mm margin, 40 deg
+   for 10 mm at R = 42 mm. A flat or concave femoral surface can stay within the margin much
+   farther: at the flexion pose the flat posterior metaphysis above the condyles and, at the
+   extension pose, the notch walls face the plateau within a few mm (seen on the synthetic
+   sample: tf_flexion strips reaching 35 mm proximal, whose ML-constrained circle radius was
+   150-1000 mm). So each side of a condylar region keeps only the vertices whose sagittal
+   angle about the epicondylar axis (through ``ml_midpoint`` along ``ml_dir``) is within
+   ``TF_WINDOW_DEG`` (45 deg) of that side's closest-approach vertex. A side that would fall
+   below ``min_points`` keeps its unwindowed vertices (recorded in ``info``).
+6. A user selection (vertex ids of the canonical femur mesh, or a patch mesh in its frame)
    replaces the automatic one for that surface (:func:`vertex_ids_from_patch`).
 """
 
@@ -58,6 +76,11 @@ from ..geometry.mesh import Surface, distances_to_posed_surface, min_gap
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
+
+#: Half-width of the condylar arc window about the epicondylar axis (deg), rule 5.
+TF_WINDOW_DEG = 45.0
+#: Half-width of the notch search about the epicondyle midpoint (mm), rule 2b.
+NOTCH_SEARCH_MM = 12.0
 
 
 @dataclass(frozen=True)
@@ -353,6 +376,146 @@ def _split_plane(
     return s0
 
 
+def sagittal_window(
+    points: ArrayLike,
+    distance_mm: ArrayLike,
+    ml_dir: ArrayLike,
+    axis_point: ArrayLike,
+    window_deg: float = TF_WINDOW_DEG,
+) -> NDArray[np.bool_]:
+    """Mask (k,) of the points within ``window_deg`` of the closest-approach point: rule 5.
+
+    Parameters
+    ----------
+    points : (k, 3) float
+        One side of a condylar region (femur mesh frame, mm).
+    distance_mm : (k,) float
+        Their distances to the facing bone (mm); the smallest marks the closest approach.
+    ml_dir : (3,) float
+        Medial-to-lateral direction (the axis of the sagittal angle).
+    axis_point : (3,) float
+        A point of the epicondylar axis (mm), e.g. the epicondyle midpoint.
+    window_deg : float
+        Half-width of the window (deg).
+
+    Returns
+    -------
+    (k,) bool
+        True where the sagittal angle about the axis differs from that of the closest point by
+        at most ``window_deg`` (all True for an empty input).
+    """
+    p = np.asarray(points, dtype=float)
+    d = np.asarray(distance_mm, dtype=float)
+    if len(p) == 0:
+        return np.zeros(0, dtype=bool)
+    m = unit_vector(ml_dir, "ml_dir")
+    e1 = np.cross(m, np.eye(3)[int(np.argmin(np.abs(m)))])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(m, e1)
+    q = p - np.asarray(axis_point, dtype=float)
+    ang = np.arctan2(q @ e2, q @ e1)
+    ref = ang[int(np.argmin(d))]
+    delta = np.angle(np.exp(1j * (ang - ref)))
+    return np.abs(np.degrees(delta)) <= window_deg
+
+
+def _windowed(
+    femur: Surface,
+    reg: ContactRegion,
+    med: NDArray[np.bool_],
+    ml_dir: FloatArray,
+    axis_point: FloatArray | None,
+    min_points: int,
+    window_deg: float,
+) -> tuple[ContactRegion, NDArray[np.bool_], dict]:
+    """Rule 5 on each side of a condylar region; a side left too small stays unwindowed."""
+    if axis_point is None or len(reg.vertex_ids) == 0:
+        return reg, med, {"window_deg": None}
+    keep = np.ones(len(reg.vertex_ids), dtype=bool)
+    dropped = {}
+    for side, mask in (("medial", med), ("lateral", ~med)):
+        idx = np.flatnonzero(mask)
+        if len(idx) == 0:
+            continue
+        ok = sagittal_window(
+            femur.vertices[reg.vertex_ids[idx]],
+            reg.distance_mm[idx],
+            ml_dir,
+            axis_point,
+            window_deg,
+        )
+        if ok.sum() < max(min_points, 1):
+            dropped[side] = 0
+            continue
+        keep[idx[~ok]] = False
+        dropped[side] = int((~ok).sum())
+    out = ContactRegion(
+        vertex_ids=reg.vertex_ids[keep],
+        distance_mm=reg.distance_mm[keep],
+        min_gap_mm=reg.min_gap_mm,
+        threshold_mm=reg.threshold_mm,
+    )
+    return out, med[keep], {"window_deg": window_deg, "window_dropped": dropped}
+
+
+def notch_position(
+    points: ArrayLike,
+    ml_dir: ArrayLike,
+    s_mid: float,
+    *,
+    search_mm: float = NOTCH_SEARCH_MM,
+    bin_mm: float = 1.0,
+) -> float:
+    """ML coordinate of the intercondylar notch in a condylar contact region: rule 2b.
+
+    Parameters
+    ----------
+    points : (k, 3) float
+        Union of the tibial contact regions (femur mesh frame, mm).
+    ml_dir : (3,) float
+        Medial-to-lateral direction.
+    s_mid : float
+        ML coordinate of the femur's midline (epicondyle midpoint, mm).
+    search_mm : float
+        Half-width of the search interval about ``s_mid`` (mm).
+    bin_mm : float
+        Bin width of the ML histogram (mm).
+
+    Returns
+    -------
+    float
+        Middle of the longest run of empty bins within ``s_mid +- search_mm`` (the notch:
+        no femoral surface faces the plateau there), the one nearest ``s_mid`` on ties; the
+        least-populated bin when no bin is empty; ``s_mid`` when the region has no points there.
+    """
+    m = unit_vector(ml_dir, "ml_dir")
+    s = np.asarray(points, dtype=float) @ m
+    edges = np.arange(s_mid - search_mm, s_mid + search_mm + 1e-9, bin_mm)
+    counts, _ = np.histogram(s, bins=edges)
+    centres = 0.5 * (edges[:-1] + edges[1:])
+    if counts.sum() == 0:
+        return float(s_mid)
+    empty = np.flatnonzero(counts == 0)
+    if len(empty):
+        runs = np.split(empty, np.flatnonzero(np.diff(empty) > 1) + 1)
+        run = max(runs, key=lambda r: (len(r), -abs(centres[r].mean() - s_mid)))
+        return float(centres[run].mean())
+    low = np.flatnonzero(counts == counts.min())
+    return float(centres[low[np.argmin(np.abs(centres[low] - s_mid))]])
+
+
+def _notch_plane(
+    femur: Surface, regions: list[ContactRegion], ml_dir: FloatArray, s_mid: float | None
+) -> float | None:
+    """Notch ML coordinate of the union of condylar regions (rule 2b); rule 2 without a midline."""
+    if s_mid is None:
+        return _split_plane(femur, regions, ml_dir, None)
+    ids = np.unique(np.concatenate([r.vertex_ids for r in regions])) if regions else np.zeros(0)
+    if len(ids) < 10:
+        return s_mid
+    return notch_position(femur.vertices[ids.astype(np.int64)], ml_dir, s_mid)
+
+
 def _sides(femur: Surface, reg: ContactRegion, ml_dir: FloatArray, s0: float | None):
     if s0 is None:
         return np.zeros(len(reg.vertex_ids), dtype=bool)
@@ -408,6 +571,7 @@ def select_surfaces(
     min_points: int = 0,
     margin_steps_mm: tuple[float, ...] = (),
     ml_midpoint: ArrayLike | None = None,
+    tf_window_deg: float = TF_WINDOW_DEG,
 ) -> dict[str, SurfaceSelection]:
     """All automatic selections (rules 1-4 of the module docstring).
 
@@ -440,7 +604,10 @@ def select_surfaces(
         Wider margins to try in order (only those above ``gap_margin_mm``).
     ml_midpoint : (3,) float, optional
         A point of the femur's ML midline (e.g. the epicondyle midpoint, mm): the split plane
-        when a union of regions lies on one side only.
+        when a union of regions lies on one side only, and the point of the epicondylar axis
+        of the condylar arc window (rule 5; without it no window is applied).
+    tf_window_deg : float
+        Half-width of the condylar arc window (deg), rule 5.
 
     Returns
     -------
@@ -527,7 +694,7 @@ def select_surfaces(
             )
             for p in tf_poses
         }
-        s_tf = _split_plane(femur, list(tf.values()), m, fallback)
+        s_tf = _notch_plane(femur, list(tf.values()), m, fallback)
         for key, pose in (("tf_extension", extension_pose), ("tf_flexion", flexion_pose)):
             if pose not in tf:
                 continue
@@ -543,7 +710,16 @@ def select_surfaces(
                 facing_angle_deg,
                 min_points,
             )
-            info = {pose: _info(reg, s_tf, margin)}
+            reg, med, win = _windowed(
+                femur,
+                reg,
+                med,
+                m,
+                None if ml_midpoint is None else np.asarray(ml_midpoint, dtype=float),
+                min_points,
+                tf_window_deg,
+            )
+            info = {pose: {**_info(reg, s_tf, margin), **win}}
             for side, mask in (("medial", med), ("lateral", ~med)):
                 out[f"{key}_{side}"] = SurfaceSelection(reg.vertex_ids[mask], "auto", (pose,), info)
     order = ["hinge", "efc", "ffc", "tf_extension", "tf_flexion"]

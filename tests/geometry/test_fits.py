@@ -217,3 +217,45 @@ def test_sphere_errors():
     flat = np.column_stack([rng.uniform(size=(50, 2)), np.zeros(50)])
     with pytest.raises(ValueError, match=r"planar|coplanar"):
         sphere_from_points(flat)
+
+
+@pytest.mark.parametrize("arc_deg", [20.0, 60.0])
+def test_cylinder_with_axis_exact_and_robust(arc_deg):
+    from kneepipe.geometry.fits import cylinder_with_axis
+
+    rng = np.random.default_rng(4)
+    a = np.array([0.2, -0.1, 1.0]) / np.linalg.norm([0.2, -0.1, 1.0])
+    e1 = np.cross(a, [1.0, 0, 0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(a, e1)
+    x0 = np.array([5.0, -3.0, 2.0])
+    t = np.radians(rng.uniform(0, arc_deg, 300))
+    s = rng.uniform(-10, 10, 300)
+    pts = x0 + 18.0 * (np.cos(t)[:, None] * e1 + np.sin(t)[:, None] * e2) + s[:, None] * a
+    fit = cylinder_with_axis(pts, a)
+    assert fit.radius == pytest.approx(18.0, abs=1e-8)
+    centre = facet_centre(fit, pts)
+    expected = x0 + ((pts.mean(0) - x0) @ a) * a
+    np.testing.assert_allclose(centre, expected, atol=1e-7)
+    np.testing.assert_allclose(fit.point, centre, atol=1e-9)
+    assert fit.axis_sd_deg == 0.0 and fit.point_sd_mm < 1e-6
+    assert "point_sd_mm" in fit.to_dict()
+    if arc_deg < 60.0:
+        return  # a 20 deg arc (sagitta 0.3 mm) cannot tell 3 mm outliers from curvature
+    # 10 % gross radial outliers (3 mm outward): the Huber fit stays close
+    bad = pts.copy()
+    q = bad[::10] - x0
+    radial = q - (q @ a)[:, None] * a
+    bad[::10] += 3.0 * radial / np.linalg.norm(radial, axis=1)[:, None]
+    rob = cylinder_with_axis(bad, a, robust=True)
+    assert abs(rob.radius - 18.0) < 0.5
+
+
+def test_cylinder_with_axis_straight_profile_raises():
+    from kneepipe.geometry.fits import cylinder_with_axis
+
+    rng = np.random.default_rng(0)
+    pts = np.column_stack([rng.uniform(-10, 10, 100), rng.uniform(-10, 10, 100), np.zeros(100)])
+    pts[:, 2] += 1e-9 * pts[:, 0] ** 2  # a (numerically) flat sheet containing the axis
+    with pytest.raises(ValueError, match=r"straight profile|planar|line"):
+        cylinder_with_axis(pts, [1.0, 0, 0])

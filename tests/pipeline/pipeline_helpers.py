@@ -54,7 +54,8 @@ def comparable_outputs(output: Path) -> dict[str, object]:
         if not p.is_file() or rel.startswith(".kneepipe") or p.name == "manifest.json":
             continue
         if p.suffix == ".csv":
-            files[rel] = pd.read_csv(p)
+            frame = pd.read_csv(p)
+            files[rel] = frame.drop(columns=[c for c in ("seconds",) if c in frame])
         elif p.suffix == ".json":
             text = p.read_text().replace(str(output), "<output>")
             files[rel] = _drop_timings(json.loads(text))

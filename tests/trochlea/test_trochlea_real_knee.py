@@ -17,6 +17,7 @@ import trimesh
 from kneepipe.geometry.mesh import Surface
 from kneepipe.geometry.transforms import invert_transform, make_transform
 from kneepipe.trochlea import axes_from_facets, axis_direction, fit_facet, select_surfaces
+from kneepipe.trochlea.axes import fit_policy
 
 ML = np.array([0.0, 0.0, 1.0])
 PATELLA_OFFSET_MM = np.array([53.0, 5.0, 4.0])
@@ -61,7 +62,9 @@ def _analyse(fv, ff, folder):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         facets = {
-            n: fit_facet(F.vertices[s.vertex_ids], F.vertex_normals[s.vertex_ids], ML)
+            n: fit_facet(
+                F.vertices[s.vertex_ids], F.vertex_normals[s.vertex_ids], ML, **fit_policy(n)
+            )
             for n, s in sel.items()
         }
     return sel, facets, axes_from_facets(facets)

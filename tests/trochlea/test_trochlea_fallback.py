@@ -1,0 +1,109 @@
+"""Plausibility rules and the ML-constrained refit of ill-determined facet cylinders."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+
+from kneepipe.geometry.fits import CylinderFit, FitWarning
+from kneepipe.trochlea import fit_facet
+from kneepipe.trochlea.axes import RADIUS_RANGE_MM, plausibility
+from kneepipe.trochlea.selection import notch_position, sagittal_window
+
+ML = np.array([0.0, 0.0, 1.0])
+
+
+def _strip(arc_deg, width_mm, radius, noise, n=400, seed=0, phi0=-180.0):
+    """Points of a cylinder about the z (ML) axis through (0, 0): a short sagittal arc."""
+    rng = np.random.default_rng(seed)
+    phi = np.radians(phi0 + rng.uniform(-arc_deg / 2, arc_deg / 2, n))
+    z = rng.uniform(-width_mm / 2, width_mm / 2, n) + 20.0
+    r = radius + rng.normal(0.0, noise, n)
+    pts = np.column_stack([r * np.cos(phi), r * np.sin(phi), z])
+    nrm = np.column_stack([np.cos(phi), np.sin(phi), np.zeros(n)])
+    return pts, nrm
+
+
+def _fit(points, normals, **kw):
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", FitWarning)
+        f = fit_facet(points, normals, ML, **kw)
+    return f, [str(w.message) for w in caught]
+
+
+def _condyle(arc_deg, width_mm, radius, coronal_radius, noise, n=400, seed=0):
+    """A nearly spherical condyle patch: surface of revolution about the z (ML) axis."""
+    rng = np.random.default_rng(seed)
+    phi = np.radians(-180.0 + rng.uniform(-arc_deg / 2, arc_deg / 2, n))
+    z = rng.uniform(-width_mm / 2, width_mm / 2, n)
+    r = radius - z**2 / (2 * coronal_radius) + rng.normal(0.0, noise, n)
+    pts = np.column_stack([r * np.cos(phi), r * np.sin(phi), z + 20.0])
+    nrm = np.column_stack([np.cos(phi), np.sin(phi), z / coronal_radius])
+    return pts, nrm / np.linalg.norm(nrm, axis=1)[:, None]
+
+
+@pytest.mark.parametrize("seed", [0, 2])
+def test_ill_determined_patch_falls_back_and_recovers_the_centre(seed):
+    # 40 deg of a 20 mm condyle whose coronal radius is also 20 mm, 0.2 mm noise: the free
+    # cylinder axis swings to AP (~87 deg from ML); the ML-constrained circle is well posed
+    pts, nrm = _condyle(40.0, 16.0, 20.0, 20.0, 0.2, seed=seed)
+    free, _ = _fit(pts, nrm, fallback=False)
+    assert plausibility(free.cylinder, free.angle_to_ml_deg)  # the free fit IS implausible
+    f, msgs = _fit(pts, nrm)
+    assert f.fit == "ml_constrained" and "from ML" in f.fit_reason
+    assert any("refitted with the axis fixed to ML" in m for m in msgs)
+    np.testing.assert_allclose(f.cylinder.direction, ML, atol=1e-12)
+    # facet centre: near the true axis (x = y = 0), at the patch centroid's ML coordinate
+    # (the coronal curvature smears the projected profile: a ~1-2 mm bias remains)
+    assert np.hypot(*f.centre[:2]) < 2.5
+    assert f.centre[2] == pytest.approx(pts[:, 2].mean(), abs=1e-9)
+    assert abs(f.cylinder.radius - 20.0) < 2.0
+    d = f.to_dict()
+    assert d["fit"] == "ml_constrained" and "free_fit" in d and d["axis_sd_deg"] == 0.0
+
+
+def test_well_determined_patch_keeps_the_free_fit():
+    pts, nrm = _strip(120.0, 20.0, 22.0, 0.05, seed=1)
+    f, _ = _fit(pts, nrm)
+    assert f.fit == "free" and f.fit_reason == ""
+    assert abs(f.cylinder.radius - 22.0) < 0.1
+    assert f.to_dict()["fit"] == "free"
+
+
+def _cyl(radius, sd):
+    return CylinderFit(np.zeros(3), ML, radius, 0.1, 100, sd, 0.1, True, 5)
+
+
+def test_plausibility_rules():
+    lo, hi = RADIUS_RANGE_MM
+    assert plausibility(_cyl(20.0, 1.0), 10.0) == []
+    assert "radius" in plausibility(_cyl(hi + 1.0, 1.0), 0.0)[0]
+    assert "radius" in plausibility(_cyl(lo - 1.0, 1.0), 0.0)[0]
+    assert "from ML" in plausibility(_cyl(20.0, 1.0), 60.0)[0]
+    assert "SD" in plausibility(_cyl(20.0, 25.0), 0.0)[0]
+    assert len(plausibility(_cyl(120.0, 25.0), 80.0)) == 3
+
+
+def test_fallback_can_be_disabled():
+    pts, nrm = _condyle(40.0, 16.0, 20.0, 20.0, 0.2)
+    f, _ = _fit(pts, nrm, fallback=False)
+    assert f.fit == "free"
+
+
+def test_notch_position_finds_the_gap_between_condyles():
+    rng = np.random.default_rng(0)
+    s = np.concatenate([rng.uniform(-35, -9, 300), rng.uniform(7, 33, 300)])
+    pts = np.column_stack([rng.normal(size=600), rng.normal(size=600), s])
+    assert notch_position(pts, ML, 0.0) == pytest.approx(-1.0, abs=1.0)
+    # no gap near the midline: the least-populated bin, or the midline for no points
+    assert notch_position(pts[:5] * 0 + [0, 0, 100.0], ML, 0.0) == 0.0
+
+
+def test_sagittal_window_drops_surfaces_far_from_the_contact():
+    phi = np.radians(np.array([-180.0, -150.0, -215.0, -120.0, -250.0]))
+    pts = np.column_stack([20 * np.cos(phi), 20 * np.sin(phi), np.zeros(5)])
+    d = np.array([4.0, 5.0, 5.0, 6.0, 6.0])
+    keep = sagittal_window(pts, d, ML, np.zeros(3), 45.0)
+    assert keep.tolist() == [True, True, True, False, False]
