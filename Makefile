@@ -30,11 +30,14 @@ test-fast: $(STAMP)
 	$(BIN)/python -m pytest -q -n 2 --dist loadfile -m "not slow" $(PYTEST_ARGS)
 
 ## Generate the 10-subject synthetic cohort, run the whole pipeline and write the paper's tables.
-tables: $(STAMP)
-	$(BIN)/kneepipe synth --subjects 10 --seed 2019 $(COHORT)
+tables: $(COHORT)/study.yaml
 	$(BIN)/kneepipe run $(COHORT)/study.yaml --keep-going
 	@echo "report: $(COHORT)/output/report (table1.md ... figure3.png)"
 	@cat $(COHORT)/output/report/table1.md
+
+$(COHORT)/study.yaml: $(STAMP) $(wildcard kneepipe/synth/*.py)
+	rm -rf $(COHORT)
+	$(BIN)/kneepipe synth --subjects 10 --seed 2019 $(COHORT)
 
 ## Benchmarks: speed and accuracy figures, printed (not timed tests).
 bench: $(STAMP)
