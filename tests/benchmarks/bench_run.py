@@ -1,7 +1,8 @@
 """Benchmark of ``kneepipe run`` (issue 10): cold vs warm, one changed subject, 2 workers vs 1.
 
-Usage: ``python tests/benchmarks/bench_run.py [--subjects N] [--scaling-subjects M]``
-(defaults 10 and 10). Generates a synthetic cohort in a temporary folder, then prints:
+Usage: ``python tests/benchmarks/bench_run.py [--subjects N] [--scaling-subjects M]
+[--cohort OUT]`` (defaults 10 and 10). Generates a synthetic cohort in a temporary folder (or
+copies the one ``kneepipe synth`` wrote to OUT), then prints:
 
 * cold run with 2 workers and a no-change warm run (target: warm < 5 % of cold);
 * a run after changing one subject's outline file (only that subject's units and the study
@@ -14,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -41,11 +43,24 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--subjects", type=int, default=10)
     ap.add_argument("--scaling-subjects", type=int, default=10)
+    ap.add_argument(
+        "--cohort",
+        type=Path,
+        default=None,
+        help="reuse this `kneepipe synth` output (copied) instead of generating one",
+    )
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         cohort = Path(tmp) / "cohort"
-        t, _ = kneepipe("synth", "--subjects", str(args.subjects), "--seed", "11", str(cohort))
-        print(f"synth {args.subjects} subjects: {t:.1f} s")
+        if args.cohort is not None:
+            shutil.copytree(args.cohort / "subjects", cohort / "subjects")
+            doc = yaml.safe_load((args.cohort / "study.yaml").read_text())
+            doc["output"] = "output"
+            (cohort / "study.yaml").write_text(yaml.safe_dump(doc))
+            args.subjects = len(list((cohort / "subjects").iterdir()))
+        else:
+            t, _ = kneepipe("synth", "--subjects", str(args.subjects), "--seed", "11", str(cohort))
+            print(f"synth {args.subjects} subjects: {t:.1f} s")
         study = cohort / "study.yaml"
         cold, _ = kneepipe("run", str(study), "--workers", "2")
         warm, _ = kneepipe("run", str(study), "--workers", "2")
