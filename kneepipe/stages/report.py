@@ -251,10 +251,22 @@ def figure3_points(descriptives: pd.DataFrame, kinematics: pd.DataFrame | None, 
 
 
 def figure3_curves(curves: pd.DataFrame, measures, sources) -> pd.DataFrame:
-    """Subject-mean curves on the flexion grid: ``source, measure, tf_flexion_deg, value``."""
+    """Subject-mean curves on the flexion grid: ``source, measure, tf_flexion_deg, value``.
+
+    A model may have no value for some subjects at some angles (a tendon that cannot close, a
+    flexion its TF axis cannot reach). A mean over a changing set of subjects would jump where a
+    subject drops out, so the mean is drawn only where every subject of that source has a value
+    (NaN elsewhere: a gap in the line), and ``n`` says how many subjects that is.
+    """
     sub = curves[curves["measure"].isin(measures) & curves["source"].isin(sources)].copy()
     sub["tf_flexion_deg"] = sub["tf_flexion_deg"].astype(float).round(6)
-    return sub.groupby(["source", "measure", "tf_flexion_deg"])["value"].mean().reset_index()
+    keys = ["source", "measure", "tf_flexion_deg"]
+    out = sub.groupby(keys)["value"].agg(["mean", "count"]).reset_index()
+    n_subjects = sub.groupby("source")["subject"].nunique()
+    complete = out["count"].to_numpy() == out["source"].map(n_subjects).to_numpy()
+    out["value"] = np.where(complete, out["mean"], np.nan)
+    out["n"] = out["source"].map(n_subjects)
+    return out[[*keys, "value", "n"]]
 
 
 def plot_figure3(
