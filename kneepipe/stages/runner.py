@@ -284,12 +284,11 @@ def run_subject_chain(
 
 
 def _forced(opts: RunOptions) -> tuple[str, ...]:
+    """Units that must re-run whatever their records say (--force, --from STAGE)."""
     if opts.force:
         return ALL_UNITS
     if opts.from_stage:
-        order = list(ALL_UNITS)
-        start = order.index(opts.from_stage if opts.from_stage != "predict" else "predict")
-        return tuple(order[start:])
+        return ALL_UNITS[ALL_UNITS.index(opts.from_stage) :]
     return ()
 
 

@@ -28,8 +28,8 @@ import yaml
 def kneepipe(*args: str) -> tuple[float, str]:
     t0 = time.perf_counter()
     res = subprocess.run([sys.executable, "-m", "kneepipe", *args], capture_output=True, text=True)
-    if res.returncode not in (0, 1):
-        raise SystemExit(res.stderr)
+    if res.returncode != 0:
+        raise SystemExit(f"kneepipe {' '.join(args)} exited {res.returncode}:\n{res.stderr}")
     return time.perf_counter() - t0, res.stderr
 
 
@@ -79,6 +79,7 @@ def main() -> None:
         print(f"after changing S02's EOS_45 frontal patella outline: {t:.1f} s; re-ran {units}")
 
         doc = yaml.safe_load(study.read_text())
+        doc["subjects"]["root"] = str(cohort / "subjects")
         doc["subjects"]["ids"] = [f"S{i:02d}" for i in range(1, args.scaling_subjects + 1)]
         if args.scaling_subjects > args.subjects:
             raise SystemExit("--scaling-subjects must not exceed --subjects")
