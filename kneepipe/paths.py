@@ -8,6 +8,7 @@ Input layout (one folder per subject under ``subjects.root``; ``kneepipe synth``
         mri/labels.nii.gz|.nii|.nrrd      or one label volume (import.label_map gives the labels)
         landmarks.json|.csv|.fcsv|.mrk.json   optional anatomical landmarks (MRI frame, mm)
         eos/<pose>/<view>_<bone>.json|.csv|.png|.tif   traced outline or mask, per pose and view
+        eos/<pose>/<view>.dcm             optional EOS DICOM: pixel spacing and distances only
         init/<pose>.json                  optional initial poses for registration
         truth/                            ground truth of synthetic subjects: NEVER read by a stage
 
@@ -77,6 +78,10 @@ class SubjectInputs:
 
     def outline(self, pose: str, view: str, bone: str) -> Path | None:
         return next((p for p in self.outline_candidates(pose, view, bone) if p.is_file()), None)
+
+    def eos_dicom(self, pose: str, view: str) -> Path:
+        """Optional EOS DICOM image of one view: ``eos/<pose>/<view>.dcm`` (geometry only)."""
+        return self.eos_dir / pose / f"{view}.dcm"
 
     def mask_sidecar(self, pose: str, view: str, bone: str) -> Path:
         """Optional ``{pixel_mm, c0, r0}`` beside a mask image (kneepipe.io.outlines)."""

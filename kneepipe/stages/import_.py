@@ -156,6 +156,7 @@ class ImportedSubject:
     volume: dict[str, Any] | None = None
     notes: list[str] = field(default_factory=list)
     spacing_mm: float = 0.5
+    dicom: dict[str, dict[str, Any]] = field(default_factory=dict)
 
     @property
     def n_outlines(self) -> int:
@@ -190,7 +191,8 @@ def import_subject(cfg: StudyConfig, paths: StudyPaths, subject: str) -> Importe
     side, side_source, notes = _resolve_side(cfg, inp, subject)
     mirrored = side == "left"
     meshes, reports, mesh_inputs, volume = _read_meshes(cfg, inp)
-    outlines = _read_outlines(cfg, inp)
+    dicom: dict[str, dict[str, Any]] = {}
+    outlines = _read_outlines(cfg, inp, dicom)
     raw_landmarks, lm_file = _read_file_landmarks(inp)
 
     M = mirror_matrix(MESH_MIRROR_AXIS)
@@ -209,7 +211,7 @@ def import_subject(cfg: StudyConfig, paths: StudyPaths, subject: str) -> Importe
         subject=subject, side=side, side_source=side_source, mirrored=mirrored, meshes=meshes,
         reports=reports, mesh_inputs=mesh_inputs, outlines=outlines, landmarks=landmarks,
         landmark_sources=sources, landmark_file=lm_file.name if lm_file else None, volume=volume,
-        notes=notes, spacing_mm=cfg.import_.outline_spacing_mm,
+        notes=notes, spacing_mm=cfg.import_.outline_spacing_mm, dicom=dicom,
     )
 
 
@@ -290,7 +292,7 @@ def _read_meshes(cfg: StudyConfig, inp: SubjectInputs
     return meshes, reports, mesh_inputs, info
 
 
-def _read_outlines(cfg: StudyConfig, inp: SubjectInputs
+def _read_outlines(cfg: StudyConfig, inp: SubjectInputs, dicom: dict[str, dict[str, Any]]
                    ) -> dict[str, dict[str, dict[str, Outline]]]:
     out: dict[str, dict[str, dict[str, Outline]]] = {}
     suffixes = "/".join(OUTLINE_SUFFIXES)
@@ -310,12 +312,48 @@ def _read_outlines(cfg: StudyConfig, inp: SubjectInputs
         for view in VIEWS:
             out[pose][view] = {}
             geo = getattr(cfg.imaging, view)
+            pixel_mm = _dicom_pixel_mm(inp, pose, view, geo, dicom)
             for bone in BONES:
                 path = inp.outline(pose, view, bone)
                 out[pose][view][bone] = read_outline(
-                    path, default_pixel_mm=geo.pixel_mm, mask_pixel_mm=cfg.import_.mask_pixel_mm,
+                    path, default_pixel_mm=pixel_mm, mask_pixel_mm=cfg.import_.mask_pixel_mm,
                     spacing_mm=cfg.import_.outline_spacing_mm, view=view, bone=bone, pose=pose)
     return out
+
+
+#: Largest difference (mm) between a DICOM distance tag and study.yaml's imaging geometry.
+DICOM_DISTANCE_TOLERANCE_MM = 1.0
+
+
+def _dicom_pixel_mm(inp: SubjectInputs, pose: str, view: str, geo: Any,
+                    record: dict[str, dict[str, Any]]) -> float:
+    """Pixel size (mm at the isocentre) for px outlines and masks of one view.
+
+    With ``eos/<pose>/<view>.dcm`` present: its pixel spacing (PixelSpacing, else
+    ImagerPixelSpacing * f / D), after checking that its source-to-isocentre and source-to-
+    detector distances agree with study.yaml (registration uses study.yaml's geometry, so a
+    mismatch would silently mis-scale every pose). Only the allow-listed geometry is recorded;
+    no patient attribute is ever read. Without a DICOM file: study.yaml ``pixel_mm``.
+    """
+    path = inp.eos_dicom(pose, view)
+    if not path.is_file():
+        return geo.pixel_mm
+    from ..io.dicom import read_eos_dicom
+
+    info, _ = read_eos_dicom(path)
+    for tag, got, want, key in (
+        ("DistanceSourceToIsocenter", info.source_isocentre_mm, geo.source_isocentre_mm,
+         "source_isocentre_mm"),
+        ("DistanceSourceToDetector", info.source_detector_mm, geo.source_detector_mm,
+         "source_detector_mm"),
+    ):
+        if got is not None and abs(got - want) > DICOM_DISTANCE_TOLERANCE_MM:
+            raise InputError(path, f"{tag} is {got:g} mm but study.yaml imaging.{view}.{key} "
+                             f"is {want:g} mm", f"set imaging.{view}.{key}: {got:g} in study.yaml",
+                             field=tag)
+    record.setdefault(pose, {})[view] = info.to_dict()
+    pixel = info.isocentre_pixel_mm()
+    return geo.pixel_mm if pixel is None else pixel
 
 
 # ------------------------------------------------------------------------------------------
@@ -485,6 +523,7 @@ def report_dict(imported: ImportedSubject) -> dict[str, Any]:
         "mirrored": imported.mirrored, "mirror": mirror_record() if imported.mirrored else None,
         "meshes": meshes, "label_volume": imported.volume, "outlines": outlines,
         "outline_spacing_mm": imported.spacing_mm,
+        "dicom": imported.dicom,
         "landmarks": {"file": imported.landmark_file, "source": imported.landmark_sources},
         "notes": imported.notes, "summary": imported.summary,
     }

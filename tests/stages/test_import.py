@@ -25,9 +25,11 @@ from kneepipe.stages import import_ as stage
 POSES = ("EOS_0", "EOS_90")
 LANDMARKS = stage.CONTRACT_LANDMARKS
 # bone -> (scale of a unit icosphere, centre), mm: asymmetric so that mirroring shows
-BONE_SHAPES = {"femur": ((30.0, 60.0, 35.0), (5.0, 70.0, 12.0)),
-               "tibia": ((28.0, 55.0, 33.0), (0.0, -60.0, 8.0)),
-               "patella": ((12.0, 18.0, 9.0), (45.0, 20.0, 3.0))}
+BONE_SHAPES = {
+    "femur": ((30.0, 60.0, 35.0), (5.0, 70.0, 12.0)),
+    "tibia": ((28.0, 55.0, 33.0), (0.0, -60.0, 8.0)),
+    "patella": ((12.0, 18.0, 9.0), (45.0, 20.0, 3.0)),
+}
 
 
 def bone_mesh(bone: str) -> trimesh.Trimesh:
@@ -51,8 +53,15 @@ def write_mesh_file(path: Path, mesh: trimesh.Trimesh, file_type: str | None = N
     path.write_bytes(data.encode() if isinstance(data, str) else data)
 
 
-def make_subject(root: Path, sid: str, *, side: str | None = None, mesh_suffix: str = ".ply",
-                 outline_suffix: str = ".csv", meshes: bool = True) -> Path:
+def make_subject(
+    root: Path,
+    sid: str,
+    *,
+    side: str | None = None,
+    mesh_suffix: str = ".ply",
+    outline_suffix: str = ".csv",
+    meshes: bool = True,
+) -> Path:
     folder = root / sid
     (folder / "mri").mkdir(parents=True)
     if side is not None:
@@ -64,10 +73,14 @@ def make_subject(root: Path, sid: str, *, side: str | None = None, mesh_suffix: 
         (folder / "eos" / pose).mkdir(parents=True)
         for view in VIEWS:
             for bone in BONES:
-                write_outline(folder / "eos" / pose / f"{view}_{bone}{outline_suffix}",
-                              outline_points(pose, view, bone))
-    lms = {b: {n: [float(i), float(10 * j), float(i + j + 1)] for j, n in enumerate(names)}
-           for i, (b, names) in enumerate(LANDMARKS.items())}
+                write_outline(
+                    folder / "eos" / pose / f"{view}_{bone}{outline_suffix}",
+                    outline_points(pose, view, bone),
+                )
+    lms = {
+        b: {n: [float(i), float(10 * j), float(i + j + 1)] for j, n in enumerate(names)}
+        for i, (b, names) in enumerate(LANDMARKS.items())
+    }
     (folder / "landmarks.json").write_text(json.dumps({"units": "mm", "landmarks": lms}))
     (folder / "truth").mkdir()
     (folder / "truth" / "poses.json").write_text("{}")
@@ -78,8 +91,16 @@ def write_outline(path: Path, pts: np.ndarray) -> None:
     if path.suffix == ".csv":
         path.write_text("u_mm,v_mm,closed\n" + "".join(f"{u},{v},true\n" for u, v in pts))
     elif path.suffix == ".json":
-        path.write_text(json.dumps({"units": "mm", "frame": "detector_isocentre", "closed": True,
-                                    "polylines": [pts.tolist()]}))
+        path.write_text(
+            json.dumps(
+                {
+                    "units": "mm",
+                    "frame": "detector_isocentre",
+                    "closed": True,
+                    "polylines": [pts.tolist()],
+                }
+            )
+        )
     else:  # mask image + sidecar, 0.5 mm pixels, origin at column 100, row 300
         rows, cols = 400, 400
         rr, cc = np.mgrid[0:rows, 0:cols]
@@ -89,13 +110,20 @@ def write_outline(path: Path, pts: np.ndarray) -> None:
         inside = MplPath(pts).contains_points(uv).reshape(rows, cols)
         Image.fromarray(inside.astype(np.uint8) * 255).save(path)
         path.with_name(path.stem + ".mask.json").write_text(
-            json.dumps({"pixel_mm": 0.5, "c0": 100.0, "r0": 300.0}))
+            json.dumps({"pixel_mm": 0.5, "c0": 100.0, "r0": 300.0})
+        )
 
 
 def make_cfg(tmp_path: Path, **extra):
-    raw = {"study": "t", "subjects": {"root": "subjects"}, "output": "out",
-           "poses": {"EOS_0": {"role": "calibration", "nominal_flexion_deg": 0},
-                     "EOS_90": {"role": "calibration", "nominal_flexion_deg": 90}}}
+    raw = {
+        "study": "t",
+        "subjects": {"root": "subjects"},
+        "output": "out",
+        "poses": {
+            "EOS_0": {"role": "calibration", "nominal_flexion_deg": 0},
+            "EOS_90": {"role": "calibration", "nominal_flexion_deg": 90},
+        },
+    }
     for key, value in extra.items():
         if isinstance(value, dict) and isinstance(raw.get(key), dict):
             raw[key] = {**raw[key], **value}
@@ -164,21 +192,26 @@ def test_every_format_in_one_subject(tmp_path: Path) -> None:
     write_mesh_file(folder / "mri" / "patella.off", bone_mesh("patella"))
     for view, bone, sfx in (("frontal", "femur", ".png"), ("lateral", "tibia", ".tif")):
         (folder / "eos" / "EOS_0" / f"{view}_{bone}.json").unlink()
-        write_outline(folder / "eos" / "EOS_0" / f"{view}_{bone}{sfx}",
-                      outline_points("EOS_0", view, bone))
+        write_outline(
+            folder / "eos" / "EOS_0" / f"{view}_{bone}{sfx}", outline_points("EOS_0", view, bone)
+        )
     (folder / "eos" / "EOS_90" / "frontal_patella.json").unlink()
-    write_outline(folder / "eos" / "EOS_90" / "frontal_patella.csv",
-                  outline_points("EOS_90", "frontal", "patella"))
+    write_outline(
+        folder / "eos" / "EOS_90" / "frontal_patella.csv",
+        outline_points("EOS_90", "frontal", "patella"),
+    )
     stage.run(cfg, paths, "S01")
     report = load_json(paths.import_report("S01"))
-    assert [report["meshes"][b]["file"] for b in BONES] == ["femur.stl", "tibia.obj",
-                                                              "patella.off"]
+    assert [report["meshes"][b]["file"] for b in BONES] == ["femur.stl", "tibia.obj", "patella.off"]
     assert any("merged" in r for r in report["meshes"]["femur"]["repairs"])
     o = report["outlines"]["EOS_0"]
     assert o["frontal"]["femur"]["units"] == "mask" and o["lateral"]["tibia"]["units"] == "mask"
     # the traced mask lies on the drawn outline (within a pixel)
-    got = np.asarray(load_json(paths.canonical_outlines("S01"))
-                     ["outlines"]["EOS_0"]["frontal"]["femur"]["polylines"][0])
+    got = np.asarray(
+        load_json(paths.canonical_outlines("S01"))["outlines"]["EOS_0"]["frontal"]["femur"][
+            "polylines"
+        ][0]
+    )
     want = outline_points("EOS_0", "frontal", "femur")
     d = np.min(np.linalg.norm(got[:, None] - want[None], axis=2), axis=1)
     assert d.max() < 1.0
@@ -203,13 +236,23 @@ def test_label_volume_subject(tmp_path: Path, name: str) -> None:
     if name.endswith(".nii.gz"):
         nib.save(nib.Nifti1Image(lab, A), folder / "mri" / name)
     else:
-        nrrd.write(str(folder / "mri" / name), lab,
-                   {"space": "left-posterior-superior", "space directions": A[:3, :3],
-                    "space origin": A[:3, 3]})
+        nrrd.write(
+            str(folder / "mri" / name),
+            lab,
+            {
+                "space": "left-posterior-superior",
+                "space directions": A[:3, :3],
+                "space origin": A[:3, 3],
+            },
+        )
     stage.run(cfg, paths, "S01")
     report = load_json(paths.import_report("S01"))
-    assert report["meshes"]["tibia"] == {**report["meshes"]["tibia"], "kind": "label_volume",
-                                         "label": 2, "file": name}
+    assert report["meshes"]["tibia"] == {
+        **report["meshes"]["tibia"],
+        "kind": "label_volume",
+        "label": 2,
+        "file": name,
+    }
     assert report["label_volume"]["labels_present"] == [1, 2, 3]
     mesh, rep = read_mesh(paths.canonical_mesh("S01", "femur"), bone="femur")
     # voxel (20, 20, 20) of the sphere centre; NRRD LPS is converted to RAS (x, y negated)
@@ -250,7 +293,8 @@ def test_left_knee_equals_mirrored_right_knee(tmp_path: Path) -> None:
     assert report["mirrored"] and report["side_source"] == "study.yaml subjects.side_overrides"
     assert np.allclose(report["mirror"]["mesh"]["T_canonical_input"], np.diag([1, 1, -1, 1]))
     assert report["meshes"]["femur"]["bbox_min_mm"][2] == pytest.approx(
-        -bone_mesh("femur").vertices[:, 2].max())
+        -bone_mesh("femur").vertices[:, 2].max()
+    )
 
 
 def test_mirroring_keeps_projection_consistent() -> None:
@@ -263,8 +307,9 @@ def test_mirroring_keeps_projection_consistent() -> None:
     for view in VIEWS:
         for kind in ("eos", "pinhole", "parallel"):
             proj = Projection(view, kind, 918.0, 1300.0)
-            np.testing.assert_allclose(proj.project(pts @ W.T), proj.project(pts) * [1, -1],
-                                       atol=1e-9)
+            np.testing.assert_allclose(
+                proj.project(pts @ W.T), proj.project(pts) * [1, -1], atol=1e-9
+            )
 
 
 def test_side_precedence(tmp_path: Path) -> None:
@@ -313,14 +358,17 @@ def _empty_mesh(folder: Path) -> None:
 
 
 def _short_outline(folder: Path) -> None:
-    write_outline(folder / "eos" / "EOS_90" / "lateral_femur.csv",
-                  outline_points("EOS_90", "lateral", "femur")[::10])
+    write_outline(
+        folder / "eos" / "EOS_90" / "lateral_femur.csv",
+        outline_points("EOS_90", "lateral", "femur")[::10],
+    )
 
 
 def _crossing_outline(folder: Path) -> None:
     t = np.linspace(0, 2 * np.pi, 40, endpoint=False)
-    write_outline(folder / "eos" / "EOS_0" / "frontal_tibia.csv",
-                  np.c_[20 * np.sin(t), 10 * np.sin(2 * t)])
+    write_outline(
+        folder / "eos" / "EOS_0" / "frontal_tibia.csv", np.c_[20 * np.sin(t), 10 * np.sin(2 * t)]
+    )
 
 
 def _missing_view(folder: Path) -> None:
@@ -465,8 +513,11 @@ def test_missing_landmark_is_estimated(tmp_path: Path) -> None:
     c = np.array(BONE_SHAPES["patella"][1])
     si, ml = np.array([0.0, 18.0, 0.0]), np.array([0.0, 0.0, 9.0])
     doc["landmarks"]["patella"] = {  # a frame-defining set on the patella; tendon_origin omitted
-        "superior": (c + si).tolist(), "inferior": (c - si).tolist(),
-        "medial": (c - ml).tolist(), "lateral": (c + ml).tolist()}
+        "superior": (c + si).tolist(),
+        "inferior": (c - si).tolist(),
+        "medial": (c - ml).tolist(),
+        "lateral": (c + ml).tolist(),
+    }
     (folder / "landmarks.json").write_text(json.dumps(doc))
     out = stage.run(cfg, paths, "S01")
     assert "1 auto" in out["summary"]
@@ -500,10 +551,14 @@ def test_without_landmark_modules_reads_contract_json(tmp_path: Path, monkeypatc
         stage.run(cfg, paths, "S01")
 
 
-@settings(max_examples=50, deadline=None,
-          suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(data=st.one_of(st.binary(max_size=200),
-                      st.text(max_size=200).map(lambda t: ("side: " + t).encode())))
+@settings(
+    max_examples=50, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(
+    data=st.one_of(
+        st.binary(max_size=200), st.text(max_size=200).map(lambda t: ("side: " + t).encode())
+    )
+)
 def test_garbage_subject_yaml_raises_input_error(tmp_path: Path, data: bytes) -> None:
     cfg, paths = make_cfg(tmp_path)
     inp = paths.inputs("S01")
@@ -514,3 +569,48 @@ def test_garbage_subject_yaml_raises_input_error(tmp_path: Path, data: bytes) ->
     except InputError:
         return
     assert side in ("right", "left") and source != ""
+
+
+# ---- optional EOS DICOM geometry ------------------------------------------------------------
+def _dicom_writer():
+    pytest.importorskip("pydicom")
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "dicom_tests", Path(__file__).resolve().parents[1] / "io" / "test_dicom.py"
+    )
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_dicom_pixel_spacing_scales_pixel_outlines(tmp_path: Path) -> None:
+    dm = _dicom_writer()
+    cfg, paths = make_cfg(tmp_path)
+    folder = make_subject(cfg.subjects.root, "S01")
+    px = outline_points("EOS_0", "frontal", "femur") / 0.2
+    (folder / "eos/EOS_0/frontal_femur.csv").write_text(
+        "u_px,v_px,closed\n" + "".join(f"{u},{v},true\n" for u, v in px)
+    )
+    dm._write_dicom(folder / "eos/EOS_0/frontal.dcm", pixel_spacing=(0.2, 0.2))
+    stage.run(cfg, paths, "S01")
+    entry = load_json(paths.canonical_outlines("S01"))["outlines"]["EOS_0"]["frontal"]["femur"]
+    pts = np.asarray(entry["polylines"][0])
+    want = outline_points("EOS_0", "frontal", "femur")
+    np.testing.assert_allclose(np.ptp(pts, axis=0), np.ptp(want, axis=0), atol=0.3)  # mm, not px
+    report = load_json(paths.import_report("S01"))
+    assert report["dicom"]["EOS_0"]["frontal"]["isocentre_pixel_mm"] == pytest.approx(0.2)
+    text = "".join(p.read_text() for p in paths.import_dir("S01").glob("*.json"))
+    assert dm.SECRET_NAME not in text and dm.SECRET_ID not in text and dm.SECRET_BIRTH not in text
+
+
+def test_dicom_geometry_that_disagrees_with_study_yaml_is_refused(tmp_path: Path) -> None:
+    dm = _dicom_writer()
+    cfg, paths = make_cfg(tmp_path)
+    folder = make_subject(cfg.subjects.root, "S01")
+    dm._write_dicom(folder / "eos/EOS_90/lateral.dcm")  # f = 987 mm, study.yaml lateral: 918
+    with pytest.raises(InputError) as info:
+        stage.run(cfg, paths, "S01")
+    assert info.value.path.name == "lateral.dcm" and info.value.field == "DistanceSourceToIsocenter"
+    assert "imaging.lateral.source_isocentre_mm: 987" in str(info.value)
+    assert not paths.import_dir("S01").exists()
