@@ -1,0 +1,54 @@
+"""Errors of the measured (EOS) and model kinematics against the synthetic ground truth.
+
+Usage: ``python tests/benchmarks/bench_truth_errors.py [STUDY.yaml]`` (default: the committed
+sample, configs/sample-study.yaml; ``make tables`` leaves a 10-subject study at
+build/cohort10/study.yaml). Runs ``kneepipe run`` on the study (a no-op when it is up to date),
+then prints the RMSE against each subject's ``truth/kinematics.csv`` at the evaluation poses,
+pooled over subjects and poses. The numbers are reported, never tuned (issue 8).
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pandas as pd
+
+REPO = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(REPO))
+
+from kneepipe.config import load_config  # noqa: E402
+from kneepipe.paths import StudyPaths  # noqa: E402
+
+PF = ["ml", "ap", "si", "flexion", "rotation", "tilt"]
+
+
+def main() -> None:
+    study = Path(sys.argv[1]) if len(sys.argv) > 1 else REPO / "configs" / "sample-study.yaml"
+    subprocess.run(
+        [sys.executable, "-m", "kneepipe", "run", str(study), "--keep-going", "--quiet"], check=True
+    )
+    cfg = load_config(study)
+    paths = StudyPaths.from_config(cfg)
+    kin = pd.read_csv(paths.kinematics)
+    truth = pd.concat(
+        [pd.read_csv(paths.inputs(s).truth_dir / "kinematics.csv") for s in kin["subject"].unique()]
+    )
+    keys = ["subject", "pose", "measure"]
+    both = kin[kin["pose"].isin(cfg.evaluation_poses) & kin["measure"].isin(PF)].merge(
+        truth[[*keys, "value"]], on=keys, suffixes=("", "_truth")
+    )
+    both["error"] = both["value"] - both["value_truth"]
+    table = both.groupby(["source", "measure"])["error"].apply(lambda e: (e**2).mean() ** 0.5)
+    table = table.unstack()[PF]
+    table["n_subjects"] = both.groupby("source")["subject"].nunique()
+    print(
+        f"RMSE against the synthetic truth at {', '.join(cfg.evaluation_poses)} "
+        f"(mm, deg; pooled over subjects and poses; {cfg.study}):"
+    )
+    print(table.round(2).to_string())
+
+
+if __name__ == "__main__":
+    main()
