@@ -43,34 +43,29 @@ PF_MODELS: dict[str, type[PFModel]] = {}
 _T = TypeVar("_T", bound=type)
 
 
-def register_tf_model(name: str) -> Callable[[_T], _T]:
-    """Class decorator: register a :class:`TFModel` subclass under ``name``."""
+def _registrar(registry: dict[str, type], kind: str, name: str) -> Callable[[_T], _T]:
+    """Class decorator registering a model class under ``name`` in ``registry``."""
 
     def deco(cls: _T) -> _T:
-        if name in TF_MODELS and TF_MODELS[name] is not cls:
-            raise ValueError(f"TF model {name!r} is already registered ({TF_MODELS[name]})")
+        if name in registry and registry[name] is not cls:
+            raise ValueError(f"{kind} model {name!r} is already registered ({registry[name]})")
         if "-" in name:
             raise ValueError(f"model names may not contain '-': {name!r}")
         cls.name = name
-        TF_MODELS[name] = cls
+        registry[name] = cls
         return cls
 
     return deco
+
+
+def register_tf_model(name: str) -> Callable[[_T], _T]:
+    """Class decorator: register a :class:`TFModel` subclass under ``name``."""
+    return _registrar(TF_MODELS, "TF", name)
 
 
 def register_pf_model(name: str) -> Callable[[_T], _T]:
     """Class decorator: register a :class:`PFModel` subclass under ``name``."""
-
-    def deco(cls: _T) -> _T:
-        if name in PF_MODELS and PF_MODELS[name] is not cls:
-            raise ValueError(f"PF model {name!r} is already registered ({PF_MODELS[name]})")
-        if "-" in name:
-            raise ValueError(f"model names may not contain '-': {name!r}")
-        cls.name = name
-        PF_MODELS[name] = cls
-        return cls
-
-    return deco
+    return _registrar(PF_MODELS, "PF", name)
 
 
 def split_model_id(model_id: str) -> tuple[str, str]:
