@@ -30,18 +30,21 @@ Generation of one subject (:func:`generate_subject`)
     2. femur and patella meshes (canonical frames), landmarks, ACS via
        :func:`kneepipe.kinematics.acs.acs_from_landmarks`;
     3. seating at EOS_0..EOS_90 and the MRI pose: the tibia is slid along its long axis to the
-       sampled TF gap, the patella along the PF floating axis (``ap``) to the sampled PF gap
+       sampled TF gap, the patella along the femoral AP axis (``ap``) to the sampled PF gap
        (bisection on python-fcl minimum distances; see :mod:`kneepipe.synth.kinematics`);
-    4. the tibial tuberosity (tendon insertion) is placed, inside an anatomical box on the
-       anterior tibia, where the patellar-tendon length varies least over the six poses, and the
-       tibia is meshed with its bump there (the tendon-length range is recorded in
-       generation.json); every gap is then re-checked on the final meshes: a violation raises
+    4. the patellar tendon: the tibial tuberosity is drawn inside an anatomical box
+       (:func:`kneepipe.synth.anatomy.sample_tuberosity`); the EOS_0 patella as sampled fixes
+       the tendon length, and at every other pose the patella's ``si`` is solved so that the
+       tendon has that length times a small sampled strain (1-4 mm range within a subject;
+       :func:`kneepipe.synth.kinematics.sample_tendon_strain`); the lengths are recorded in
+       generation.json; every gap is then re-checked on the final meshes: a violation raises
        RuntimeError naming subject and pose;
     5. lunge placement in the EOS cabin, outlines, segmentation error
        (:mod:`kneepipe.synth.imaging`), files.
 
-If a draw is infeasible (a gap search fails or the patella would touch the tibia), the subject
-is redrawn from the same random stream (at most 5 attempts, recorded as ``attempts``).
+If a draw is infeasible (a gap or tendon search fails, or the patella would touch the tibia),
+the subject is redrawn from the same random stream (at most 20 attempts, recorded as
+``attempts``; about 40 % of draws are infeasible once the tendon is a constraint).
 
 Determinism: one ``numpy.random.SeedSequence(seed)`` spawns a child per subject; files are
 written with fixed headers, fixed float formatting and fixed key order, so the same seed gives
@@ -80,7 +83,7 @@ BONES = ("femur", "tibia", "patella")
 VIEWS = ("frontal", "lateral")
 SOURCE_ISOCENTRE_MM = {"frontal": 987.0, "lateral": 918.0}
 SOURCE_DETECTOR_MM = 1300.0
-MAX_ATTEMPTS = 5
+MAX_ATTEMPTS = 20
 
 
 # --------------------------------------------------------------------------------------------
@@ -167,22 +170,23 @@ def _seat(rng: np.random.Generator, subject_id: str, target_faces: int) -> tuple
     for attempt in range(1, MAX_ATTEMPTS + 1):
         shape = anatomy.sample_shape(rng)
         kin = kinematics.sample_kinematics(rng)
+        tub_unit = anatomy.sample_tuberosity(rng, shape)
         femur = anatomy.build_femur(shape, target_faces)
         patella = anatomy.build_patella(shape, max(target_faces * 2 // 3, 5200))
-        tub0 = anatomy.DEFAULT_TUBEROSITY
-        tibia0, h_tib = anatomy.build_tibia(shape, tub0, target_faces)
+        tibia, _ = anatomy.build_tibia(shape, tub_unit, target_faces)
         lm = {
             "femur": anatomy.femur_landmarks(femur, shape),
             "patella": anatomy.patella_landmarks(patella, shape),
-            "tibia": anatomy.tibia_landmarks(tibia0, shape, tub0),
+            "tibia": anatomy.tibia_landmarks(tibia, shape, tub_unit),
         }
         acs = {b: _acs(b, lm[b]) for b in BONES}
         pf_pair = kinematics.BonePair(femur, patella)
-        tf_pair = kinematics.BonePair(femur, tibia0)
-        pt_pair = kinematics.BonePair(tibia0, patella)
+        tf_pair = kinematics.BonePair(femur, tibia)
+        pt_pair = kinematics.BonePair(tibia, patella)
         n = len(kin.poses)
         T_fp, T_ft = np.empty((n, 4, 4)), np.empty((n, 4, 4))
         pf, tf = kin.pf.copy(), kin.tf.copy()
+        tendon = np.empty(n)
         try:
             for i in range(n):
                 tf[i, 5], T_ft[i] = kinematics.seat_tibia(
@@ -193,22 +197,29 @@ def _seat(rng: np.random.Generator, subject_id: str, target_faces: int) -> tuple
                     acs["tibia"],
                     start=-35.0 * shape.scale,
                 )
-                pf[i, 1], T_fp[i] = kinematics.seat_patella(
-                    pf_pair, pf[i], kin.pf_gap_mm[i], acs["femur"], acs["patella"]
+            # EOS_0 as sampled fixes the tendon length; every other pose is seated on it
+            pf[0, 1], T_fp[0] = kinematics.seat_patella(
+                pf_pair, pf[0], kin.pf_gap_mm[0], acs["femur"], acs["patella"]
+            )
+            tendon[0] = _tendon_length(lm, T_fp[0], T_ft[0])
+            for i in range(1, n):
+                pf[i, 2], pf[i, 1], T_fp[i] = kinematics.seat_patella_on_tendon(
+                    pf_pair,
+                    pf[i],
+                    kin.pf_gap_mm[i],
+                    acs["femur"],
+                    acs["patella"],
+                    functools.partial(_tendon_length, lm, T_ft=T_ft[i]),
+                    tendon[0] * (1.0 + kin.tendon_strain[i]),
                 )
+                tendon[i] = _tendon_length(lm, T_fp[i], T_ft[i])
+            for i in range(n):
                 pt = pt_pair.distance(invert_transform(T_ft[i]) @ T_fp[i])
                 if pt < 2.0:
                     raise RuntimeError(f"patella within {pt:.2f} mm of the tibia at {kin.poses[i]}")
         except RuntimeError as exc:
             last_error = str(exc)
             continue
-        # tuberosity: least-varying tendon length over the poses, inside an anatomical box;
-        # the tibia is re-meshed on the same grid with its bump there (far from the femur)
-        tub_unit, tendon = _place_tuberosity(shape, lm["patella"]["tendon_origin"], T_fp, T_ft)
-        tibia, _ = anatomy.build_tibia(shape, tub_unit, target_faces, voxel_mm=h_tib)
-        lm["tibia"] = anatomy.tibia_landmarks(tibia, shape, tub_unit)
-        acs["tibia"] = _acs("tibia", lm["tibia"])
-        tf_pair, pt_pair = kinematics.BonePair(femur, tibia), kinematics.BonePair(tibia, patella)
         # independent re-check of every constraint on the final meshes
         pf_gap = np.array([pf_pair.distance(T_fp[i]) for i in range(n)])
         tf_gap = np.array([tf_pair.distance(T_ft[i]) for i in range(n)])
@@ -250,44 +261,14 @@ def _seat(rng: np.random.Generator, subject_id: str, target_faces: int) -> tuple
     raise RuntimeError(f"{subject_id}: no feasible subject in {MAX_ATTEMPTS} draws ({last_error})")
 
 
-def _place_tuberosity(
-    shape: anatomy.BoneShape, tendon_origin_c: FloatArray, T_fp: FloatArray, T_ft: FloatArray
-) -> tuple[FloatArray, FloatArray]:
-    """Tuberosity apex (unit-scale tibia canonical mm) minimising the tendon-length variance.
-
-    Box: 14-30 mm below the plateau rim level, -4..12 mm lateral, 2-8 mm proud of the anterior
-    cortex, with a weak pull towards (22 mm below, 4 mm lateral, 5 mm proud).
-    Returns the apex and the realised tendon lengths (mm) at each pose.
-    """
-    from scipy.optimize import least_squares
-
-    s = shape.scale
-    p_fem = np.array([_transform(T_fp[i], tendon_origin_c) for i in range(len(T_fp))])
-
-    def apex(p: FloatArray) -> FloatArray:
-        y, z, h = p
-        return np.array([anatomy.tibia_anterior_x(y, z, shape) + h, y, z])
-
-    def lengths(p: FloatArray) -> FloatArray:
-        q = apex(p) * s
-        q_fem = np.array([_transform(T_ft[i], q) for i in range(len(T_ft))])
-        return np.linalg.norm(p_fem - q_fem, axis=1)
-
-    prior = np.array([-22.0, 4.0, 5.0])
-
-    def resid(p: FloatArray) -> FloatArray:
-        L = lengths(p)
-        # tendon-length spread, plus a weak pull to the typical site (0.2 mm per mm)
-        return np.concatenate([L - L.mean(), 0.2 * (p - prior)])
-
-    res = least_squares(
-        resid,
-        prior.copy(),
-        bounds=([-30.0, -4.0, 2.0], [-14.0, 12.0, 8.0]),
-        diff_step=1e-3,
-        xtol=1e-6,
-    )
-    return apex(res.x), lengths(res.x)
+def _tendon_length(
+    lm: dict[str, dict[str, FloatArray]], T_fp: FloatArray, T_ft: FloatArray
+) -> float:
+    """Patellar-tendon length (mm): patellar ``tendon_origin`` to tibial ``tuberosity``
+    landmarks, both posed in the femur canonical frame."""
+    origin = _transform(T_fp, lm["patella"]["tendon_origin"])
+    insertion = _transform(T_ft, lm["tibia"]["tuberosity"])
+    return float(np.linalg.norm(origin - insertion))
 
 
 def sample_seated_pf(rng: np.random.Generator, target_faces: int = 6000) -> tuple[FloatArray, int]:
@@ -537,6 +518,7 @@ def generate_subject(
                 "tf_gap_mm": seated.tf_gap,
                 "patella_tibia_gap_mm": seated.pt_gap,
                 "tendon_length_mm": seated.tendon_mm,
+                "tendon_strain": kin.tendon_strain,
                 "tuberosity_unit": seated.tuberosity_unit,
                 "face_counts": {b: len(meshes[b].faces) for b in BONES},
                 "T_mri_canonical": T_mri_c,

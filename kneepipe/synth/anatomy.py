@@ -361,7 +361,30 @@ def tibia_sdf(P: FloatArray, s: BoneShape, tuberosity: FloatArray) -> FloatArray
     return np.maximum(d, -P[:, 1] - TIBIA_CUT_DEPTH)
 
 
-DEFAULT_TUBEROSITY = np.array([30.0, -28.0, 4.0])  # provisional apex before placement (unit mm)
+TUBEROSITY_BOX = ((-30.0, -14.0), (-4.0, 12.0), (2.0, 8.0))  # y, z, height (unit mm)
+
+
+def sample_tuberosity(rng: np.random.Generator, shape: BoneShape) -> FloatArray:
+    """Draw the tibial tuberosity apex (patellar-tendon insertion), unit-scale canonical mm.
+
+    ``y ~ N(-22, 3)`` mm below the plateau rim level (clipped to [-30, -14]), ``z ~ N(4, 3)`` mm
+    lateral of the shaft axis (clipped to [-4, 12]: the tuberosity sits lateral of the
+    trochlear groove, the TT-TG offset), standing ``N(5, 1)`` mm proud of the anterior cortex
+    (clipped to [2, 8]). Drawn independently of the kinematics: the tendon length then follows
+    from the EOS_0 pose (:mod:`kneepipe.synth.kinematics`).
+
+    Returns
+    -------
+    (3,) float
+        Apex ``(x, y, z)`` in the unit-scale tibia canonical frame (mm).
+    """
+    (ylo, yhi), (zlo, zhi), (hlo, hhi) = TUBEROSITY_BOX
+    y = float(np.clip(rng.normal(-22.0, 3.0), ylo, yhi))
+    z = float(np.clip(rng.normal(4.0, 3.0), zlo, zhi))
+    h = float(np.clip(rng.normal(5.0, 1.0), hlo, hhi))
+    return np.array([tibia_anterior_x(y, z, shape) + h, y, z])
+
+
 TIBIA_BOUNDS = ((-36.0, 50.0), (-TIBIA_CUT_DEPTH - 2.0, 12.0), (-46.0, 46.0))
 
 

@@ -35,30 +35,32 @@ Which translations the Table 2 numbers are (a finding, documented for the lead)
     and writes truth/kinematics.csv with kneepipe's JCS (:mod:`kneepipe.kinematics.jcs`): the
     truth AP/SI there differ from Table 2 at large flexion by exactly this change of basis.
 
-Seating (what the gap adjustment changes, and how it shapes the truth distribution)
-    The sampled ``ap`` is only a starting value. For every pose the generator keeps ``ml, si,
-    flexion, rotation, tilt`` EXACTLY as sampled and solves ``ap`` (the translation along the
-    femoral ACS x axis, anterior; bisection to 0.005 mm) so that the minimum bone-to-bone
-    distance between the patella and femur meshes equals a sampled cartilage gap (subject mean
-    N(5.6, 0.4) mm, per pose +N(0, 0.2) mm, clipped to [4.3, 6.8]; bones never penetrate). The
-    truth AP distribution is therefore the ANATOMY's answer, not the table's: its mean follows the
-    trochlear profile (pulled towards the Table 2 AP means as far as a realistic femur allows:
-    the mean subject lands 1, 2, 4, 5 and 10 mm anterior of the Table 2 means at EOS_0..EOS_90)
-    and its SD comes from subject size, groove shape and the sampled SI/ML/tilt. The slow test
-    checks the post-adjustment cohort against Table 2.
+Seating: the cartilage gap and the patellar tendon
+    The sampled ``ap`` and ``si`` are start values. The tibia pose is fixed first (TF seating
+    above). At EOS_0 the generator keeps ``ml, si, flexion, rotation, tilt`` as sampled and solves
+    ``ap`` (the translation along the femoral ACS x axis, anterior; bisection to 0.005 mm) so that
+    the minimum bone-to-bone distance between the patella and femur meshes equals a sampled
+    cartilage gap (subject mean N(5.6, 0.4) mm, per pose +N(0, 0.2) mm, clipped to [4.3, 6.8];
+    bones never penetrate). That pose fixes the subject's patellar-tendon length ``L0`` (patellar
+    ``tendon_origin`` to tibial ``tuberosity``; the tuberosity is drawn in an anatomical box,
+    :func:`kneepipe.synth.anatomy.sample_tuberosity`). At every other pose ``ml, flexion,
+    rotation, tilt`` stay as sampled and ``si`` is solved (secant, to 0.01 mm) so that the tendon
+    length is ``L0 (1 + strain)``, with ``ap`` re-seated on the gap at every trial
+    (:func:`seat_patella_on_tendon`); the strain is small and smooth
+    (:func:`sample_tendon_strain`: 1-4 mm within a subject). The patella is thus held by its
+    tendon and its cartilage, as in vivo, and the truth's AP and SI are the ANATOMY's answer,
+    not the table's: the sampled SI at EOS_20..EOS_90 only starts the iteration. The slow test
+    checks the seated cohort against Table 2: for N = 200 (seed 2026) every mean lies within
+    1 SD of the paper's (AP 52.2, 51.6, 45.0, 39.4, 22.4 mm against 50.5, 48.2, 40.6, 32.1,
+    18.7; SI 10.3, -3.0, -20.4, -26.8, -38.1 against 7.8, -7.8, -21.6, -29.5, -35.6) and every
+    SD within a factor 2.
 
-Rejections and the tendon
-    A draw whose patella cannot touch the femur at some pose (e.g. a 2-SD low SI that puts the
-    patella below the distal femur) or comes within 2 mm of the tibia is redrawn from the same
-    stream (about 15 % of draws): this trims the far tails of SI (the N = 200 cohort means stay
-    within 2.5 mm of Table 2). The patellar tendon is NOT a constraint of the truth: the
-    tuberosity is placed afterwards where the tendon length varies least over the poses
-    (:func:`kneepipe.synth._place_tuberosity`). The realised lengths are in
-    truth/generation.json: 44-75 mm across subjects (Table 2's SI SD at EOS_0 is 11 mm) and a
-    5-20 mm range within a subject, largest at EOS_90 where the seated AP exceeds Table 2. A
-    rigid-tendon model therefore carries a non-zero closure error; the upper end of that range
-    is larger than in vivo (a known limitation: the per-subject SI deviations are sampled
-    independently of the tendon).
+Rejections
+    A draw is infeasible, and redrawn from the same stream, when the patella cannot reach its
+    cartilage gap at some pose (e.g. the tendon pulls it below the distal femur at the sampled
+    PF flexion) or comes within 2 mm of the tibia: about 40 % of draws. This trims the
+    combinations of low patellar height and large PF flexion; the N = 200 cohort is checked
+    against Table 2 after it.
 """
 
 from __future__ import annotations
@@ -107,6 +109,10 @@ PF_GAP_MM = (5.6, 0.4, 0.2, 4.3, 6.8)  # subject mean, its SD, per-pose SD, clip
 TF_GAP_MM = (4.0, 0.3, 3.2, 4.8)  # mean, SD, clip low, clip high
 PF_GAP_LIMITS_MM = (4.0, 7.0)
 TF_GAP_MIN_MM = 2.0
+# patellar-tendon length change relative to EOS_0: mean trend, its SD (per 90 deg of flexion),
+# clip, and the SD of a smooth per-subject deviation (fractions of the EOS_0 length)
+TENDON_STRAIN = (0.02, 0.015, (-0.02, 0.06), 0.01)
+TENDON_TOL_MM = 0.01
 
 
 @dataclass(frozen=True)
@@ -123,6 +129,8 @@ class SubjectKinematics:
         PF targets (:data:`PF_MEASURES` order); column 1 (ap) is a start value.
     pf_gap_mm, tf_gap_mm : (n_poses,) float
         Bone-to-bone distances the seating must reach.
+    tendon_strain : (n_poses,) float
+        Patellar-tendon length relative to its EOS_0 length, minus 1 (0 at EOS_0).
     """
 
     poses: tuple[str, ...]
@@ -130,6 +138,7 @@ class SubjectKinematics:
     pf: FloatArray
     pf_gap_mm: FloatArray
     tf_gap_mm: FloatArray
+    tendon_strain: FloatArray
 
 
 def _pchip(values: FloatArray) -> PchipInterpolator:
@@ -205,7 +214,35 @@ def sample_kinematics(rng: np.random.Generator) -> SubjectKinematics:
     pf_gap = np.clip(base + gps * rng.standard_normal(len(theta)), glo, ghi)
     tm, tsd, tlo, thi = TF_GAP_MM
     tf_gap = np.clip(rng.normal(tm, tsd, len(theta)), tlo, thi)
-    return SubjectKinematics((*POSES, MRI_POSE), tf, pf, pf_gap, tf_gap)
+    strain = sample_tendon_strain(rng, theta)
+    return SubjectKinematics((*POSES, MRI_POSE), tf, pf, pf_gap, tf_gap, strain)
+
+
+def sample_tendon_strain(rng: np.random.Generator, theta_deg: FloatArray) -> FloatArray:
+    """Patellar-tendon length change relative to EOS_0 (fraction) at TF flexion (deg).
+
+    ``e (theta - theta_0) / 90 + sd (g(theta) - g(theta_0))``: a loaded-lunge elongation trend
+    ``e ~ N(2 %, 1.5 %)`` per 90 deg (clipped to [-2 %, 6 %]) and a smooth per-subject deviation
+    ``g`` (unit squared-exponential GP, length scale 35 deg) of SD 1 %. For a 50 mm tendon that
+    is a 1-4 mm within-subject range over 0-90 deg; the real Lenhart 2015 knee's apex-to-
+    tuberosity distance spans 3.6 mm (SD 1.0 mm) over its passive dynamic-MRI trial (2-52 deg,
+    ``tests/benchmarks/bench_models.py``).
+
+    Parameters
+    ----------
+    theta_deg : (n,) float
+        TF flexion at each pose; element 0 is EOS_0.
+
+    Returns
+    -------
+    (n,) float
+        Strain at each pose, exactly 0 at element 0.
+    """
+    th = np.asarray(theta_deg, dtype=float)
+    mean, sd, (lo, hi), dev_sd = TENDON_STRAIN
+    trend = float(np.clip(rng.normal(mean, sd), lo, hi))
+    g = _gp(rng, th, 1, PF_GP_LENGTH_DEG)[:, 0]
+    return trend * (th - th[0]) / 90.0 + dev_sd * (g - g[0])
 
 
 # --------------------------------------------------------------------------------------------
@@ -393,6 +430,66 @@ def seat_patella(
 
     ap = solve_gap(lambda v: pair.distance(pose(v)), gap_mm, float(pf_target[1]), increasing=True)
     return ap, pose(ap)
+
+
+def seat_patella_on_tendon(
+    pair: BonePair,
+    pf_target: FloatArray,
+    gap_mm: float,
+    T_femur_acs: FloatArray,
+    T_patella_acs: FloatArray,
+    tendon_length_at: Callable[[FloatArray], float],
+    tendon_mm: float,
+    *,
+    max_iter: int = 25,
+) -> tuple[float, float, FloatArray]:
+    """Seat the patella on the femur AND on its patellar tendon.
+
+    Keeps ``ml, flexion, rotation, tilt`` as sampled; solves ``si`` (secant iteration) so that
+    the tendon length equals ``tendon_mm``, with ``ap`` at each trial solved by
+    :func:`seat_patella` for the cartilage gap.
+
+    Parameters
+    ----------
+    pair, pf_target, gap_mm, T_femur_acs, T_patella_acs
+        As :func:`seat_patella`; ``pf_target[2]`` (si) is the start value.
+    tendon_length_at : callable
+        ``T_femur_patella (4, 4) -> tendon length (mm)`` (the tibia pose is fixed).
+    tendon_mm : float
+        Tendon length to reach (mm).
+
+    Returns
+    -------
+    si_mm, ap_mm : float
+    T_femur_patella : (4, 4) float
+
+    Raises
+    ------
+    RuntimeError
+        If the gap search fails at a trial position or the iteration does not reach
+        :data:`TENDON_TOL_MM` (the draw is then infeasible).
+    """
+
+    def trial(si: float) -> tuple[float, float, FloatArray]:
+        m = np.array(pf_target, dtype=float)
+        m[2] = si
+        ap, T = seat_patella(pair, m, gap_mm, T_femur_acs, T_patella_acs)
+        return tendon_length_at(T) - tendon_mm, ap, T
+
+    x0 = float(pf_target[2])
+    f0, ap, T = trial(x0)
+    x1 = x0 - f0  # the tendon runs roughly along the femoral SI axis near extension
+    for _ in range(max_iter):
+        if abs(f0) < TENDON_TOL_MM:
+            return x0, ap, T
+        f1, ap1, T1 = trial(x1)
+        slope = (f1 - f0) / (x1 - x0) if x1 != x0 else 1.0
+        if not 0.2 <= slope <= 2.0:  # bisection noise in ap, or a kink: keep a sane slope
+            slope = float(np.clip(slope, 0.2, 2.0))
+        step = float(np.clip(-f1 / slope, -15.0, 15.0))
+        x0, f0, ap, T = x1, f1, ap1, T1
+        x1 = x0 + step
+    raise RuntimeError(f"tendon length {tendon_mm:.2f} mm not reached (residual {f0:.3f} mm)")
 
 
 def seat_tibia(

@@ -1,8 +1,10 @@
 """Benchmark of ``kneepipe run`` (issue 10): cold vs warm, one changed subject, 2 workers vs 1.
 
 Usage: ``python tests/benchmarks/bench_run.py [--subjects N] [--scaling-subjects M]
-[--cohort OUT]`` (defaults 10 and 10). Generates a synthetic cohort in a temporary folder (or
-copies the one ``kneepipe synth`` wrote to OUT), then prints:
+[--cohort OUT [--replicate K]] [--scaling-only]`` (defaults 10 and 10). Generates a synthetic
+cohort in a temporary folder (or copies the one ``kneepipe synth`` wrote to OUT, each subject K
+times: ``--cohort build/cohort10 --replicate 10 --scaling-subjects 100`` is a 100-subject study
+without the ~50 min of generating 100 new subjects), then prints:
 
 * cold run with 2 workers and a no-change warm run (target: warm < 5 % of cold);
 * a run after changing one subject's outline file (only that subject's units and the study
@@ -49,50 +51,79 @@ def main() -> None:
         default=None,
         help="reuse this `kneepipe synth` output (copied) instead of generating one",
     )
+    ap.add_argument(
+        "--replicate",
+        type=int,
+        default=1,
+        help="with --cohort: copy every subject K times (ids <id>_<k>) to make a larger study",
+    )
+    ap.add_argument(
+        "--scaling-only",
+        action="store_true",
+        help="skip the cold/warm/changed-outline runs; only time 1 vs 2 workers",
+    )
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         cohort = Path(tmp) / "cohort"
         if args.cohort is not None:
-            shutil.copytree(args.cohort / "subjects", cohort / "subjects")
+            for src in sorted(p for p in (args.cohort / "subjects").iterdir() if p.is_dir()):
+                for k in range(1, args.replicate + 1):
+                    name = src.name if args.replicate == 1 else f"{src.name}_{k}"
+                    shutil.copytree(src, cohort / "subjects" / name)
             doc = yaml.safe_load((args.cohort / "study.yaml").read_text())
             doc["output"] = "output"
+            doc["subjects"]["root"] = "subjects"
+            doc["subjects"]["ids"] = sorted(p.name for p in (cohort / "subjects").iterdir())
             (cohort / "study.yaml").write_text(yaml.safe_dump(doc))
             args.subjects = len(list((cohort / "subjects").iterdir()))
         else:
             t, _ = kneepipe("synth", "--subjects", str(args.subjects), "--seed", "11", str(cohort))
-            print(f"synth {args.subjects} subjects: {t:.1f} s")
+            print(f"synth {args.subjects} subjects: {t:.1f} s", flush=True)
         study = cohort / "study.yaml"
-        cold, _ = kneepipe("run", str(study), "--workers", "2")
-        warm, _ = kneepipe("run", str(study), "--workers", "2")
-        print(
-            f"cold run (2 workers): {cold:.1f} s; warm run: {warm:.2f} s "
-            f"({100 * warm / cold:.1f} % of cold; target < 5 %)"
-        )
-        outline = next(
-            (cohort / "subjects" / "S02" / "eos" / "EOS_45").glob("frontal_patella.json")
-        )
-        doc = json.loads(outline.read_text())
-        doc["polylines"][0][3][0] += 0.05
-        outline.write_text(json.dumps(doc))
-        t, log = kneepipe("run", str(study), "--workers", "2")
-        units = ran_units(log)
-        print(f"after changing S02's EOS_45 frontal patella outline: {t:.1f} s; re-ran {units}")
+        if not args.scaling_only:
+            cold_warm_and_changed(cohort, study)
+        scaling(args, cohort, study, Path(tmp))
 
-        doc = yaml.safe_load(study.read_text())
-        doc["subjects"]["root"] = str(cohort / "subjects")
-        doc["subjects"]["ids"] = [f"S{i:02d}" for i in range(1, args.scaling_subjects + 1)]
-        if args.scaling_subjects > args.subjects:
-            raise SystemExit("--scaling-subjects must not exceed --subjects")
-        walls = {}
-        for workers in (1, 2):
-            doc["output"] = str(Path(tmp) / f"out-w{workers}")
-            cfg = Path(tmp) / f"study-w{workers}.yaml"
-            cfg.write_text(yaml.safe_dump(doc))
-            walls[workers], _ = kneepipe("run", str(cfg), "--workers", str(workers))
-        print(
-            f"{args.scaling_subjects} subjects, whole pipeline: 1 worker {walls[1]:.1f} s, "
-            f"2 workers {walls[2]:.1f} s, ratio {walls[2] / walls[1]:.2f} (target <= 0.6)"
-        )
+
+def cold_warm_and_changed(cohort: Path, study: Path) -> None:
+    """Print the cold, no-change warm and one-changed-outline runs of ``study``."""
+    cold, _ = kneepipe("run", str(study), "--workers", "2")
+    warm, _ = kneepipe("run", str(study), "--workers", "2")
+    print(
+        f"cold run (2 workers): {cold:.1f} s; warm run: {warm:.2f} s "
+        f"({100 * warm / cold:.1f} % of cold; target < 5 %)"
+    )
+    changed = sorted((cohort / "subjects").iterdir())[1]
+    outline = changed / "eos" / "EOS_45" / "frontal_patella.json"
+    doc = json.loads(outline.read_text())
+    doc["polylines"][0][3][0] += 0.05
+    outline.write_text(json.dumps(doc))
+    t, log = kneepipe("run", str(study), "--workers", "2")
+    units = ran_units(log)
+    print(
+        f"after changing {changed.name}'s EOS_45 frontal patella outline: {t:.1f} s; re-ran {units}"
+    )
+
+
+def scaling(args: argparse.Namespace, cohort: Path, study: Path, tmp: Path) -> None:
+    """Print the wall time of the whole pipeline with 1 and 2 workers."""
+    doc = yaml.safe_load(study.read_text())
+    doc["subjects"]["root"] = str(cohort / "subjects")
+    ids = sorted(p.name for p in (cohort / "subjects").iterdir() if p.is_dir())
+    doc["subjects"]["ids"] = ids[: args.scaling_subjects]
+    if args.scaling_subjects > args.subjects:
+        raise SystemExit("--scaling-subjects must not exceed --subjects")
+    walls = {}
+    for workers in (1, 2):
+        doc["output"] = str(tmp / f"out-w{workers}")
+        cfg = tmp / f"study-w{workers}.yaml"
+        cfg.write_text(yaml.safe_dump(doc))
+        walls[workers], _ = kneepipe("run", str(cfg), "--workers", str(workers))
+        print(f"  {workers} worker(s): {walls[workers]:.1f} s", flush=True)
+    print(
+        f"{args.scaling_subjects} subjects, whole pipeline: 1 worker {walls[1]:.1f} s, "
+        f"2 workers {walls[2]:.1f} s, ratio {walls[2] / walls[1]:.2f} (target <= 0.6)"
+    )
 
 
 if __name__ == "__main__":

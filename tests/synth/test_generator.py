@@ -191,6 +191,28 @@ def test_truth_poses_match_truth_kinematics(subject: Path) -> None:
     assert table[("EOS_90", "tf_internal_rotation")] > table[("EOS_0", "tf_internal_rotation")]
 
 
+def test_patellar_tendon_is_near_isometric(subject: Path) -> None:
+    """Recomputed from the WRITTEN truth poses and landmarks: the apex-to-tuberosity distance
+    is the one generation.json records and varies by a few mm over the lunge, as in vivo (the
+    real Lenhart 2015 knee: 3.6 mm over 2-52 deg), not the 5-20 mm of a free patella."""
+    poses = _poses(subject)
+    lm = json.loads((subject / "truth" / "landmarks.json").read_text())["landmarks"]
+    gen = json.loads((subject / "truth" / "generation.json").read_text())
+    lengths = []
+    for pose in POSES:
+        T = {b: np.asarray(poses[pose][b]) for b in BONES}
+        origin = trimesh.transform_points([lm["patella"]["tendon_origin"]], T["patella"])[0]
+        insertion = trimesh.transform_points([lm["tibia"]["tuberosity"]], T["tibia"])[0]
+        lengths.append(np.linalg.norm(origin - insertion))
+    lengths = np.array(lengths)
+    recorded = np.array(gen["tendon_length_mm"][: len(POSES)])
+    np.testing.assert_allclose(lengths, recorded, atol=1e-3)
+    assert 35.0 < lengths.mean() < 75.0
+    assert np.ptp(lengths) <= 0.07 * lengths[0] + 0.05
+    strain = np.array(gen["tendon_strain"][: len(POSES)])
+    np.testing.assert_allclose(lengths, lengths[0] * (1.0 + strain), atol=0.02)
+
+
 def test_trochlea_truth_schema(subject: Path) -> None:
     doc = json.loads((subject / "truth" / "trochlea.json").read_text())
     lm = json.loads((subject / "truth" / "landmarks.json").read_text())

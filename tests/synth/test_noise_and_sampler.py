@@ -76,11 +76,10 @@ def test_cohort_pf_distribution_against_supplementary_table_2() -> None:
     reading the sampler uses, kneepipe.synth.kinematics) against Dzialo 2019 Supp. Table 2:
     cohort mean within the paper's mean +/- 1 SD and cohort SD within a factor 2 of the paper's.
 
-    Coarse meshes (6000-face femur) keep this at a few minutes; seating and the rejection of
-    infeasible draws are the generator's own (:func:`kneepipe.synth.sample_seated_pf`). Known
-    deviation: the seated AP (anatomy-driven) exceeds the paper's mean at EOS_90 by more than
-    1 SD (see kneepipe.synth.kinematics, "Which translations"); that cell is reported, not
-    asserted.
+    Coarse meshes (6000-face femur) keep this at a few minutes; seating (cartilage gap and
+    patellar tendon) and the rejection of infeasible draws are the generator's own
+    (:func:`kneepipe.synth.sample_seated_pf`). Every cell is asserted: AP and SI at
+    EOS_20..EOS_90 are the anatomy's answer (gap + tendon), not sampled from the table.
     """
     from kneepipe.synth import sample_seated_pf
 
@@ -94,9 +93,7 @@ def test_cohort_pf_distribution_against_supplementary_table_2() -> None:
     pm, psd = kinematics.PAPER_PF_MEAN, kinematics.PAPER_PF_SD
     ok_mean = np.abs(mean - pm) <= psd
     ok_sd = (sd >= psd / 2) & (sd <= psd * 2)
-    known = np.zeros_like(ok_mean)
-    known[4, 1] = True  # AP at EOS_90
     msg = f"mean\n{np.round(mean, 2)}\nsd\n{np.round(sd, 2)}\nrejected draws {rejected}"
     print(msg)
-    assert np.all(ok_mean | known), msg
+    assert np.all(ok_mean), msg
     assert np.all(ok_sd), msg
