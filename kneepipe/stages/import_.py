@@ -53,7 +53,6 @@ subject leaves no partial output (a previous complete output, if any, is left un
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 import shutil
 import tempfile
@@ -70,8 +69,10 @@ from ..config import BONES, SIDES, VIEWS, StudyConfig
 from ..errors import InputError
 from ..geometry.transforms import mirror_matrix
 from ..io.atomic import write_json
+from ..io.landmarks import read_landmarks
 from ..io.meshes import MeshReport, read_mesh, write_mesh
 from ..io.outlines import Outline, read_outline
+from ..kinematics.landmarks import LANDMARKS, estimate_landmarks
 from ..log import get_logger
 from ..paths import OUTLINE_SUFFIXES, StudyPaths, SubjectInputs
 
@@ -80,15 +81,6 @@ PER_SUBJECT = True
 
 log = get_logger("import")
 
-#: Landmark names per bone (kneepipe/CONTRACTS.md), used when kinematics.landmarks is absent.
-CONTRACT_LANDMARKS: dict[str, tuple[str, ...]] = {
-    "femur": ("medial_epicondyle", "lateral_epicondyle", "hip_centre"),
-    "patella": ("superior", "inferior", "medial", "lateral", "tendon_origin"),
-    "tibia": ("medial_condyle", "lateral_condyle", "medial_malleolus", "lateral_malleolus",
-              "ankle_centre", "tuberosity"),
-}
-#: Landmarks that may replace each other when a file must give all of them (no estimator).
-_ALTERNATIVES = {"tibia": ({"medial_malleolus", "lateral_malleolus"}, {"ankle_centre"})}
 MESH_MIRROR_AXIS = 2  # z of the MRI frame
 WORLD_MIRROR_AXIS = 2  # z (vertical) of the EOS world
 
@@ -104,7 +96,6 @@ def settings(cfg: StudyConfig) -> dict[str, Any]:
         "side": cfg.subjects.side,
         "side_overrides": dict(sorted(cfg.subjects.side_overrides.items())),
         "pixel_mm": {view: getattr(cfg.imaging, view).pixel_mm for view in VIEWS},
-        "landmark_estimator": _landmark_api()[1] is not None,
     }
 
 
@@ -115,8 +106,12 @@ def inputs(cfg: StudyConfig, paths: StudyPaths, subject: str) -> list[Path]:
 
 def outputs(cfg: StudyConfig, paths: StudyPaths, subject: str) -> list[Path]:
     """The canonical files written for ``subject``."""
-    return [*(paths.canonical_mesh(subject, b) for b in BONES), paths.canonical_outlines(subject),
-            paths.canonical_landmarks(subject), paths.import_report(subject)]
+    return [
+        *(paths.canonical_mesh(subject, b) for b in BONES),
+        paths.canonical_outlines(subject),
+        paths.canonical_landmarks(subject),
+        paths.import_report(subject),
+    ]
 
 
 def run(cfg: StudyConfig, paths: StudyPaths, subject: str) -> dict[str, Any]:
@@ -130,9 +125,13 @@ def run(cfg: StudyConfig, paths: StudyPaths, subject: str) -> dict[str, Any]:
     imported = import_subject(cfg, paths, subject)
     _write_subject(paths, subject, imported)
     log.debug(imported.summary)  # the CLI prints the summary line
-    return {"summary": imported.summary, "side": imported.side, "mirrored": imported.mirrored,
-            "n_outlines": imported.n_outlines,
-            "n_repairs": sum(len(r.repairs) for r in imported.reports.values())}
+    return {
+        "summary": imported.summary,
+        "side": imported.side,
+        "mirrored": imported.mirrored,
+        "n_outlines": imported.n_outlines,
+        "n_repairs": sum(len(r.repairs) for r in imported.reports.values()),
+    }
 
 
 # ------------------------------------------------------------------------------------------
@@ -167,13 +166,16 @@ class ImportedSubject:
         side = f"{self.side} knee" + (" (mirrored to right)" if self.mirrored else "")
         bones = ", ".join(
             f"{b} {r.n_vertices} v/{r.n_faces} f{'' if r.watertight else ' OPEN'}"
-            for b, r in self.reports.items())
+            for b, r in self.reports.items()
+        )
         n_rep = sum(len(r.repairs) for r in self.reports.values())
         n_file = sum(v == "file" for s in self.landmark_sources.values() for v in s.values())
         n_auto = sum(v == "auto" for s in self.landmark_sources.values() for v in s.values())
-        return (f"{self.subject}: {side}; {bones}; {self.n_outlines} outlines in "
-                f"{len(self.outlines)} poses; landmarks {n_file} file + {n_auto} auto; "
-                f"{n_rep} mesh repairs")
+        return (
+            f"{self.subject}: {side}; {bones}; {self.n_outlines} outlines in "
+            f"{len(self.outlines)} poses; landmarks {n_file} file + {n_auto} auto; "
+            f"{n_rep} mesh repairs"
+        )
 
 
 def import_subject(cfg: StudyConfig, paths: StudyPaths, subject: str) -> ImportedSubject:
@@ -186,8 +188,11 @@ def import_subject(cfg: StudyConfig, paths: StudyPaths, subject: str) -> Importe
     """
     inp = paths.inputs(subject)
     if not inp.folder.is_dir():
-        raise InputError(inp.folder, "subject folder not found",
-                         "check subjects.root and subjects.ids in study.yaml")
+        raise InputError(
+            inp.folder,
+            "subject folder not found",
+            "check subjects.root and subjects.ids in study.yaml",
+        )
     side, side_source, notes = _resolve_side(cfg, inp, subject)
     mirrored = side == "left"
     meshes, reports, mesh_inputs, volume = _read_meshes(cfg, inp)
@@ -198,28 +203,46 @@ def import_subject(cfg: StudyConfig, paths: StudyPaths, subject: str) -> Importe
     M = mirror_matrix(MESH_MIRROR_AXIS)
     if mirrored:
         for bone, mesh in meshes.items():
-            mesh = trimesh.Trimesh(mesh.vertices @ M[:3, :3].T, mesh.faces[:, ::-1],
-                                   process=False, validate=False)
+            mesh = trimesh.Trimesh(
+                mesh.vertices @ M[:3, :3].T, mesh.faces[:, ::-1], process=False, validate=False
+            )
             meshes[bone] = mesh
             _update_bbox(reports[bone], mesh)
-        outlines = {p: {v: {b: o.mirrored_v() for b, o in bo.items()} for v, bo in vb.items()}
-                    for p, vb in outlines.items()}
-        raw_landmarks = {b: {n: p @ M[:3, :3].T for n, p in d.items()}
-                         for b, d in raw_landmarks.items()}
+        outlines = {
+            p: {v: {b: o.mirrored_v() for b, o in bo.items()} for v, bo in vb.items()}
+            for p, vb in outlines.items()
+        }
+        raw_landmarks = {
+            b: {n: p @ M[:3, :3].T for n, p in d.items()} for b, d in raw_landmarks.items()
+        }
     landmarks, sources = _complete_landmarks(raw_landmarks, meshes, lm_file, inp)
     return ImportedSubject(
-        subject=subject, side=side, side_source=side_source, mirrored=mirrored, meshes=meshes,
-        reports=reports, mesh_inputs=mesh_inputs, outlines=outlines, landmarks=landmarks,
-        landmark_sources=sources, landmark_file=lm_file.name if lm_file else None, volume=volume,
-        notes=notes, spacing_mm=cfg.import_.outline_spacing_mm, dicom=dicom,
+        subject=subject,
+        side=side,
+        side_source=side_source,
+        mirrored=mirrored,
+        meshes=meshes,
+        reports=reports,
+        mesh_inputs=mesh_inputs,
+        outlines=outlines,
+        landmarks=landmarks,
+        landmark_sources=sources,
+        landmark_file=lm_file.name if lm_file else None,
+        volume=volume,
+        notes=notes,
+        spacing_mm=cfg.import_.outline_spacing_mm,
+        dicom=dicom,
     )
 
 
 def mirror_record() -> dict[str, Any]:
     """How a left knee was mirrored (stored in outlines.json and import_report.json)."""
     return {
-        "mesh": {"axis": "z", "T_canonical_input": mirror_matrix(MESH_MIRROR_AXIS).tolist(),
-                 "faces": "winding reversed"},
+        "mesh": {
+            "axis": "z",
+            "T_canonical_input": mirror_matrix(MESH_MIRROR_AXIS).tolist(),
+            "faces": "winding reversed",
+        },
         "world": {"axis": "z", "T_mirroredworld_world": mirror_matrix(WORLD_MIRROR_AXIS).tolist()},
         "outlines": "v -> -v in both views, u unchanged",
         "poses": "T_world'_bone' = W @ T_world_bone @ M; relative poses M @ T_a_b @ M",
@@ -227,37 +250,50 @@ def mirror_record() -> dict[str, Any]:
     }
 
 
-def _resolve_side(cfg: StudyConfig, inp: SubjectInputs, subject: str
-                  ) -> tuple[str, str, list[str]]:
+def _resolve_side(cfg: StudyConfig, inp: SubjectInputs, subject: str) -> tuple[str, str, list[str]]:
     notes: list[str] = []
     yaml_side = None
     if inp.subject_yaml.is_file():
         try:
             doc = yaml.safe_load(inp.subject_yaml.read_text(encoding="utf-8"))
         except (yaml.YAMLError, UnicodeDecodeError, OSError) as exc:
-            raise InputError(inp.subject_yaml, f"not valid YAML ({type(exc).__name__})",
-                             "fix the file, e.g. 'side: left'") from None
+            raise InputError(
+                inp.subject_yaml,
+                f"not valid YAML ({type(exc).__name__})",
+                "fix the file, e.g. 'side: left'",
+            ) from None
         if doc is not None and not isinstance(doc, dict):
-            raise InputError(inp.subject_yaml, "expected a mapping such as 'side: left'",
-                             "fix the file")
+            raise InputError(
+                inp.subject_yaml, "expected a mapping such as 'side: left'", "fix the file"
+            )
         yaml_side = (doc or {}).get("side")
         if yaml_side is not None and yaml_side not in SIDES:
-            raise InputError(inp.subject_yaml, f"side must be right or left, got {yaml_side!r}",
-                             "write 'side: right' or 'side: left'", field="side")
+            raise InputError(
+                inp.subject_yaml,
+                f"side must be right or left, got {yaml_side!r}",
+                "write 'side: right' or 'side: left'",
+                field="side",
+            )
     override = cfg.subjects.side_overrides.get(subject)
     if override is not None:
         if yaml_side is not None and yaml_side != override:
-            notes.append(f"subject.yaml says {yaml_side}; study.yaml side_overrides says "
-                         f"{override} (used)")
+            notes.append(
+                f"subject.yaml says {yaml_side}; study.yaml side_overrides says {override} (used)"
+            )
         return override, "study.yaml subjects.side_overrides", notes
     if yaml_side is not None:
         return yaml_side, "subject.yaml", notes
     return cfg.subjects.side, "study.yaml subjects.side", notes
 
 
-def _read_meshes(cfg: StudyConfig, inp: SubjectInputs
-                 ) -> tuple[dict[str, trimesh.Trimesh], dict[str, MeshReport],
-                            dict[str, dict[str, Any]], dict[str, Any] | None]:
+def _read_meshes(
+    cfg: StudyConfig, inp: SubjectInputs
+) -> tuple[
+    dict[str, trimesh.Trimesh],
+    dict[str, MeshReport],
+    dict[str, dict[str, Any]],
+    dict[str, Any] | None,
+]:
     from ..io.volumes import read_label_volume, surface_from_labels, volume_info
 
     meshes: dict[str, trimesh.Trimesh] = {}
@@ -275,39 +311,55 @@ def _read_meshes(cfg: StudyConfig, inp: SubjectInputs
             volume_path = inp.label_volume()
             if volume_path is None:
                 names = ", ".join(p.name for p in inp.mesh_candidates(bone))
-                raise InputError(inp.mri_dir, f"no surface for the {bone}: none of {names} and no "
-                                 "label volume (labels.nii.gz, labels.nii, labels.nrrd)",
-                                 f"add the {bone} mesh or a label volume")
+                raise InputError(
+                    inp.mri_dir,
+                    f"no surface for the {bone}: none of {names} and no "
+                    "label volume (labels.nii.gz, labels.nii, labels.nrrd)",
+                    f"add the {bone} mesh or a label volume",
+                )
             volume = read_label_volume(volume_path)
         label = cfg.import_.label_map.get(bone)
         if label is None:
-            raise InputError(volume_path, f"no label value is configured for the {bone}",
-                             f"set import.label_map.{bone} in study.yaml",
-                             field=f"import.label_map.{bone}")
+            raise InputError(
+                volume_path,
+                f"no label value is configured for the {bone}",
+                f"set import.label_map.{bone} in study.yaml",
+                field=f"import.label_map.{bone}",
+            )
         meshes[bone], reports[bone] = surface_from_labels(
-            volume, label, bone=bone, smoothing_iterations=cfg.import_.smoothing_iterations,
-            path=volume_path)
+            volume,
+            label,
+            bone=bone,
+            smoothing_iterations=cfg.import_.smoothing_iterations,
+            path=volume_path,
+        )
         mesh_inputs[bone] = {"kind": "label_volume", "file": volume_path.name, "label": label}
     info = volume_info(volume) if volume is not None else None
     return meshes, reports, mesh_inputs, info
 
 
-def _read_outlines(cfg: StudyConfig, inp: SubjectInputs, dicom: dict[str, dict[str, Any]]
-                   ) -> dict[str, dict[str, dict[str, Outline]]]:
+def _read_outlines(
+    cfg: StudyConfig, inp: SubjectInputs, dicom: dict[str, dict[str, Any]]
+) -> dict[str, dict[str, dict[str, Outline]]]:
     out: dict[str, dict[str, dict[str, Outline]]] = {}
     suffixes = "/".join(OUTLINE_SUFFIXES)
     for pose in cfg.active_poses:
         pose_dir = inp.eos_dir / pose
         if not pose_dir.is_dir():
-            raise InputError(pose_dir, f"pose folder for active pose {pose} is missing",
-                             f"add eos/{pose}/ with <view>_<bone>{suffixes} for every view "
-                             "and bone, or set the pose's role to 'ignore' in study.yaml")
+            raise InputError(
+                pose_dir,
+                f"pose folder for active pose {pose} is missing",
+                f"add eos/{pose}/ with <view>_<bone>{suffixes} for every view "
+                "and bone, or set the pose's role to 'ignore' in study.yaml",
+            )
         missing = [f"{v}_{b}" for v in VIEWS for b in BONES if inp.outline(pose, v, b) is None]
         if missing:
-            raise InputError(pose_dir, f"missing outline(s) {', '.join(missing)} "
-                             f"(looked for {suffixes})",
-                             "add the outline of every bone in both views, or set the pose's "
-                             "role to 'ignore' in study.yaml")
+            raise InputError(
+                pose_dir,
+                f"missing outline(s) {', '.join(missing)} (looked for {suffixes})",
+                "add the outline of every bone in both views, or set the pose's "
+                "role to 'ignore' in study.yaml",
+            )
         out[pose] = {}
         for view in VIEWS:
             out[pose][view] = {}
@@ -316,8 +368,14 @@ def _read_outlines(cfg: StudyConfig, inp: SubjectInputs, dicom: dict[str, dict[s
             for bone in BONES:
                 path = inp.outline(pose, view, bone)
                 out[pose][view][bone] = read_outline(
-                    path, default_pixel_mm=pixel_mm, mask_pixel_mm=cfg.import_.mask_pixel_mm,
-                    spacing_mm=cfg.import_.outline_spacing_mm, view=view, bone=bone, pose=pose)
+                    path,
+                    default_pixel_mm=pixel_mm,
+                    mask_pixel_mm=cfg.import_.mask_pixel_mm,
+                    spacing_mm=cfg.import_.outline_spacing_mm,
+                    view=view,
+                    bone=bone,
+                    pose=pose,
+                )
     return out
 
 
@@ -325,8 +383,9 @@ def _read_outlines(cfg: StudyConfig, inp: SubjectInputs, dicom: dict[str, dict[s
 DICOM_DISTANCE_TOLERANCE_MM = 1.0
 
 
-def _dicom_pixel_mm(inp: SubjectInputs, pose: str, view: str, geo: Any,
-                    record: dict[str, dict[str, Any]]) -> float:
+def _dicom_pixel_mm(
+    inp: SubjectInputs, pose: str, view: str, geo: Any, record: dict[str, dict[str, Any]]
+) -> float:
     """Pixel size (mm at the isocentre) for px outlines and masks of one view.
 
     With ``eos/<pose>/<view>.dcm`` present: its pixel spacing (PixelSpacing, else
@@ -342,15 +401,26 @@ def _dicom_pixel_mm(inp: SubjectInputs, pose: str, view: str, geo: Any,
 
     info, _ = read_eos_dicom(path)
     for tag, got, want, key in (
-        ("DistanceSourceToIsocenter", info.source_isocentre_mm, geo.source_isocentre_mm,
-         "source_isocentre_mm"),
-        ("DistanceSourceToDetector", info.source_detector_mm, geo.source_detector_mm,
-         "source_detector_mm"),
+        (
+            "DistanceSourceToIsocenter",
+            info.source_isocentre_mm,
+            geo.source_isocentre_mm,
+            "source_isocentre_mm",
+        ),
+        (
+            "DistanceSourceToDetector",
+            info.source_detector_mm,
+            geo.source_detector_mm,
+            "source_detector_mm",
+        ),
     ):
         if got is not None and abs(got - want) > DICOM_DISTANCE_TOLERANCE_MM:
-            raise InputError(path, f"{tag} is {got:g} mm but study.yaml imaging.{view}.{key} "
-                             f"is {want:g} mm", f"set imaging.{view}.{key}: {got:g} in study.yaml",
-                             field=tag)
+            raise InputError(
+                path,
+                f"{tag} is {got:g} mm but study.yaml imaging.{view}.{key} is {want:g} mm",
+                f"set imaging.{view}.{key}: {got:g} in study.yaml",
+                field=tag,
+            )
     record.setdefault(pose, {})[view] = info.to_dict()
     pixel = info.isocentre_pixel_mm()
     return geo.pixel_mm if pixel is None else pixel
@@ -359,138 +429,79 @@ def _dicom_pixel_mm(inp: SubjectInputs, pose: str, view: str, geo: Any,
 # ------------------------------------------------------------------------------------------
 # landmarks
 # ------------------------------------------------------------------------------------------
-def _landmark_api() -> tuple[Any, Any, Any]:
-    """(read_landmarks, estimate_landmarks, LANDMARKS) from the kinematics helpers.
-
-    Each is None when that module is not installed yet; then only JSON landmark files are read
-    (kneepipe/CONTRACTS.md schema) and every landmark must be in the file.
-    """
-    try:
-        from ..io.landmarks import read_landmarks
-    except ImportError:
-        read_landmarks = None
-    try:
-        from ..kinematics.landmarks import LANDMARKS, estimate_landmarks
-    except ImportError:
-        estimate_landmarks, LANDMARKS = None, None
-    return read_landmarks, estimate_landmarks, LANDMARKS
-
-
-def _known_names() -> dict[str, tuple[str, ...]]:
-    names = _landmark_api()[2]
-    if not names:
-        return CONTRACT_LANDMARKS
-    return {b: tuple(v) for b, v in dict(names).items()}
-
-
-def _read_file_landmarks(inp: SubjectInputs
-                         ) -> tuple[dict[str, dict[str, np.ndarray]], Path | None]:
+def _read_file_landmarks(
+    inp: SubjectInputs,
+) -> tuple[dict[str, dict[str, np.ndarray]], Path | None]:
     path = inp.landmarks()
     if path is None:
         return {}, None
-    reader = _landmark_api()[0]
     try:
-        raw = reader(path) if reader is not None else _read_contract_json(path)
+        raw = read_landmarks(path)
     except InputError:
         raise
     except (ValueError, KeyError, TypeError, OSError) as exc:
-        raise InputError(path, f"cannot read the landmarks ({type(exc).__name__}: "
-                         f"{str(exc)[:120]})", "fix the landmark file") from None
-    known = _known_names()
+        raise InputError(
+            path,
+            f"cannot read the landmarks ({type(exc).__name__}: {str(exc)[:120]})",
+            "fix the landmark file",
+        ) from None
+    known = LANDMARKS
     out: dict[str, dict[str, np.ndarray]] = {}
     for bone, entries in raw.items():
         if bone not in known:
-            raise InputError(path, f"unknown bone {bone!r}", f"use one of {', '.join(known)}",
-                             field=str(bone))
+            raise InputError(
+                path, f"unknown bone {bone!r}", f"use one of {', '.join(known)}", field=str(bone)
+            )
         out[bone] = {}
         for name, point in entries.items():
             if name not in known[bone]:
-                raise InputError(path, f"unknown landmark {bone}.{name}",
-                                 f"use one of {', '.join(known[bone])}", field=f"{bone}.{name}")
+                raise InputError(
+                    path,
+                    f"unknown landmark {bone}.{name}",
+                    f"use one of {', '.join(known[bone])}",
+                    field=f"{bone}.{name}",
+                )
             p = np.asarray(point, dtype=float).reshape(-1, 3).mean(axis=0)
             if not np.all(np.isfinite(p)):
-                raise InputError(path, f"landmark {bone}.{name} has NaN or inf coordinates",
-                                 "fix or remove the landmark", field=f"{bone}.{name}")
+                raise InputError(
+                    path,
+                    f"landmark {bone}.{name} has NaN or inf coordinates",
+                    "fix or remove the landmark",
+                    field=f"{bone}.{name}",
+                )
             out[bone][name] = p
     return out, path
 
 
-def _read_contract_json(path: Path) -> dict[str, dict[str, np.ndarray]]:
-    """Minimal reader of the CONTRACTS.md landmark JSON (when kneepipe.io.landmarks is absent)."""
-    if path.suffix.lower() != ".json":
-        raise InputError(path, "only JSON landmark files can be read by this installation",
-                         "convert the landmarks to landmarks.json (kneepipe/CONTRACTS.md)")
-    try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as exc:
-        raise InputError(path, f"not valid JSON ({type(exc).__name__})", "fix the file") from None
-    if not isinstance(doc, dict) or not isinstance(doc.get("landmarks"), dict):
-        raise InputError(path, "expected {\"units\": \"mm\", \"landmarks\": {bone: {name: "
-                         "[x, y, z]}}}", "fix the file", field="landmarks")
-    if doc.get("units", "mm") != "mm":
-        raise InputError(path, f"units must be mm, got {doc.get('units')!r}",
-                         "give landmarks in mm", field="units")
-    out: dict[str, dict[str, np.ndarray]] = {}
-    for bone, entries in doc["landmarks"].items():
-        if not isinstance(entries, dict):
-            raise InputError(path, f"landmarks of {bone} must be a mapping name -> [x, y, z]",
-                             "fix the file", field=str(bone))
-        out[bone] = {}
-        for name, value in entries.items():
-            try:
-                arr = np.asarray(value, dtype=float)
-            except (TypeError, ValueError):
-                arr = np.zeros((0,))
-            if arr.size == 0 or arr.shape[-1:] != (3,) or arr.ndim > 2:
-                raise InputError(path, f"landmark {bone}.{name} must be [x, y, z] or a list of "
-                                 "them", "fix the file", field=f"{bone}.{name}")
-            out[bone][name] = arr.reshape(-1, 3).mean(axis=0)
-    return out
-
-
-def _complete_landmarks(raw: dict[str, dict[str, np.ndarray]],
-                        meshes: dict[str, trimesh.Trimesh], lm_file: Path | None,
-                        inp: SubjectInputs
-                        ) -> tuple[dict[str, dict[str, list[float]]], dict[str, dict[str, str]]]:
-    estimate = _landmark_api()[1]
-    known = _known_names()
+def _complete_landmarks(
+    raw: dict[str, dict[str, np.ndarray]],
+    meshes: dict[str, trimesh.Trimesh],
+    lm_file: Path | None,
+    inp: SubjectInputs,
+) -> tuple[dict[str, dict[str, list[float]]], dict[str, dict[str, str]]]:
     landmarks: dict[str, dict[str, list[float]]] = {}
     sources: dict[str, dict[str, str]] = {}
     for bone in BONES:
         given = raw.get(bone, {})
         pts: dict[str, np.ndarray] = dict(given)
         src = dict.fromkeys(given, "file")
-        if estimate is not None:
-            try:
-                auto_pts, auto_src = estimate(bone, np.asarray(meshes[bone].vertices),
-                                              np.asarray(meshes[bone].faces), known=dict(given))
-            except InputError as exc:  # the estimator leaves path None: name the file to edit
-                where = lm_file if lm_file is not None else inp.folder / "landmarks.json"
-                raise InputError(where, exc.problem, exc.fix, exc.field) from None
-            for name, p in auto_pts.items():
-                if name not in given:
-                    pts[name] = np.asarray(p, dtype=float)
-                    src[name] = auto_src.get(name, "auto")
-        else:
-            missing = _missing_required(bone, set(given), known)
-            if missing:
-                where = lm_file if lm_file is not None else inp.folder / "landmarks.json"
-                raise InputError(where, f"missing {bone} landmarks {', '.join(missing)} (this "
-                                 "installation cannot estimate landmarks)",
-                                 "add them to the subject's landmarks file (MRI frame, mm)")
+        try:
+            auto_pts, auto_src = estimate_landmarks(
+                bone,
+                np.asarray(meshes[bone].vertices),
+                np.asarray(meshes[bone].faces),
+                known=dict(given),
+            )
+        except InputError as exc:  # the estimator leaves path None: name the file to edit
+            where = lm_file if lm_file is not None else inp.folder / "landmarks.json"
+            raise InputError(where, exc.problem, exc.fix, exc.field) from None
+        for name, p in auto_pts.items():
+            if name not in given:
+                pts[name] = np.asarray(p, dtype=float)
+                src[name] = auto_src.get(name, "auto")
         landmarks[bone] = {n: [float(x) for x in p] for n, p in pts.items()}
         sources[bone] = src
     return landmarks, sources
-
-
-def _missing_required(bone: str, have: set[str], known: dict[str, tuple[str, ...]]) -> list[str]:
-    names = set(known.get(bone, ()))
-    alts = _ALTERNATIVES.get(bone)
-    if alts:
-        names -= set().union(*alts)
-        if not any(a <= have for a in alts):
-            names |= alts[0]
-    return sorted(names - have)
 
 
 # ------------------------------------------------------------------------------------------
@@ -506,37 +517,62 @@ def report_dict(imported: ImportedSubject) -> dict[str, Any]:
     """The JSON content of ``import_report.json``."""
     meshes = {}
     for bone, rep in imported.reports.items():
-        meshes[bone] = {**imported.mesh_inputs[bone], **rep.to_dict(),
-                        "frame": "MRI frame mirrored z -> -z" if imported.mirrored else "MRI frame"}
+        meshes[bone] = {
+            **imported.mesh_inputs[bone],
+            **rep.to_dict(),
+            "frame": "MRI frame mirrored z -> -z" if imported.mirrored else "MRI frame",
+        }
     outlines = {
-        pose: {view: {bone: {
-            "source": o.source, "units": o.units, "pixel_mm": o.pixel_mm, "closed": o.closed,
-            "n_polylines": len(o.polylines_mm), "n_points": o.n_points,
-            "length_mm": float(sum(_length(p, o.closed) for p in o.polylines_mm)),
-            "notes": o.notes,
-        } for bone, o in bo.items()} for view, bo in vb.items()}
+        pose: {
+            view: {
+                bone: {
+                    "source": o.source,
+                    "units": o.units,
+                    "pixel_mm": o.pixel_mm,
+                    "closed": o.closed,
+                    "n_polylines": len(o.polylines_mm),
+                    "n_points": o.n_points,
+                    "length_mm": float(sum(_length(p, o.closed) for p in o.polylines_mm)),
+                    "notes": o.notes,
+                }
+                for bone, o in bo.items()
+            }
+            for view, bo in vb.items()
+        }
         for pose, vb in imported.outlines.items()
     }
     return {
-        "subject": imported.subject, "kneepipe_version": __version__,
-        "side": imported.side, "side_source": imported.side_source,
-        "mirrored": imported.mirrored, "mirror": mirror_record() if imported.mirrored else None,
-        "meshes": meshes, "label_volume": imported.volume, "outlines": outlines,
+        "subject": imported.subject,
+        "kneepipe_version": __version__,
+        "side": imported.side,
+        "side_source": imported.side_source,
+        "mirrored": imported.mirrored,
+        "mirror": mirror_record() if imported.mirrored else None,
+        "meshes": meshes,
+        "label_volume": imported.volume,
+        "outlines": outlines,
         "outline_spacing_mm": imported.spacing_mm,
         "dicom": imported.dicom,
         "landmarks": {"file": imported.landmark_file, "source": imported.landmark_sources},
-        "notes": imported.notes, "summary": imported.summary,
+        "notes": imported.notes,
+        "summary": imported.summary,
     }
 
 
 def outlines_dict(imported: ImportedSubject) -> dict[str, Any]:
     """The JSON content of ``outlines.json``."""
     return {
-        "outlines": {pose: {view: {bone: o.to_canonical() for bone, o in bo.items()}
-                            for view, bo in vb.items()} for pose, vb in imported.outlines.items()},
+        "outlines": {
+            pose: {
+                view: {bone: o.to_canonical() for bone, o in bo.items()} for view, bo in vb.items()
+            }
+            for pose, vb in imported.outlines.items()
+        },
         "mirrored": imported.mirrored,
         "mirror": mirror_record() if imported.mirrored else None,
-        "units": "mm", "frame": "detector_isocentre", "spacing_mm": imported.spacing_mm,
+        "units": "mm",
+        "frame": "detector_isocentre",
+        "spacing_mm": imported.spacing_mm,
     }
 
 
@@ -560,8 +596,10 @@ def _write_subject(paths: StudyPaths, subject: str, imported: ImportedSubject) -
         for bone in BONES:
             write_mesh(tmp / paths.canonical_mesh(subject, bone).name, imported.meshes[bone])
         write_json(tmp / paths.canonical_outlines(subject).name, outlines_dict(imported))
-        write_json(tmp / paths.canonical_landmarks(subject).name, {
-            "units": "mm", "landmarks": imported.landmarks, "source": imported.landmark_sources})
+        write_json(
+            tmp / paths.canonical_landmarks(subject).name,
+            {"units": "mm", "landmarks": imported.landmarks, "source": imported.landmark_sources},
+        )
         write_json(tmp / paths.import_report(subject).name, report_dict(imported))
         old = None
         if final.exists():

@@ -23,7 +23,7 @@ from kneepipe.paths import StudyPaths
 from kneepipe.stages import import_ as stage
 
 POSES = ("EOS_0", "EOS_90")
-LANDMARKS = stage.CONTRACT_LANDMARKS
+LANDMARKS = stage.LANDMARKS
 # bone -> (scale of a unit icosphere, centre), mm: asymmetric so that mirroring shows
 BONE_SHAPES = {
     "femur": ((30.0, 60.0, 35.0), (5.0, 70.0, 12.0)),
@@ -443,19 +443,6 @@ def test_bad_input_fails_cleanly(tmp_path: Path, case: str) -> None:
     assert not parent.exists() or not list(parent.iterdir())
 
 
-def test_missing_landmarks_without_estimator(tmp_path: Path, monkeypatch) -> None:
-    reader = stage._landmark_api()[0]
-    monkeypatch.setattr(stage, "_landmark_api", lambda: (reader, None, None))
-    cfg, paths = make_cfg(tmp_path)
-    folder = make_subject(cfg.subjects.root, "S01")
-    doc = load_json(folder / "landmarks.json")
-    del doc["landmarks"]["patella"]["tendon_origin"]
-    del doc["landmarks"]["tibia"]["ankle_centre"]  # fine: both malleoli are given
-    (folder / "landmarks.json").write_text(json.dumps(doc))
-    with pytest.raises(InputError, match=r"missing patella landmarks tendon_origin"):
-        stage.run(cfg, paths, "S01")
-
-
 def test_failed_rerun_keeps_previous_output_intact(tmp_path: Path) -> None:
     cfg, paths = make_cfg(tmp_path)
     folder = make_subject(cfg.subjects.root, "S01")
@@ -505,8 +492,6 @@ def test_runner_records_the_failed_subject(tmp_path: Path) -> None:
 
 
 def test_missing_landmark_is_estimated(tmp_path: Path) -> None:
-    if stage._landmark_api()[1] is None:
-        pytest.skip("no landmark estimator installed")
     cfg, paths = make_cfg(tmp_path)
     folder = make_subject(cfg.subjects.root, "S01")
     doc = load_json(folder / "landmarks.json")
@@ -537,18 +522,6 @@ def test_landmark_that_cannot_be_estimated_names_the_file(tmp_path: Path) -> Non
         stage.run(cfg, paths, "S01")
     assert err.value.path == folder / "landmarks.json"
     assert not paths.import_dir("S01").exists()
-
-
-def test_without_landmark_modules_reads_contract_json(tmp_path: Path, monkeypatch) -> None:
-    """The stage's own fallback reader (used when kneepipe.io.landmarks is not installed)."""
-    monkeypatch.setattr(stage, "_landmark_api", lambda: (None, None, None))
-    cfg, paths = make_cfg(tmp_path)
-    folder = make_subject(cfg.subjects.root, "S01")
-    stage.run(cfg, paths, "S01")
-    assert load_json(paths.canonical_landmarks("S01"))["landmarks"]["tibia"]["tuberosity"]
-    _unknown_landmark(folder)
-    with pytest.raises(InputError, match=r"unknown landmark femur\.medial_epicondyl"):
-        stage.run(cfg, paths, "S01")
 
 
 @settings(
