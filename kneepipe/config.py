@@ -123,6 +123,18 @@ class RegistrationSettings:
     init: str = _f("auto", "auto | file (the subject folder's init/<pose>.json must then exist)")
     n_starts: int = _f(24, "orientations tried by the automatic initialisation")
     qc_figures: bool = _f(True, "write QC overlay PNGs")
+    point_spacing_mm: float = _f(
+        1.0, "arc spacing of the traced-outline points matched to the projected outline (mm)"
+    )
+    outline_error_correlation_mm: float = _f(
+        0.0,
+        "Gaussian correlation length along the traced arc of the outline error model; the "
+        "residuals are whitened with it (generalised least squares). 0 = independent errors "
+        "(plain Huber fit; measured best on the synthetic cohort) (mm)",
+    )
+    outline_error_correlated_fraction: float = _f(
+        0.75, "share of the outline error variance that is correlated (0 to < 1; with a length > 0)"
+    )
 
 
 @dataclass(frozen=True)
@@ -646,6 +658,21 @@ def _check_values(
     if reg.max_iterations < 1:
         probs.add(
             "registration.max_iterations", f"expected a positive integer, got {reg.max_iterations}"
+        )
+    for key in ("tolerance_mm", "robust_scale_mm", "flag_rms_mm", "point_spacing_mm"):
+        if not getattr(reg, key) > 0:
+            probs.add(f"registration.{key}", f"expected a positive number, got {getattr(reg, key)}")
+    if reg.n_starts < 1:
+        probs.add("registration.n_starts", f"expected a positive integer, got {reg.n_starts}")
+    if not reg.outline_error_correlation_mm >= 0:
+        probs.add(
+            "registration.outline_error_correlation_mm",
+            f"expected a length >= 0 (0 = off), got {reg.outline_error_correlation_mm}",
+        )
+    if not 0 <= reg.outline_error_correlated_fraction < 1:
+        probs.add(
+            "registration.outline_error_correlated_fraction",
+            f"expected 0 <= fraction < 1, got {reg.outline_error_correlated_fraction}",
         )
     if imp.outline_spacing_mm <= 0:
         probs.add(

@@ -31,10 +31,11 @@ Robust loss: Huber with scale ``k`` (mm), ``rho(r) = r^2/2`` for ``|r| <= k`` el
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy.linalg import solve_triangular
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
@@ -54,17 +55,69 @@ class ViewData:
         View name (``frontal`` / ``lateral``).
     projection : Projection
     points_uv_mm : (n, 2) float
-        Traced outline points, detector mm (isocentre plane). Order does not matter.
+        Traced outline points, detector mm (isocentre plane), in tracing order along each
+        polyline when ``polyline_id`` is given (otherwise the order does not matter).
     endpoints_uv_mm : (k, 2) float or None
         End points of the traced polylines when the outline is OPEN (None or empty = closed);
         the automatic initialisation uses them to tell the traced end of a long bone from its
         open (cut) end.
+    polyline_id : (n,) int or None
+        Traced polyline each point belongs to, points of one polyline consecutive and in order
+        (:func:`kneepipe.registration.view_from_polylines` fills it). None: no arc order known,
+        the outline error is then treated as independent between points (no whitening).
+    closed : bool
+        The (single) polyline is closed: the arc distance wraps around.
     """
 
     name: str
     projection: Projection
     points_uv_mm: FloatArray
     endpoints_uv_mm: FloatArray | None = None
+    polyline_id: NDArray[np.int64] | None = None
+    closed: bool = False
+    _cache: dict = field(default_factory=dict, compare=False, repr=False)
+
+    def whitener(self, correlation_mm: float, correlated_fraction: float) -> FloatArray | None:
+        """Whitening matrix ``W`` (n, n) of the outline error model, or None (independent errors).
+
+        The outline error of the traced points is modelled per polyline as a stationary Gaussian
+        process along the arc: covariance ``Sigma_ij = s^2 [f rho(d_ij) + (1 - f) delta_ij]``
+        with ``d_ij`` the arc distance (mm; wrapping on a closed outline), ``rho(d) =
+        exp(-d^2 / (2 l^2))``, ``l = correlation_mm``, ``f = correlated_fraction``; different
+        polylines are independent. ``W = L^-1`` with ``L L^T = Sigma / s^2`` (Cholesky), so that
+        ``W r`` has independent unit-variance entries (in units of ``s``, which does not change
+        the estimate). None when ``correlation_mm <= 0``, ``correlated_fraction <= 0`` or
+        ``polyline_id`` is None. Cached on the view (the traced points never change).
+        """
+        key = (float(correlation_mm), float(correlated_fraction))
+        if key in self._cache:
+            return self._cache[key]
+        W = _whitener(self, *key)
+        self._cache[key] = W
+        return W
+
+
+def _whitener(view: ViewData, ell: float, frac: float) -> FloatArray | None:
+    if ell <= 0 or frac <= 0 or view.polyline_id is None:
+        return None
+    frac = min(frac, 0.999)
+    q = view.points_uv_mm
+    ids = np.asarray(view.polyline_id)
+    W = np.zeros((len(q), len(q)))
+    for pid in np.unique(ids):
+        rows = np.flatnonzero(ids == pid)
+        P = q[rows]
+        step = np.linalg.norm(np.diff(P, axis=0), axis=1)
+        s = np.r_[0.0, np.cumsum(step)]
+        d = np.abs(s[:, None] - s[None, :])
+        if view.closed and len(P) > 2:
+            perim = s[-1] + float(np.linalg.norm(P[0] - P[-1]))
+            d = np.minimum(d, perim - d)
+        C = frac * np.exp(-0.5 * (d / ell) ** 2)
+        C[np.diag_indices_from(C)] += 1.0 - frac
+        L = np.linalg.cholesky(C)
+        W[np.ix_(rows, rows)] = solve_triangular(L, np.eye(len(rows)), lower=True)
+    return W
 
 
 @dataclass(frozen=True)

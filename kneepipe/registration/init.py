@@ -44,7 +44,12 @@ from scipy.spatial.transform import Rotation
 from ..geometry.silhouette import SilhouetteMesh, outline_from_mesh
 from ..geometry.transforms import rotation_angle_rad
 from .cost import ViewData
-from .optimise import RegistrationResult, refine_pose
+from .optimise import (
+    ERROR_CORRELATED_FRACTION,
+    ERROR_CORRELATION_MM,
+    RegistrationResult,
+    refine_pose,
+)
 
 FloatArray = NDArray[np.float64]
 
@@ -322,6 +327,8 @@ def auto_register(
     tolerance_mm: float = 1e-4,
     robust_scale_mm: float = 1.0,
     polish_deg: float = 20.0,
+    error_correlation_mm: float = ERROR_CORRELATION_MM,
+    error_correlated_fraction: float = ERROR_CORRELATED_FRACTION,
 ) -> RegistrationResult:
     """Register a bone with no initial pose (see the module docstring).
 
@@ -337,7 +344,8 @@ def auto_register(
         More candidate orientations (e.g. the neighbouring pose's result), always refined first.
     flag_rms_mm : float
         RMS above which the fallback search runs.
-    max_iterations, tolerance_mm, robust_scale_mm :
+    max_iterations, tolerance_mm, robust_scale_mm, error_correlation_mm, \
+    error_correlated_fraction :
         Passed to :func:`refine_pose`.
     polish_deg : float
         Rotation of the restarts around the winner (step 6 of the module docstring).
@@ -356,7 +364,11 @@ def auto_register(
     n_spin = max(n_starts // 2, 2)
     elongated = smesh.axis_sd_mm[1] < 0.75 * smesh.axis_sd_mm[0]
     kw_full = dict(
-        max_iterations=max_iterations, tolerance_mm=tolerance_mm, robust_scale_mm=robust_scale_mm
+        max_iterations=max_iterations,
+        tolerance_mm=tolerance_mm,
+        robust_scale_mm=robust_scale_mm,
+        error_correlation_mm=error_correlation_mm,
+        error_correlated_fraction=error_correlated_fraction,
     )
     kw = dict(kw_full, ftol=1e-3)  # candidates and restarts: coarse stop, winner refined after
     best: RegistrationResult | None = None
@@ -411,6 +423,8 @@ def register_from(
     tolerance_mm: float = 1e-4,
     robust_scale_mm: float = 1.0,
     polish_deg: float = 20.0,
+    error_correlation_mm: float = ERROR_CORRELATION_MM,
+    error_correlated_fraction: float = ERROR_CORRELATED_FRACTION,
 ) -> RegistrationResult:
     """Register from a given start (init file, neighbouring pose): refine, polish, refine again.
 
@@ -423,7 +437,8 @@ def register_from(
     views : sequence of ViewData
     T_start : (4, 4) float
         Starting pose, bone-mesh -> world, mm.
-    max_iterations, tolerance_mm, robust_scale_mm :
+    max_iterations, tolerance_mm, robust_scale_mm, error_correlation_mm, \
+    error_correlated_fraction :
         Passed to :func:`refine_pose`.
     polish_deg : float
         Rotation of the polishing restarts (deg).
@@ -434,7 +449,11 @@ def register_from(
         ``info`` holds the number of refinements.
     """
     kw_full = dict(
-        max_iterations=max_iterations, tolerance_mm=tolerance_mm, robust_scale_mm=robust_scale_mm
+        max_iterations=max_iterations,
+        tolerance_mm=tolerance_mm,
+        robust_scale_mm=robust_scale_mm,
+        error_correlation_mm=error_correlation_mm,
+        error_correlated_fraction=error_correlated_fraction,
     )
     kw = dict(kw_full, ftol=1e-3)
     best = refine_pose(smesh, views, T_start, **kw)

@@ -32,8 +32,9 @@ Flagging (never passed on silently)
     with the other view alone); ``flag_reasons`` says which. A bone with no outline in either view
     is listed under ``missing`` instead of ``bones``.
 
-Outline points: traced polylines are resampled every ``POINT_SPACING_MM`` (1.0 mm; not a
-study.yaml setting yet).
+Outline points: traced polylines are resampled every ``registration.point_spacing_mm`` (1.0 mm)
+along their arc (:func:`kneepipe.registration.view_from_polylines`, which keeps the arc order for
+the optional correlated outline error model ``registration.outline_error_correlation_mm``).
 """
 
 from __future__ import annotations
@@ -61,14 +62,13 @@ from ..registration import (
     RegistrationResult,
     ViewData,
     auto_register,
-    points_from_polylines,
     register_from,
+    view_from_polylines,
 )
 
 STAGE = "register"
 PER_SUBJECT = True
-POINT_SPACING_MM = 1.0
-ALGORITHM_VERSION = "1"
+ALGORITHM_VERSION = "2"
 log = get_logger("register")
 
 
@@ -78,7 +78,6 @@ def settings(cfg: StudyConfig) -> dict:
         "registration": dataclasses.asdict(cfg.registration),
         "imaging": {v: dataclasses.asdict(getattr(cfg.imaging, v)) for v in VIEWS},
         "poses": cfg.active_poses,
-        "point_spacing_mm": POINT_SPACING_MM,
         "algorithm": ALGORITHM_VERSION,
     }
 
@@ -150,20 +149,28 @@ def _load_init(path: Path) -> dict[str, np.ndarray]:
 
 
 def _views_for(
-    outlines: dict, pose: str, bone: str, projections: dict[str, Projection]
+    outlines: dict,
+    pose: str,
+    bone: str,
+    projections: dict[str, Projection],
+    spacing_mm: float = 1.0,
 ) -> tuple[list[ViewData], list[str]]:
     views, missing = [], []
     for view in VIEWS:
         entry = outlines.get(pose, {}).get(view, {}).get(bone)
-        pts = None
+        vd = None
         if entry:
-            pts, ends = points_from_polylines(
-                entry.get("polylines", []), bool(entry.get("closed", False)), POINT_SPACING_MM
+            vd = view_from_polylines(
+                view,
+                projections[view],
+                entry.get("polylines", []),
+                bool(entry.get("closed", False)),
+                spacing_mm,
             )
-        if pts is None or len(pts) < 10:
+        if vd is None or len(vd.points_uv_mm) < 10:
             missing.append(view)
             continue
-        views.append(ViewData(view, projections[view], pts, ends))
+        views.append(vd)
     return views, missing
 
 
@@ -205,6 +212,8 @@ def register_bone(
         max_iterations=reg.max_iterations,
         tolerance_mm=reg.tolerance_mm,
         robust_scale_mm=reg.robust_scale_mm,
+        error_correlation_mm=reg.outline_error_correlation_mm,
+        error_correlated_fraction=reg.outline_error_correlated_fraction,
     )
     if T_file is not None:
         res = register_from(smesh, views, T_file, **kw)
@@ -253,7 +262,9 @@ def run(cfg: StudyConfig, paths: StudyPaths, subject: str) -> dict:
         missing: dict[str, str] = {}
         fitted: dict[str, tuple[RegistrationResult, list[ViewData]]] = {}
         for bone in BONES:
-            views, missing_views = _views_for(outlines, pose, bone, projections)
+            views, missing_views = _views_for(
+                outlines, pose, bone, projections, reg.point_spacing_mm
+            )
             if not views:
                 missing[bone] = "no outline in either view"
                 flagged.append(f"{pose}/{bone}")

@@ -4,12 +4,18 @@ Usage::
 
     python benchmarks/bench_registration.py                 # built-in synthetic bones
     python benchmarks/bench_registration.py --quick         # fewer trials
+    python benchmarks/bench_registration.py --white-only    # also 0.4 mm white noise alone
+    python benchmarks/bench_registration.py --error-correlation 5 0.5   # GLS outline error model
     python benchmarks/bench_registration.py --real 5        # the real knee in ../shared, 5 frames
     python benchmarks/bench_registration.py PATH [--study study.yaml]
         PATH = one subject folder of the input layout, or a folder of subject folders:
         <subject>/eos/<pose>/<view>_<bone>.json (outline JSON, kneepipe/CONTRACTS.md),
         <subject>/mri/<bone>.stl|.ply, truth in <subject>/truth/poses.json = {pose: {bone: 4x4}}.
         Imaging geometry from --study (study.yaml ``imaging``), else the EOS defaults.
+
+Outline noise: the synthetic cohort's DEFAULT segmentation error model
+(``kneepipe.synth.imaging.NoiseModel()`` applied by ``kneepipe.synth.imaging.noisy_outline``, the
+generator's own functions, so benchmark and ``kneepipe synth`` agree).
 
 Figures: mTRE = mean vertex displacement (mm) between the true and the found pose over the
 bone's vertices; rotation error = angle of the relative rotation (deg). Capture: success rate from
@@ -42,7 +48,6 @@ sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "tests" / "registration"))
 
 from synthetic_bones import (  # noqa: E402
-    add_outline_noise,
     long_bone_mesh,
     mtre_mm,
     open_outline,
@@ -59,14 +64,18 @@ from kneepipe.geometry.silhouette import SilhouetteMesh  # noqa: E402
 from kneepipe.registration import (  # noqa: E402
     ViewData,
     auto_register,
-    points_from_polylines,
     refine_pose,
     register_from,
+    view_from_polylines,
 )
+from kneepipe.synth.imaging import NoiseModel, noisy_outline  # noqa: E402
 
 TARGETS = {"femur": (0.2, 0.3), "tibia": (0.2, 0.3), "patella": (0.3, 0.8)}
 BONES = ("femur", "tibia", "patella")
 SPACING_MM = [1.0]  # traced-point spacing (set by --spacing)
+#: refine_pose / auto_register / register_from options (set by --error-correlation)
+REFINE_KW: dict = {}
+WHITE_ONLY = [False]
 
 
 def _proj(study: Path | None) -> dict[str, Projection]:
@@ -97,23 +106,32 @@ def _success(bone: str, e_mm: float, e_deg: float) -> bool:
 
 
 def synthetic_views(
-    m: trimesh.Trimesh, T: np.ndarray, bone: str, proj: dict, rng: np.random.Generator, noise: dict
+    m: trimesh.Trimesh,
+    T: np.ndarray,
+    bone: str,
+    proj: dict,
+    rng: np.random.Generator,
+    noise: NoiseModel,
 ) -> list[ViewData]:
+    """Traced outlines of a posed test mesh with the synthetic cohort's segmentation error.
+
+    True outline: a 0.1 mm rasterisation (an independent code path from the registration's
+    silhouette) resampled at ``noise.spacing_mm``; femur and tibia stop 40 mm short of the cut.
+    Error: :func:`kneepipe.synth.imaging.noisy_outline` with ``noise`` (no other bones, so no
+    missing stretches), as ``kneepipe synth`` applies it.
+    """
     views = []
     for v, p in proj.items():
-        ro = add_outline_noise(
-            resample_closed(raster_outline(m, T, p, px_mm=0.1), 0.5), rng, **noise
-        )
+        ro = resample_closed(raster_outline(m, T, p, px_mm=0.1), noise.spacing_mm)
         if bone == "femur":  # traced near the knee only: stops 40 mm short of the cut
             keep = ro[:, 1] < ro[:, 1].max() - 40.0
         elif bone == "tibia":
             keep = ro[:, 1] > ro[:, 1].min() + 40.0
         else:
             keep = np.ones(len(ro), bool)
-        pts, ends = points_from_polylines(
-            open_outline(ro, keep), closed=bool(keep.all()), spacing_mm=SPACING_MM[0]
-        )
-        views.append(ViewData(v, p, pts, ends))
+        closed = bool(keep.all())
+        lines, _ = noisy_outline(rng, open_outline(ro, keep), closed, [], noise)
+        views.append(view_from_polylines(v, p, lines, closed, SPACING_MM[0]))
     return views
 
 
@@ -129,13 +147,13 @@ def run_case(
     V = sm.vertices
     # automatic (no initial pose)
     c0 = _cpu()
-    res = auto_register(sm, views)
+    res = auto_register(sm, views, **REFINE_KW)
     rec["sec_auto"].append(_cpu() - c0)
     e = (mtre_mm(V, T, res.T_world_bone), rotation_error_deg(T, res.T_world_bone))
     rec["auto_mtre"].append(e[0])
     rec["auto_rot"].append(e[1])
     rec["auto_ok"].append(_success(bone, *e))
-    ref = refine_pose(sm, views, T)  # optimum near the truth
+    ref = refine_pose(sm, views, T, **REFINE_KW)  # optimum near the truth
     # automatic search found a worse minimum than the one next to the truth (a search failure)
     rec["auto_worse"].append(
         res.cost > ref.cost * 1.01 and mtre_mm(V, ref.T_world_bone, res.T_world_bone) > 0.25
@@ -143,7 +161,7 @@ def run_case(
     rec["auto_same"].append(mtre_mm(V, ref.T_world_bone, res.T_world_bone) <= 0.25)
     # refinement from 5 mm / 5 deg
     c0 = _cpu()
-    r5 = refine_pose(sm, views, perturb(T, rng, 5.0, 5.0, sm.centre))
+    r5 = refine_pose(sm, views, perturb(T, rng, 5.0, 5.0, sm.centre), **REFINE_KW)
     rec["sec_refine"].append(_cpu() - c0)
     rec["refine_evals"].append(r5.evaluations)
     rec["mtre"].append(mtre_mm(V, T, r5.T_world_bone))
@@ -151,12 +169,12 @@ def run_case(
     for r in (10.0, 20.0):
         for _ in range(n_capture):
             rr_start = perturb(T, rng, r, r, sm.centre)
-            rr = refine_pose(sm, views, rr_start)
+            rr = refine_pose(sm, views, rr_start, **REFINE_KW)
             e = (mtre_mm(V, T, rr.T_world_bone), rotation_error_deg(T, rr.T_world_bone))
             rec[f"cap{int(r)}"].append(_success(bone, *e))
             rec[f"same{int(r)}"].append(mtre_mm(V, ref.T_world_bone, rr.T_world_bone) < 0.25)
             c0 = _cpu()
-            rp = register_from(sm, views, rr_start)
+            rp = register_from(sm, views, rr_start, **REFINE_KW)
             rec["sec_from"].append(_cpu() - c0)
             e = (mtre_mm(V, T, rp.T_world_bone), rotation_error_deg(T, rp.T_world_bone))
             rec[f"pcap{int(r)}"].append(_success(bone, *e))
@@ -215,7 +233,8 @@ def report(title: str, recs: dict[str, dict]) -> None:
                     f"%, same optimum {100 * np.mean(rec[f'psame{r}']):5.1f} %"
                 )
         print(
-            f"  seconds (CPU, 1 thread): refine 5/5 median {np.median(rec['sec_refine']):.4f} "
+            "  seconds (CPU, 1 thread; targets refine <= 0.05, automatic <= 1): "
+            f"refine 5/5 median {np.median(rec['sec_refine']):.4f} "
             f"(evaluations median {np.median(rec['refine_evals']):.0f}); automatic median "
             f"{np.median(rec['sec_auto']):.3f}, p95 {np.percentile(rec['sec_auto'], 95):.3f}"
             + (
@@ -234,14 +253,15 @@ def bench_synthetic(n_poses: int, n_capture: int, seed: int) -> None:
         "patella": patella_mesh(),
     }
     print("meshes (faces): " + ", ".join(f"{b} {len(m.faces)}" for b, m in meshes.items()))
+    d = NoiseModel()
     noises = {
-        "white 0.4 mm": {"white_mm": 0.4, "smooth_mm": 0.0},
-        "white 0.2 mm + correlated 0.3 mm (8 mm)": {
-            "white_mm": 0.2,
-            "smooth_mm": 0.3,
-            "corr_mm": 8.0,
-        },
+        f"synth default NoiseModel (white {d.white_sd_mm} mm, correlated {d.correlated_sd_mm} mm "
+        f"over {d.correlation_mm} mm, pixel {d.pixel_mm} mm; {d.expected_rms_mm:.2f} mm RMS)": d,
     }
+    if WHITE_ONLY[0]:
+        noises["white 0.4 mm only"] = NoiseModel(
+            white_sd_mm=0.4, correlated_sd_mm=0.0, pixel_mm=0.0, p_missing_overlap=0.0
+        )
     for name, noise in noises.items():
         rng = np.random.default_rng(seed)
         recs = {}
@@ -302,7 +322,7 @@ def real_poses(n_frames: int) -> list[dict[str, np.ndarray]]:
     return [{b: fix @ T_of(data[r], b) for b in BONES} for r in rows]
 
 
-def bench_real(n_frames: int, n_capture: int, seed: int, noise: dict) -> None:
+def bench_real(n_frames: int, n_capture: int, seed: int, noise: NoiseModel) -> None:
     if not (REAL / "femur_bone.stl").is_file():
         print(f"real knee not found at {REAL}")
         return
@@ -322,7 +342,11 @@ def bench_real(n_frames: int, n_capture: int, seed: int, noise: dict) -> None:
             sm = SilhouetteMesh.from_trimesh(m)
             views = synthetic_views(m, poses[b], b, proj, rng, noise)
             run_case(b, sm, views, poses[b], rng, n_capture, recs[b])
-    report(f"real knee (Lenhart 2015), {n_frames} dynamic-MRI frames, noise {noise}", recs)
+    report(
+        f"real knee (Lenhart 2015), {n_frames} dynamic-MRI frames, synth default noise "
+        f"({noise.expected_rms_mm:.2f} mm RMS)",
+        recs,
+    )
 
 
 def _subject_dirs(path: Path) -> list[Path]:
@@ -362,11 +386,11 @@ def bench_folder(path: Path, study: Path | None, n_capture: int, seed: int) -> N
                     if not f.is_file():
                         continue
                     d = json.loads(f.read_text())
-                    pts, ends = points_from_polylines(
-                        d["polylines"], bool(d.get("closed", False)), SPACING_MM[0]
+                    vd = view_from_polylines(
+                        v, p, d["polylines"], bool(d.get("closed", False)), SPACING_MM[0]
                     )
-                    if len(pts) >= 10:
-                        views.append(ViewData(v, p, pts, ends))
+                    if len(vd.points_uv_mm) >= 10:
+                        views.append(vd)
                 if views:
                     run_case(
                         b, meshes[b], views, np.asarray(T, dtype=float), rng, n_capture, recs[b]
@@ -396,13 +420,29 @@ def main() -> None:
     ap.add_argument(
         "--real", type=int, default=0, help="also N frames of the real knee (../shared)"
     )
+    ap.add_argument(
+        "--error-correlation",
+        type=float,
+        nargs=2,
+        metavar=("MM", "FRACTION"),
+        default=None,
+        help="outline error model of the fit (registration.outline_error_correlation_mm and "
+        "_correlated_fraction); default: the study.yaml defaults",
+    )
+    ap.add_argument("--white-only", action="store_true", help="also 0.4 mm white noise alone")
     a = ap.parse_args()
     SPACING_MM[0] = a.spacing
+    WHITE_ONLY[0] = a.white_only
+    if a.error_correlation is not None:
+        REFINE_KW.update(
+            error_correlation_mm=a.error_correlation[0],
+            error_correlated_fraction=a.error_correlation[1],
+        )
     if a.quick:
         a.poses, a.capture = 3, 4
     t0 = time.perf_counter()
     if a.real:
-        bench_real(a.real, a.capture, a.seed, {"white_mm": 0.4, "smooth_mm": 0.0})
+        bench_real(a.real, a.capture, a.seed, NoiseModel(p_missing_overlap=0.0))
     elif a.path is None:
         bench_synthetic(a.poses, a.capture, a.seed)
     else:
