@@ -26,10 +26,14 @@ axis is fixed to the epicondylar (ML) direction (policy: :func:`kneepipe.trochle
 ``fits.json`` records per surface ``"fit": "free" | "ml_constrained"``, ``"fit_reason"`` and the
 rejected ``"free_fit"``; a fallback is also listed in ``"warnings"``.
 
-Margins. The selection margin is ``trochlea.gap_margin_mm``; when the medial or lateral part of a
-single-pose region (efc, ffc, tf_extension, tf_flexion) has fewer than ``trochlea.min_points``
-vertices it is widened through ``MARGIN_STEPS_MM`` (a patella riding laterally at EOS_0 may face
-only the lateral facet); the margin used is recorded in ``selections.json``.
+Margins. Each side (medial, lateral) of each surface is selected within its own smallest gap +
+``trochlea.gap_margin_mm`` (a patella riding laterally at EOS_0 is farther from the medial facet);
+a side patch covering less than ``MIN_PATCH_AREA_MM2`` (150 mm^2), or fewer than
+``trochlea.min_points`` vertices, is widened through ``MARGIN_STEPS_MM``; gaps and margins used
+are recorded per side in ``selections.json`` (rules 1b-1c of :mod:`kneepipe.trochlea.selection`).
+
+Pure entry point: :func:`select_and_fit` (meshes, relative poses and landmarks in, selections,
+fits and axes out), used by :func:`run` and by the benchmark with the synthetic TRUE poses.
 
 User selections (``<subject input folder>/selections.json``)::
 
@@ -77,7 +81,13 @@ from ..trochlea.axes import (
     fit_facet,
     fit_policy,
 )
-from ..trochlea.selection import SurfaceSelection, select_surfaces, vertex_ids_from_patch
+from ..trochlea.selection import (
+    DENSE_SPACING_MM,
+    MIN_PATCH_AREA_MM2,
+    SurfaceSelection,
+    select_surfaces,
+    vertex_ids_from_patch,
+)
 
 STAGE = "trochlea"
 PER_SUBJECT = True
@@ -89,7 +99,7 @@ HINGE_POSES = "all"
 #: Wider selection margins tried when a single-pose facet has too few vertices (mm).
 MARGIN_STEPS_MM = (4.0, 6.0, 8.0, 10.0)
 #: Bump when the algorithm changes results (part of the cache key).
-ALGORITHM_VERSION = 3
+ALGORITHM_VERSION = 4
 USER_SELECTIONS = "selections.json"
 
 
@@ -131,6 +141,8 @@ def settings(cfg: Any) -> dict:
         "hinge_poses": _hinge_poses_mode(cfg),
         "facing_angle_deg": FACING_ANGLE_DEG,
         "margin_steps_mm": list(MARGIN_STEPS_MM),
+        "min_patch_area_mm2": MIN_PATCH_AREA_MM2,
+        "dense_spacing_mm": DENSE_SPACING_MM,
         "ml_constrained_axes": list(ML_CONSTRAINED_AXES),
         "fallback_axes": list(FALLBACK_AXES),
         "algorithm_version": ALGORITHM_VERSION,
@@ -320,6 +332,121 @@ def _user_selections(path: Path, femur: Surface) -> dict[str, SurfaceSelection]:
 # ------------------------------------------------------------------------------------------
 # run
 # ------------------------------------------------------------------------------------------
+class SurfaceError(ValueError):
+    """A surface that cannot be fitted: ``kind`` is ``"too_few"`` (points) or ``"fit"``."""
+
+    def __init__(self, name: str, kind: str, message: str, selection: SurfaceSelection | None):
+        super().__init__(message)
+        self.name, self.kind, self.selection = name, kind, selection
+
+
+def select_and_fit(
+    femur: Surface,
+    patella: Surface,
+    tibia: Surface,
+    T_femur_patella: dict[str, np.ndarray],
+    T_femur_tibia: dict[str, np.ndarray],
+    landmarks: dict[str, np.ndarray],
+    *,
+    extension_pose: str,
+    flexion_pose: str,
+    hinge_poses: list[str],
+    settings: Any,
+    user: dict[str, SurfaceSelection] | None = None,
+) -> tuple[dict[str, SurfaceSelection], dict[str, FacetFit], dict, list[str]]:
+    """The stage's computation without files: selections, facet fits and axes of one femur.
+
+    Parameters
+    ----------
+    femur, patella, tibia : Surface
+        Canonical meshes (each in its own mesh frame, mm).
+    T_femur_patella, T_femur_tibia : dict of str to (4, 4) float
+        Relative poses of the patella (every pose in ``hinge_poses`` and the two calibration
+        poses) and of the tibia (the calibration poses) in the femur mesh frame (mm).
+    landmarks : dict of str to (3,) float
+        Femur ``medial_epicondyle``, ``lateral_epicondyle`` (femur mesh frame, mm).
+    extension_pose, flexion_pose : str
+        Calibration poses.
+    hinge_poses : list of str
+        Poses whose patellar contact forms the hinge surfaces.
+    settings : TrochleaSettings
+        ``cfg.trochlea``.
+    user : dict of str to SurfaceSelection, optional
+        User selections replacing the automatic ones.
+
+    Returns
+    -------
+    selections, facets, axes, notes
+        Per surface selection and :class:`FacetFit`, the axes (``axes_from_facets``) and the
+        fit warnings (``"<surface>: <message>"``), femur mesh frame, mm.
+
+    Raises
+    ------
+    SurfaceError
+        A surface with fewer than ``settings.min_points`` vertices, or whose fit fails.
+    """
+    st = settings
+    lm = landmarks
+    T_fp, T_ft = T_femur_patella, T_femur_tibia
+    ext, flex = extension_pose, flexion_pose
+    ml_dir = lm["lateral_epicondyle"] - lm["medial_epicondyle"]
+    ml_dir = ml_dir / np.linalg.norm(ml_dir)
+    user = user or {}
+    selections = select_surfaces(
+        femur,
+        patella,
+        tibia,
+        T_fp,
+        T_ft,
+        extension_pose=ext,
+        flexion_pose=flex,
+        ml_dir=ml_dir,
+        gap_margin_mm=st.gap_margin_mm,
+        facing_angle_deg=FACING_ANGLE_DEG,
+        hinge_poses=hinge_poses,
+        min_points=st.min_points,
+        margin_steps_mm=MARGIN_STEPS_MM,
+        min_area_mm2=MIN_PATCH_AREA_MM2,
+        dense_spacing_mm=DENSE_SPACING_MM,
+        ml_midpoint=0.5 * (lm["medial_epicondyle"] + lm["lateral_epicondyle"]),
+    )
+    selections.update(user)
+
+    facets: dict[str, FacetFit] = {}
+    notes: list[str] = []
+    for name in SURFACE_NAMES:
+        sel = selections.get(name)
+        n = 0 if sel is None else len(sel.vertex_ids)
+        if sel is not None and sel.dense_points is not None and len(sel.dense_points) >= n:
+            pts, nrm = sel.dense_points, sel.dense_normals  # rule 6: the refined patch
+            what = "dense surface samples"
+        else:
+            pts = femur.vertices[sel.vertex_ids] if sel is not None else np.zeros((0, 3))
+            nrm = femur.vertex_normals[sel.vertex_ids] if sel is not None else pts
+            what = "femoral vertices"
+        if n == 0 or len(pts) < st.min_points:
+            raise SurfaceError(
+                name, "too_few", f"{len(pts)} {what} selected, need {st.min_points}", sel
+            )
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", FitWarning)
+            try:
+                facets[name] = fit_facet(
+                    pts,
+                    nrm,
+                    ml_dir,
+                    robust=st.robust,
+                    min_points=st.min_points,
+                    axis_sd_warn_deg=st.axis_sd_warn_deg,
+                    **fit_policy(name),
+                )
+            except ValueError as exc:
+                raise SurfaceError(name, "fit", str(exc), sel) from exc
+        notes += [f"{name}: {w.message}" for w in caught if issubclass(w.category, FitWarning)]
+    axes = axes_from_facets(facets)
+    return selections, facets, axes, notes
+
+
 def run(cfg: Any, paths: Any, subject: str) -> dict:
     """Select, fit, write ``fits.json``, ``selections.json`` and ``qc.png``; return a summary."""
     t0 = time.perf_counter()
@@ -346,62 +473,40 @@ def run(cfg: Any, paths: Any, subject: str) -> dict:
     # User overrides are parsed first so that a bad file fails before the slow part.
     user_path = paths.inputs(subject).folder / USER_SELECTIONS
     user = _user_selections(user_path, femur) if user_path.is_file() else {}
-    selections = select_surfaces(
-        femur,
-        patella,
-        tibia,
-        T_fp,
-        T_ft,
-        extension_pose=ext,
-        flexion_pose=flex,
-        ml_dir=ml_dir,
-        gap_margin_mm=st.gap_margin_mm,
-        facing_angle_deg=FACING_ANGLE_DEG,
-        hinge_poses=hinge_poses,
-        min_points=st.min_points,
-        margin_steps_mm=MARGIN_STEPS_MM,
-        ml_midpoint=0.5 * (lm["medial_epicondyle"] + lm["lateral_epicondyle"]),
-    )
-    selections.update(user)
-
-    facets: dict[str, FacetFit] = {}
-    notes: list[str] = []
-    for name in SURFACE_NAMES:
-        sel = selections.get(name)
-        n = 0 if sel is None else len(sel.vertex_ids)
-        if n < st.min_points:
+    try:
+        selections, facets, axes, notes = select_and_fit(
+            femur,
+            patella,
+            tibia,
+            T_fp,
+            T_ft,
+            lm,
+            extension_pose=ext,
+            flexion_pose=flex,
+            hinge_poses=hinge_poses,
+            settings=st,
+            user=user,
+        )
+    except SurfaceError as exc:
+        sel = exc.selection
+        if exc.kind == "too_few":
             raise InputError(
                 paths.registered_pose(subject, sel.poses[0]) if sel and sel.poses else user_path,
-                f"surface {name}: {n} femoral vertices selected, need {st.min_points}",
+                f"surface {exc.name}: {exc}",
                 "check the registration of that pose, raise trochlea.gap_margin_mm, or give the "
                 f"surface in {USER_SELECTIONS}",
-                name,
-            )
-        ids = sel.vertex_ids
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always", FitWarning)
-            try:
-                facets[name] = fit_facet(
-                    femur.vertices[ids],
-                    femur.vertex_normals[ids],
-                    ml_dir,
-                    robust=st.robust,
-                    min_points=st.min_points,
-                    axis_sd_warn_deg=st.axis_sd_warn_deg,
-                    **fit_policy(name),
-                )
-            except ValueError as exc:
-                raise InputError(
-                    user_path if sel.source == "user" else paths.canonical_mesh(subject, "femur"),
-                    f"surface {name}: cylinder fit failed: {exc}",
-                    f"inspect {paths.trochlea_qc(subject).name} or give the surface in "
-                    f"{USER_SELECTIONS}",
-                    name,
-                ) from exc
-        notes += [f"{name}: {w.message}" for w in caught if issubclass(w.category, FitWarning)]
+                exc.name,
+            ) from exc
+        raise InputError(
+            user_path
+            if sel is not None and sel.source == "user"
+            else paths.canonical_mesh(subject, "femur"),
+            f"surface {exc.name}: cylinder fit failed: {exc}",
+            f"inspect {paths.trochlea_qc(subject).name} or give the surface in {USER_SELECTIONS}",
+            exc.name,
+        ) from exc
     for note in notes:
         warnings.warn(note, FitWarning, stacklevel=2)
-    axes = axes_from_facets(facets)
 
     fits_doc = {
         "units": "mm",
@@ -568,5 +673,15 @@ def qc_figure(
     return Path(dest)
 
 
-__all__ = ["PER_SUBJECT", "STAGE", "inputs", "outputs", "qc_figure", "run", "settings"]
+__all__ = [
+    "PER_SUBJECT",
+    "STAGE",
+    "SurfaceError",
+    "inputs",
+    "outputs",
+    "qc_figure",
+    "run",
+    "select_and_fit",
+    "settings",
+]
 _ = AXIS_SURFACES  # re-exported name used by the docstring table

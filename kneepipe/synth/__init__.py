@@ -560,6 +560,7 @@ def _trochlea_truth(seated: _Seated, T_mri_fc: FloatArray) -> dict:
         lm["lateral_epicondyle"] - lm["medial_epicondyle"],
         medial_trochlea,
         medial_condyle,
+        ml_midpoint=0.5 * (lm["medial_epicondyle"] + lm["lateral_epicondyle"]),
     )
     axes = {k: {s: _transform(T_mri_fc, v) for s, v in a.items()} for k, a in axes_c.items()}
     R = T_mri_fc[:3, :3]

@@ -29,14 +29,20 @@ Trochlear and condylar axes (``truth/trochlea.json``)
        and it faces the bone: the angle between its normal and the direction to its closest
        point, and between the facing bone's normal there and the reverse direction, are both
        below ``FACING_ANGLE_DEG`` (60 deg).
-    3. Margin (:func:`select_patch`): ``GAP_MARGINS_MM`` = 2.5 mm (the stage default
-       ``trochlea.gap_margin_mm``), widened through 4, 6, 8, 10 mm (the stage's
-       ``MARGIN_STEPS_MM``) until the medial and the lateral part each cover the area of
-       ``MIN_PATCH_VERTICES`` (30 = ``trochlea.min_points``) vertices of the written femur mesh
-       (its area / vertex count): the stage's vertex-count criterion expressed as an area. A
-       side still below ``MIN_DENSE_POINTS`` (200) points at 10 mm takes its 200 facing points
-       closest to the bone instead (``"fallback": true`` in ``selection``), so generation never
-       fails for lack of truth points.
+    3. Per side, margin and window (:func:`select_patch`), the stage's rules 1b, 1c and 5: each
+       side (step 4) is selected within ITS OWN smallest facing distance + margin (a side
+       farther than ``SIDE_GAP_SEARCH_MM`` + 10 mm above the pose's gap faces nothing); the
+       margin is ``GAP_MARGINS_MM`` = 2.5 mm (the stage default ``trochlea.gap_margin_mm``),
+       widened for that side alone through 4, 6, 8, 10 mm (the stage's ``MARGIN_STEPS_MM``)
+       until it covers ``MIN_PATCH_AREA_MM2`` (150 mm^2, the stage's criterion: an area, so
+       that it means the same on dense samples and on mesh vertices). For the hinge a side is
+       the union over the poses of its per-pose regions. The condylar surfaces then keep, per
+       side, the points within ``TF_WINDOW_DEG`` (30 deg) of sagittal angle about the
+       epicondylar axis (through ``ml_midpoint``) of the direction the plateau faces (minus
+       the mean outward tibial normal at the side's closest samples). A side still
+       below ``MIN_DENSE_POINTS`` (200) points takes its 200 facing points closest to the bone
+       instead (``"fallback": true`` in ``selection``), so generation never fails for lack of
+       truth points.
     4. Medial/lateral split by construction, not estimated: trochlear surfaces at the sulcus of
        the trochlear profile (medial when ``z cos(tilt) + 0.3 y sin(tilt) < groove_z``, unit
        canonical mm, :func:`kneepipe.synth.anatomy.femur_sdf`), condyles at the notch centre
@@ -46,25 +52,29 @@ Trochlear and condylar axes (``truth/trochlea.json``)
        together; the stage default ``trochlea.hinge_poses: all``), ``tf_extension`` /
        ``tf_flexion`` = TF contact at EOS_0 / EOS_90.
     6. Fit: the stage's own procedure, :func:`kneepipe.trochlea.axes.fit_facet` with the stage
-       defaults (Huber-robust multi-start :func:`kneepipe.geometry.fits.cylinder_from_points`
-       from the normals and from the ML direction rotated by -30/0/+30 deg, no ML prior), ML
+       defaults and policy (:func:`kneepipe.trochlea.axes.fit_policy`: Huber-robust multi-start
+       :func:`kneepipe.geometry.fits.cylinder_from_points` from the normals and from the ML
+       direction rotated by -30/0/+30 deg, no ML prior, for hinge / efc / ffc; the
+       ML-constrained circle fit for tf_extension and tf_flexion), ML
        direction = lateral minus medial epicondyle (exact landmarks). Facet centre =
        :func:`kneepipe.geometry.fits.facet_centre` (point of the cylinder axis nearest the
        patch centroid); each axis runs from the medial to the lateral facet centre.
 
-    Truth and pipeline therefore share the contact criterion and the fitting code; what differs
-    is what the pipeline cannot know: the registration error of the poses, the resolution of the
-    selection (mesh vertices instead of dense exact samples) and an estimated instead of the
-    constructed groove / notch split. The truth is insensitive to its own sampling (fitting the
-    even or the odd half of the dense points moves the PF axes by < 0.5 deg and < 0.7 mm), but
-    a free-axis cylinder is a poor model of some surfaces of this anatomy, and then small patch
-    differences move the pipeline's fit far from the truth: the proximal trochlea at EOS_0 (the
-    sagittal profile spirals, so a patch can fit a cylinder along the groove as well as across
-    it) and the condyles, which are nearly spherical (sagittal radius r_g + h ~ 22-29 mm,
-    coronal radius of the condylar hump (half_width + 2)^2 / (2 h) ~ 25 mm), so a per-condyle
-    cylinder axis is ill-posed (the fitted cylinders lie 50-90 deg from ML). Every surface entry
-    carries ``radius``, ``rms_mm``, ``axis_sd_deg``, ``angle_to_ml_deg`` and, for comparison, a
-    least-squares ``sphere`` (centre, radius, rms) of the same dense patch.
+    Truth and pipeline therefore share the contact criterion (per side, area-widened, windowed)
+    and the fitting code and policy; what differs is what the pipeline cannot know: the
+    registration error of the poses, the surface it samples (dense Phong-tessellated samples of
+    the marching-cubes mesh, selection rule 6, instead of exact samples of the implicit surface:
+    the sample meshes lie 0.11 +- 0.10 mm inside it) and an estimated instead of the constructed
+    groove / notch split. The truth is insensitive to its own sampling (fitting the even or the
+    odd half of the dense points moves the PF axes by < 0.5 deg and < 0.7 mm). The condyles
+    are nearly spherical (sagittal radius r_g + h ~ 22-29 mm, coronal radius of the condylar
+    hump (half_width + 2)^2 / (2 h) ~ 25 mm), so a free per-condyle cylinder axis is ill-posed
+    (50-90 deg from ML): both condylar axes use the ML-constrained fit. Its centre still trades
+    against its radius on the +-27 deg arc of the EOS_90 posterior-condyle contact, where the
+    exact surface is not a surface of revolution (0.4 mm RMS misfit): tf_flexion is the least
+    well-conditioned axis. Every surface entry carries ``radius``, ``rms_mm``, ``axis_sd_deg``,
+    ``angle_to_ml_deg`` and, for comparison, a least-squares ``sphere`` (centre, radius, rms)
+    of the same dense patch.
 """
 
 from __future__ import annotations
@@ -80,6 +90,7 @@ FloatArray = NDArray[np.float64]
 
 GAP_MARGINS_MM = (2.5, 4.0, 6.0, 8.0, 10.0)
 FACING_ANGLE_DEG = 60.0
+#: ``fit_facet(min_points=...)`` of the truth fits (the stage default ``trochlea.min_points``).
 MIN_PATCH_VERTICES = 30
 MIN_DENSE_POINTS = 200
 #: ``fit_facet(max_angle_to_ml_deg=...)`` of the truth fits: None, as the trochlea stage (an
@@ -194,7 +205,8 @@ def contact_region(
     T_femur_other: FloatArray,
     facing_angle_deg: float = FACING_ANGLE_DEG,
     tree: cKDTree | None = None,
-) -> tuple[FloatArray, float]:
+    return_normals: bool = False,
+) -> tuple[FloatArray, float] | tuple[FloatArray, float, FloatArray]:
     """Distance of dense femoral points above the smallest distance to a facing bone.
 
     Parameters
@@ -211,6 +223,9 @@ def contact_region(
         Facing tolerance (deg), both normals.
     tree : scipy.spatial.cKDTree, optional
         k-d tree of ``other_points`` (built when not given).
+    return_normals : bool
+        Also return the facing bone's outward normal at each point's closest sample, in the
+        femur frame (``(k, 3)``; meaningful where ``excess_mm`` is finite).
 
     Returns
     -------
@@ -236,7 +251,10 @@ def contact_region(
         & (np.einsum("ij,ij->i", qn, to) >= cos_lim)
         & (np.einsum("ij,ij->i", other_normals[jn], -to) >= cos_lim)
     )
-    return np.where(facing, d - gap, np.inf), gap
+    excess = np.where(facing, d - gap, np.inf)
+    if return_normals:
+        return excess, gap, other_normals[jn] @ T_femur_other[:3, :3].T
+    return excess, gap
 
 
 def trochlea_truth(
@@ -255,6 +273,7 @@ def trochlea_truth(
     extension_pose: str = "EOS_0",
     flexion_pose: str = "EOS_90",
     spacing_mm: float = DENSE_SPACING_MM,
+    ml_midpoint: FloatArray | None = None,
 ) -> tuple[dict, dict, dict]:
     """Truth hinge, EFC, FFC and condylar axes (module docstring, steps 1-5), femur frame.
 
@@ -275,6 +294,9 @@ def trochlea_truth(
     extension_pose, flexion_pose : str
     spacing_mm : float
         Dense sample spacing (mm).
+    ml_midpoint : (3,) float, optional
+        Epicondyle midpoint (mm): the point of the epicondylar axis of the condylar arc window
+        (step 3); without it no window is applied.
 
     Returns
     -------
@@ -312,8 +334,9 @@ def trochlea_truth(
     dense_p = (*dense_p, cKDTree(dense_p[0]))
     dense_t = dense_surface(tibia, roi_o["tibia"], tibia_field, OTHER_SPACING_MM)[:2]
     dense_t = (*dense_t, cKDTree(dense_t[0]))
-    vertex_area = float(femur.area) / len(femur.vertices)
-    min_area = MIN_PATCH_VERTICES * vertex_area
+    from kneepipe.trochlea.selection import MIN_PATCH_AREA_MM2, TF_WINDOW_DEG
+
+    window = None if ml_midpoint is None else (ml, np.asarray(ml_midpoint, float), TF_WINDOW_DEG)
     med_t, med_c = medial_trochlea(pts), medial_condyle(pts)
     specs = {
         "hinge": (dense_p, list(T_femur_patella.values()), med_t),
@@ -324,7 +347,16 @@ def trochlea_truth(
     }
     axes, surfaces, selection = {}, {}, {}
     for name, (other, T_list, medial) in specs.items():
-        mask, info = select_patch(pts, nrm, medial, other, T_list, min_area, area_pp)
+        mask, info = select_patch(
+            pts,
+            nrm,
+            medial,
+            other,
+            T_list,
+            MIN_PATCH_AREA_MM2,
+            area_pp,
+            window=window if name.startswith("tf_") else None,
+        )
         centres = {}
         for side, sm in (("medial", medial), ("lateral", ~medial)):
             sel = mask & sm
@@ -368,8 +400,10 @@ def select_patch(
     T_list: list[FloatArray],
     min_area_mm2: float,
     area_per_point_mm2: float,
+    *,
+    window: tuple[FloatArray, FloatArray, float] | None = None,
 ) -> tuple[NDArray[np.bool_], dict]:
-    """Union of the contact regions at the given poses, margin widened as in the module notes.
+    """Per-side union of the contact regions at the given poses (module notes, steps 2-3).
 
     Parameters
     ----------
@@ -382,44 +416,76 @@ def select_patch(
     T_list : list of (4, 4) float
         Poses of the facing bone in the femur frame whose regions are united.
     min_area_mm2 : float
-        Area each side must cover before the margin stops widening.
+        Area each side must cover before its margin stops widening.
     area_per_point_mm2 : float
         Area represented by one dense femoral point.
+    window : (ml_dir, axis_point, half_width_deg), optional
+        Condylar arc window (the stage's rule 5): each side keeps the points whose sagittal
+        angle about the epicondylar axis is within ``half_width_deg`` of its closest point.
 
     Returns
     -------
     mask : (k,) bool
         Selected dense points (both sides).
     info : dict
-        ``gap_margin_mm``, ``gap_mm`` per pose, ``fallback`` (bool), ``area_mm2`` per side.
+        ``gap_margin_mm`` (widest of the sides), per side ``margin_mm`` and ``side_gap_mm``,
+        ``gap_mm`` per pose, ``fallback`` (bool), ``area_mm2`` per side.
     """
-    excess, gaps = [], []
+    from kneepipe.trochlea.selection import SIDE_GAP_SEARCH_MM, sagittal_window
+
+    dist, gaps, facing_normals = [], [], []
     for T in T_list:
-        e, g = contact_region(points, normals, other[0], other[1], T, tree=other[2])
-        excess.append(e)
+        e, g, fn = contact_region(
+            points, normals, other[0], other[1], T, tree=other[2], return_normals=True
+        )
+        facing_normals.append(fn)
+        # facing points within the side search of the pose's smallest distance (rule 1b)
+        dist.append(np.where(e <= SIDE_GAP_SEARCH_MM + GAP_MARGINS_MM[-1], e + g, np.inf))
         gaps.append(g)
-    best = np.min(excess, axis=0)  # distance above the gap at the closest pose (inf: never)
-    min_pts = max(min_area_mm2 / max(area_per_point_mm2, 1e-9), 1.0)
-    for margin in GAP_MARGINS_MM:
-        mask = best <= margin
-        if min((mask & medial).sum(), (mask & ~medial).sum()) >= min_pts:
-            break
+    mask = np.zeros(len(points), dtype=bool)
+    margins, side_gaps = {}, {}
     fallback = False
-    for side in (medial, ~medial):
-        if (mask & side).sum() < MIN_DENSE_POINTS:
+    for side, sm in (("medial", medial), ("lateral", ~medial)):
+        # distance above that side's smallest gap at each pose; the closest pose decides
+        excess = []
+        sg = []
+        for d in dist:
+            ds = np.where(sm, d, np.inf)
+            g = float(ds.min())
+            sg.append(g)
+            excess.append(ds - g if np.isfinite(g) else ds)
+        best = np.min(excess, axis=0)
+        for margin in GAP_MARGINS_MM:
+            sel = best <= margin
+            if sel.sum() * area_per_point_mm2 >= min_area_mm2:
+                break
+        if window is not None and sel.any():
+            ml, centre, half = window
+            idx = np.flatnonzero(sel)
+            k = np.argmin(np.stack(excess)[:, idx], axis=0)  # closest pose of each point
+            fn = np.stack(facing_normals)[k, idx]
+            ok = sagittal_window(points[idx], best[idx], ml, centre, half, facing_normals=fn)
+            if ok.sum() >= MIN_DENSE_POINTS:
+                sel[idx[~ok]] = False
+        if sel.sum() < MIN_DENSE_POINTS:
             fallback = True
-            idx = np.flatnonzero(side & np.isfinite(best))
+            idx = np.flatnonzero(sm & np.isfinite(best))
             if len(idx) < MIN_DENSE_POINTS:  # not even facing points: nearest of the side
-                idx = np.flatnonzero(side)
+                idx = np.flatnonzero(sm)
                 score = np.min([np.linalg.norm(points - T[:3, 3], axis=1) for T in T_list], axis=0)[
                     idx
                 ]
             else:
                 score = best[idx]
-            mask[idx[np.argsort(score, kind="stable")[:MIN_DENSE_POINTS]]] = True
+            sel[idx[np.argsort(score, kind="stable")[:MIN_DENSE_POINTS]]] = True
+        mask |= sel
+        margins[side] = float(margin)
+        side_gaps[side] = sg
     info = {
-        "gap_margin_mm": float(margin),
+        "gap_margin_mm": max(margins.values()),
+        "margin_mm": margins,
         "gap_mm": [float(g) for g in gaps],
+        "side_gap_mm": side_gaps,
         "fallback": fallback,
         "area_mm2": {
             "medial": float((mask & medial).sum() * area_per_point_mm2),

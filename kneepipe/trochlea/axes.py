@@ -234,10 +234,12 @@ def _constrained(p: FloatArray, m: FloatArray, robust: bool, min_points: int) ->
     return min(fits, key=lambda t: (t[0], t[1]))[2]
 
 
-#: Axes whose facets always use the ML-constrained fit. tf_extension: the distal condyles facing
-#: the plateau at extension are nearly spherical patches (sagittal and coronal radii alike), on
-#: which a free cylinder axis is ill-posed by geometry even when the fit looks plausible.
-ML_CONSTRAINED_AXES: tuple[str, ...] = ("tf_extension",)
+#: Axes whose facets always use the ML-constrained fit. tf_extension and tf_flexion: the distal
+#: condyles facing the plateau at extension and the posterior condyles facing it at flexion are
+#: nearly spherical patches (sagittal and coronal radii alike), on which a free cylinder axis is
+#: ill-posed by geometry even when the fit looks plausible (on the sample cohort the free
+#: tf_flexion axes swung 40-45 deg from ML between true and registered poses).
+ML_CONSTRAINED_AXES: tuple[str, ...] = ("tf_extension", "tf_flexion")
 #: Axes whose implausible free fits fall back to the ML-constrained fit: the condylar (TF) axes,
 #: which are by definition flexion axes close to ML. The trochlear facets (hinge, efc, ffc) are
 #: inclined surfaces whose free cylinder axis legitimately deviates from ML (45-48 deg on the real

@@ -17,12 +17,31 @@ Rules (the paper selected by hand in 3-Matic; these are kneepipe's automatic equ
      other bone there points back (angle between it and the reverse direction below the same
      limit). This keeps the femoral articular surface that looks at the patella's (or tibia's)
      articular surface across the joint space and drops side walls and the patella's rim.
-   When one side of a single-pose region has too few vertices, the margin may be widened in
-   steps (``select_surfaces(min_points=..., margin_steps_mm=...)``).
+1b. Per-side gap (:func:`side_region`). The medial and the lateral part (rule 2) are selected
+   against their OWN smallest gap: a side's vertex is kept when its distance is at most the
+   smallest distance of that side's facing vertices + ``gap_margin_mm``. Each facet carries its
+   own cartilage, and a patella riding laterally at EOS_0, or a tibia in slight varus at
+   EOS_90, is several mm farther from one facet than from the other; against the pose's
+   single smallest gap that facet got few or no vertices, and widening the margin for it also
+   grew the other side onto flat surfaces (on the sample cohort: tf_flexion patches reaching
+   the posterior metaphysis, radii 70-1150 mm). A side whose closest facing vertex lies more
+   than ``SIDE_GAP_SEARCH_MM`` (8 mm) + the largest margin above the pose's gap faces nothing.
+1c. Widening by area (``select_surfaces(min_area_mm2=..., margin_steps_mm=...)``). A side patch
+   (for the hinge: its union over the hinge poses) covering less than ``min_area_mm2``
+   (stage: ``MIN_PATCH_AREA_MM2`` = 150 mm^2) is reselected at the next margin step, each
+   side on its own. The criterion is an area, not a vertex count, so that it does not depend on
+   the mesh resolution (the synthetic truth applies the same rule to dense exact samples).
+   Without the dense refinement (rule 6) a side still short of ``min_points`` vertices is
+   widened too, so that a fit to the vertices can run; with it (the stage) only the area
+   counts (on sample S03 the vertex count alone widened a registered tf_extension side from
+   2.5 to 4 mm and moved its axis by 9 deg).
 2. Medial/lateral split (:func:`groove_position`). Seen along the mean outward normal ``u`` of
    the region (towards the patella), the trochlea is a valley running across ``ml_dir``. Each
    vertex gets an ML coordinate ``s = v . ml_dir``, a height ``h = v . u`` and a coordinate along
-   the groove ``t = v . (u x ml_dir)``; the height is modelled as a profile in ``s`` (1 mm bins)
+   the groove ``t = v . (u x ml_dir)``; the height is modelled as a profile in ``s`` (bins of
+   1 mm or the median mesh edge length, whichever is larger: :func:`profile_bin_mm`; with 1 mm
+   bins on the sample's 3-3.6 mm meshes most bins were empty by sampling and the empty-run rule
+   put S03's groove 2.5 mm lateral, tilting its medial facet axes by 7-13 deg)
    plus a quadratic in ``t`` (the band's curvature along the groove), fitted jointly by least
    squares. The groove is the deepest bin of the profile inside the central part of the region
    (between its 15th and 85th ML percentiles), refined by a parabola through its neighbours;
@@ -32,8 +51,10 @@ Rules (the paper selected by hand in 3-Matic; these are kneepipe's automatic equ
    femur: it is located on the union of the patellar regions of all registered poses (the
    whole trochlea the patella visits) and then splits every patellar surface (hinge, efc, ffc),
    so that a one-sided contact at one pose (a patella riding laterally at EOS_0) cannot move
-   it. If a union lies (almost, < 10 %) on one side of its plane, the femur's ML midline
-   (``ml_midpoint``, the epicondyle midpoint) is used instead.
+   it; it is located twice, the second time on the union of the per-side regions (rule 1b) at
+   the first plane, whose two facets are then both fully represented. If a union lies
+   (almost, < 10 %) on one side of its plane, the femur's ML midline (``ml_midpoint``, the
+   epicondyle midpoint) is used instead.
 2b. The condyles are split at the intercondylar notch (:func:`notch_position`), located on the
    union of the tibial regions at the extension and flexion poses: the longest run of empty
    1 mm ML bins within ``NOTCH_SEARCH_MM`` (12 mm) of the epicondyle midpoint (no femoral
@@ -46,22 +67,34 @@ Rules (the paper selected by hand in 3-Matic; these are kneepipe's automatic equ
    contact regions (1). Which poses are hinge poses is the caller's choice
    (``select_surfaces(hinge_poses=...)``; the stage default is every registered pose, as the
    synthetic truth defines it; ``calibration`` keeps evaluation poses out of the hinge model).
-4. Condyles: rule 1 with the tibia as the facing bone at the extension pose (EOS_0, distal
+4. Condyles: rules 1-1c with the tibia as the facing bone at the extension pose (EOS_0, distal
    condyles: ``tf_extension``) and at the flexion pose (EOS_90, posterior condyles:
    ``tf_flexion``), split by rule 2.
 5. Condylar arc window (:func:`sagittal_window`; tf_extension and tf_flexion only, when the
    epicondylar midpoint is known). A convex condyle of sagittal radius ``R`` facing a (nearly
    flat) plateau lies within ``margin`` of its closest approach only over the half-angle
-   ``acos(1 - margin / R)`` about its centre: 29 deg for R = 20 mm and a 2.5 mm margin, 40 deg
-   for 10 mm at R = 42 mm. A flat or concave femoral surface can stay within the margin much
-   farther: at the flexion pose the flat posterior metaphysis above the condyles and, at the
-   extension pose, the notch walls face the plateau within a few mm (seen on the synthetic
-   sample: tf_flexion strips reaching 35 mm proximal, whose ML-constrained circle radius was
-   150-1000 mm). So each side of a condylar region keeps only the vertices whose sagittal
-   angle about the epicondylar axis (through ``ml_midpoint`` along ``ml_dir``) is within
-   ``TF_WINDOW_DEG`` (45 deg) of that side's closest-approach vertex. A side that would fall
-   below ``min_points`` keeps its unwindowed vertices (recorded in ``info``).
-6. A user selection (vertex ids of the canonical femur mesh, or a patch mesh in its frame)
+   ``acos(1 - margin / R)`` about its centre: 27 deg for R = 22 mm and a 2.5 mm margin, 36 deg
+   for R = 13 mm. A flat or concave femoral surface can stay within the margin much farther:
+   at the flexion pose the posterior metaphysis above the condyles and, at the extension pose,
+   the notch walls face the plateau within a few mm (seen on the synthetic sample: tf_flexion
+   strips reaching 35 mm proximal, radii 150-1000 mm). So each side of a condylar region keeps
+   only the vertices whose sagittal angle about the epicondylar axis (through ``ml_midpoint``
+   along ``ml_dir``) is within ``TF_WINDOW_DEG`` (30 deg) of the direction the plateau faces:
+   minus the mean outward normal of the tibia at the side's closest points. (Centred on the
+   closest vertex instead, the window followed whichever of two near-equal distance minima a
+   mesh happened to sample: on sample S03 the medial closest point lay on the flat
+   condyle-metaphysis transition at 40 deg proximal of the condylar contact, giving truth
+   radii of 400 mm.) A side that would fall below ``min_points`` keeps its unwindowed vertices.
+6. Dense refinement (:func:`dense_patch`, ``select_surfaces(dense_spacing_mm=...)``; the
+   stage uses ``DENSE_SPACING_MM`` = 0.5 mm). Mesh vertices resolve a patch boundary only to
+   the edge length (3-3.6 mm on the synthetic sample: 30-60 vertices per facet). The faces
+   around each side's selection (and their one-ring) are sampled on a barycentric grid thinned
+   to one point per 0.5 mm cube, with interpolated vertex normals, and rules 1-1b (the side's
+   own smallest gap over the samples + the margin the vertex selection used) and 5 are applied
+   again to the samples; the cylinder is fitted to them (the vertex ids stay the selection
+   reported and drawn). This is the synthetic truth's procedure on the mesh instead of the
+   exact surface; on the sample it brought the EFC errors from 3-5 deg / 2-3 mm to 0.2-0.7 deg.
+7. A user selection (vertex ids of the canonical femur mesh, or a patch mesh in its frame)
    replaces the automatic one for that surface (:func:`vertex_ids_from_patch`).
 """
 
@@ -78,9 +111,16 @@ FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
 #: Half-width of the condylar arc window about the epicondylar axis (deg), rule 5.
-TF_WINDOW_DEG = 45.0
+TF_WINDOW_DEG = 30.0
 #: Half-width of the notch search about the epicondyle midpoint (mm), rule 2b.
 NOTCH_SEARCH_MM = 12.0
+#: A side whose closest facing vertex lies more than this above the pose's smallest gap (plus
+#: the largest margin) does not face the other bone at that pose (mm), rule 1b.
+SIDE_GAP_SEARCH_MM = 8.0
+#: Spacing of the dense face samples a selection is refined on before fitting (mm), rule 6.
+DENSE_SPACING_MM = 0.5
+#: Default smallest area of a side patch before its margin is widened (mm^2), rule 1c.
+MIN_PATCH_AREA_MM2 = 150.0
 
 
 @dataclass(frozen=True)
@@ -97,12 +137,15 @@ class ContactRegion:
         Smallest bone-to-bone gap at this pose (mm; 0 = touching or interpenetrating).
     threshold_mm : float
         ``min_gap_mm + gap_margin_mm``, the distance cut-off used (mm).
+    facing_normal : (k, 3) float, optional
+        Outward unit normal of the other bone at each vertex's closest point (femur frame).
     """
 
     vertex_ids: IntArray
     distance_mm: FloatArray
     min_gap_mm: float
     threshold_mm: float
+    facing_normal: FloatArray | None = None
 
 
 def unit_vector(v: ArrayLike, name: str) -> FloatArray:
@@ -165,6 +208,7 @@ def facing_region(
         distance_mm=d[ids],
         min_gap_mm=gap,
         threshold_mm=threshold,
+        facing_normal=normal_other[ids],
     )
 
 
@@ -352,24 +396,51 @@ class SurfaceSelection:
         Poses the selection came from (empty for user selections).
     info : dict
         JSON-able diagnostics: per pose ``min_gap_mm``, ``threshold_mm``, ``groove_s_mm``.
+    dense_points, dense_normals : (n, 3) float, optional
+        The same rules applied to dense samples of the mesh faces around the selection
+        (:func:`dense_patch`, rule 6): the points the cylinder is fitted to, when present.
     """
 
     vertex_ids: IntArray
     source: str
     poses: tuple[str, ...]
     info: dict
+    dense_points: FloatArray | None = None
+    dense_normals: FloatArray | None = None
+
+
+def profile_bin_mm(femur: Surface) -> float:
+    """ML bin width of the groove profile (mm): 1 mm, or the median mesh edge length when the
+    mesh is coarser (rule 2: with 3-4 mm edges most 1 mm bins are empty by sampling alone and
+    the empty-run rule then places the groove at random)."""
+    e = femur.faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+    length = np.linalg.norm(femur.vertices[e[:, 0]] - femur.vertices[e[:, 1]], axis=1)
+    return max(1.0, float(np.median(length)))
 
 
 def _split_plane(
-    femur: Surface, regions: list[ContactRegion], ml_dir: FloatArray, fallback_s: float | None
+    femur: Surface,
+    regions: list[ContactRegion],
+    ml_dir: FloatArray,
+    fallback_s: float | None,
+    dense_spacing_mm: float | None = None,
 ) -> float | None:
-    """Groove (or notch) ML coordinate of the union of regions; fallback when it is one-sided."""
+    """Groove (or notch) ML coordinate of the union of regions; fallback when it is one-sided.
+
+    With ``dense_spacing_mm`` the profile is built on face samples of the union (rule 6,
+    :func:`face_samples`) in 1 mm bins; otherwise on the vertices in :func:`profile_bin_mm`
+    bins.
+    """
     ids = np.unique(np.concatenate([r.vertex_ids for r in regions])) if regions else np.zeros(0)
     ids = ids.astype(np.int64)
     if len(ids) < 10:
         return fallback_s
-    pts = femur.vertices[ids]
-    s0 = groove_position(pts, femur.vertex_normals[ids], ml_dir)
+    if dense_spacing_mm:
+        pts, nrm = face_samples(femur, ids, dense_spacing_mm)
+        s0 = groove_position(pts, nrm, ml_dir, bin_mm=1.0)
+    else:
+        pts, nrm = femur.vertices[ids], femur.vertex_normals[ids]
+        s0 = groove_position(pts, nrm, ml_dir, bin_mm=profile_bin_mm(femur))
     s = pts @ ml_dir
     if fallback_s is not None and min((s < s0).mean(), (s >= s0).mean()) < 0.1:
         return fallback_s  # the union covers one side only: use the anatomical midline
@@ -382,6 +453,7 @@ def sagittal_window(
     ml_dir: ArrayLike,
     axis_point: ArrayLike,
     window_deg: float = TF_WINDOW_DEG,
+    facing_normals: ArrayLike | None = None,
 ) -> NDArray[np.bool_]:
     """Mask (k,) of the points within ``window_deg`` of the closest-approach point: rule 5.
 
@@ -397,12 +469,16 @@ def sagittal_window(
         A point of the epicondylar axis (mm), e.g. the epicondyle midpoint.
     window_deg : float
         Half-width of the window (deg).
+    facing_normals : (k, 3) float, optional
+        Outward normals of the facing bone (tibia) at the points' closest points. When given,
+        the window is centred on the direction the plateau faces: the sagittal angle of minus
+        their mean (rule 5), not on the closest point.
 
     Returns
     -------
     (k,) bool
-        True where the sagittal angle about the axis differs from that of the closest point by
-        at most ``window_deg`` (all True for an empty input).
+        True where the sagittal angle about the axis differs from the reference angle by at
+        most ``window_deg`` (all True for an empty input).
     """
     p = np.asarray(points, dtype=float)
     d = np.asarray(distance_mm, dtype=float)
@@ -414,48 +490,13 @@ def sagittal_window(
     e2 = np.cross(m, e1)
     q = p - np.asarray(axis_point, dtype=float)
     ang = np.arctan2(q @ e2, q @ e1)
-    ref = ang[int(np.argmin(d))]
+    if facing_normals is not None:
+        u = -np.asarray(facing_normals, dtype=float).mean(axis=0)
+        ref = np.arctan2(u @ e2, u @ e1)
+    else:
+        ref = ang[int(np.argmin(d))]
     delta = np.angle(np.exp(1j * (ang - ref)))
     return np.abs(np.degrees(delta)) <= window_deg
-
-
-def _windowed(
-    femur: Surface,
-    reg: ContactRegion,
-    med: NDArray[np.bool_],
-    ml_dir: FloatArray,
-    axis_point: FloatArray | None,
-    min_points: int,
-    window_deg: float,
-) -> tuple[ContactRegion, NDArray[np.bool_], dict]:
-    """Rule 5 on each side of a condylar region; a side left too small stays unwindowed."""
-    if axis_point is None or len(reg.vertex_ids) == 0:
-        return reg, med, {"window_deg": None}
-    keep = np.ones(len(reg.vertex_ids), dtype=bool)
-    dropped = {}
-    for side, mask in (("medial", med), ("lateral", ~med)):
-        idx = np.flatnonzero(mask)
-        if len(idx) == 0:
-            continue
-        ok = sagittal_window(
-            femur.vertices[reg.vertex_ids[idx]],
-            reg.distance_mm[idx],
-            ml_dir,
-            axis_point,
-            window_deg,
-        )
-        if ok.sum() < max(min_points, 1):
-            dropped[side] = 0
-            continue
-        keep[idx[~ok]] = False
-        dropped[side] = int((~ok).sum())
-    out = ContactRegion(
-        vertex_ids=reg.vertex_ids[keep],
-        distance_mm=reg.distance_mm[keep],
-        min_gap_mm=reg.min_gap_mm,
-        threshold_mm=reg.threshold_mm,
-    )
-    return out, med[keep], {"window_deg": window_deg, "window_dropped": dropped}
 
 
 def notch_position(
@@ -522,37 +563,208 @@ def _sides(femur: Surface, reg: ContactRegion, ml_dir: FloatArray, s0: float | N
     return split_medial_lateral(femur.vertices[reg.vertex_ids], ml_dir, s0)
 
 
-def _widened(
-    femur: Surface,
-    other: Surface,
-    T: ArrayLike,
-    reg: ContactRegion,
-    margin: float,
-    ml_dir: FloatArray,
-    s0: float | None,
-    margins_mm: tuple[float, ...],
-    facing_angle_deg: float,
+def vertex_areas(femur: Surface) -> FloatArray:
+    """Area represented by each vertex (mm^2): a third of the area of each incident face."""
+    tri = femur.vertices[femur.faces]
+    a = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    return np.bincount(femur.faces.ravel(), np.repeat(a / 3.0, 3), minlength=len(femur.vertices))
+
+
+def side_region(wide: ContactRegion, mask: NDArray[np.bool_], margin_mm: float) -> ContactRegion:
+    """One side of a pose's facing region within (that side's smallest gap + margin): rule 1b.
+
+    Parameters
+    ----------
+    wide : ContactRegion
+        Facing vertices of the pose within a wide distance (``SIDE_GAP_SEARCH_MM`` above the
+        pose's smallest gap plus the largest margin).
+    mask : (k,) bool
+        The side's vertices among ``wide.vertex_ids``.
+    margin_mm : float
+        Margin above the side's smallest gap (mm).
+
+    Returns
+    -------
+    ContactRegion
+        ``min_gap_mm`` is the SIDE's smallest vertex distance (inf when the side faces nothing).
+    """
+    ids, d = wide.vertex_ids[mask], wide.distance_mm[mask]
+    fn = None if wide.facing_normal is None else wide.facing_normal[mask]
+    if len(d) == 0:
+        return ContactRegion(ids, d, float("inf"), float("inf"), fn)
+    g = float(d.min())
+    keep = d <= g + margin_mm
+    return ContactRegion(
+        ids[keep], d[keep], g, g + float(margin_mm), None if fn is None else fn[keep]
+    )
+
+
+def _side_patch(
+    wides: dict[str, ContactRegion],
+    masks: dict[str, NDArray[np.bool_]],
+    margins: tuple[float, ...],
+    area: FloatArray,
+    min_area_mm2: float,
     min_points: int,
-) -> tuple[ContactRegion, NDArray[np.bool_], float]:
-    """The region at the first margin giving both sides ``min_points`` vertices (rule 1)."""
-    med = _sides(femur, reg, ml_dir, s0)
-    for wider in margins_mm:
-        if min(int(med.sum()), int((~med).sum())) >= min_points:
+) -> tuple[IntArray, dict[str, ContactRegion], float]:
+    """Union over poses of one side's regions at the first margin covering ``min_area_mm2``
+    (and ``min_points`` vertices); the last margin when none does (rule 1c)."""
+    for margin in margins:
+        regs = {p: side_region(w, masks[p], margin) for p, w in wides.items()}
+        ids = (
+            np.unique(np.concatenate([r.vertex_ids for r in regs.values()]))
+            if regs
+            else np.zeros(0, np.int64)
+        ).astype(np.int64)
+        if area[ids].sum() >= min_area_mm2 and len(ids) >= min_points:
             break
-        reg = facing_region(femur, other, T, gap_margin_mm=wider, facing_angle_deg=facing_angle_deg)
-        margin = wider
-        med = _sides(femur, reg, ml_dir, s0)
-    return reg, med, float(margin)
+    return ids, regs, float(margin)
 
 
-def _info(reg: ContactRegion, s0: float | None, margin: float) -> dict:
+def _info(reg: ContactRegion, pose_gap: float, s0: float | None, margin: float, area) -> dict:
     return {
-        "min_gap_mm": reg.min_gap_mm,
+        "min_gap_mm": pose_gap,
+        "side_gap_mm": reg.min_gap_mm,
         "gap_margin_mm": margin,
         "threshold_mm": reg.threshold_mm,
         "groove_s_mm": s0,
         "n_vertices": len(reg.vertex_ids),
+        "area_mm2": float(area[reg.vertex_ids].sum()),
     }
+
+
+def face_samples(
+    femur: Surface,
+    ids: ArrayLike,
+    spacing_mm: float = DENSE_SPACING_MM,
+    rings: int = 0,
+    with_area: bool = False,
+):
+    """Even samples of the mesh faces touching ``ids`` (plus ``rings`` one-rings), rule 6.
+
+    Barycentric grids (points at most 0.7 spacing apart) thinned to one per ``spacing_mm``
+    cube; Phong tessellation with shape factor 1/2 (Boubekeur & Alexa 2008): each flat sample
+    is averaged with its projection onto the three vertices' tangent planes. Flat samples lie on
+    the chords, inside a convex surface by ~ R theta^2 / 2 (theta = half the angle an edge
+    subtends), the projections outside by as much: the mean is exact on a sphere or cylinder
+    to fourth order. Normals are the interpolated vertex normals. Femur mesh frame, mm.
+    Returns ``(points, normals)``, with ``with_area`` also the sampled faces' area per sample
+    (mm^2).
+    """
+    faces = femur.faces
+    vm = np.zeros(len(femur.vertices), dtype=bool)
+    vm[np.asarray(ids, dtype=np.int64)] = True
+    fm = vm[faces].any(axis=1)
+    for _ in range(rings):
+        vm[faces[fm].ravel()] = True
+        fm = vm[faces].any(axis=1)
+    sel = faces[fm]
+    if len(sel) == 0:
+        return (np.zeros((0, 3)), np.zeros((0, 3))) + ((0.0,) if with_area else ())
+    tri, ntri = femur.vertices[sel], femur.vertex_normals[sel]
+    face_area = (
+        0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum()
+    )
+    longest = np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=2).max(axis=1)
+    n_sub = np.maximum(np.ceil(longest / (0.7 * spacing_mm)).astype(int), 1)
+    pts, nrm = [], []
+    for n in np.unique(n_sub):
+        i, j = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
+        ok = i + j <= n
+        w = np.stack([i[ok], j[ok], n - i[ok] - j[ok]], axis=-1) / n
+        t, tn = tri[n_sub == n], ntri[n_sub == n]
+        lin = np.einsum("mk,fkd->fmd", w, t)
+        off = np.einsum("fmkd,fkd->fmk", lin[:, :, None, :] - t[:, None, :, :], tn)
+        proj = lin - np.einsum("mk,fmk,fkd->fmd", w, off, tn)
+        pts.append((0.5 * (lin + proj)).reshape(-1, 3))
+        nrm.append(np.einsum("mk,fkd->fmd", w, tn).reshape(-1, 3))
+    p, nv = np.concatenate(pts), np.concatenate(nrm)
+    _, first = np.unique(np.floor(p / spacing_mm).astype(np.int64), axis=0, return_index=True)
+    first = np.sort(first)
+    p, nv = p[first], nv[first]
+    nv /= np.maximum(np.linalg.norm(nv, axis=1, keepdims=True), 1e-12)
+    if with_area:
+        return p, nv, float(face_area / len(p))
+    return p, nv
+
+
+def dense_patch(
+    femur: Surface,
+    ids: IntArray,
+    facing: list[tuple[Surface, ArrayLike]],
+    *,
+    margin_mm: float,
+    ml_dir: ArrayLike,
+    s0: float | None,
+    medial: bool,
+    facing_angle_deg: float = 60.0,
+    window: tuple[FloatArray, float] | None = None,
+    spacing_mm: float = DENSE_SPACING_MM,
+) -> tuple[FloatArray, FloatArray, float]:
+    """Rules 1-1b and 5 re-applied to dense samples of the faces around a selection: rule 6.
+
+    Parameters
+    ----------
+    femur : Surface
+        Femur mesh (femur mesh frame, mm).
+    ids : (k,) int
+        A side's selected vertex ids; the faces touching them and their one-ring are sampled.
+    facing : list of (Surface, (4, 4) float)
+        The facing bone and its pose in the femur frame at each pose of the surface.
+    margin_mm : float
+        Margin above the side's smallest gap (the margin the vertex selection used, mm).
+    ml_dir : (3,) float
+        Medial-to-lateral direction.
+    s0 : float or None
+        Split plane (``ml_dir . v``, mm); None keeps every sample.
+    medial : bool
+        Which side of the split the samples must lie on.
+    facing_angle_deg : float
+        Facing tolerance (deg).
+    window : (axis_point, half_width_deg), optional
+        Condylar arc window (rule 5) about the epicondylar axis through ``axis_point``.
+    spacing_mm : float
+        Sample spacing (mm).
+
+    Returns
+    -------
+    points, normals : (n, 3) float
+        Selected samples and their interpolated outward unit normals (femur mesh frame).
+    area_per_sample_mm2 : float
+        Area of the sampled faces over the number of samples (the patch area is
+        ``len(points) * area_per_sample_mm2``).
+    """
+    m = unit_vector(ml_dir, "ml_dir")
+    p, nv, app = face_samples(femur, ids, spacing_mm, rings=1, with_area=True)
+    if len(p) == 0:
+        return p, nv, app
+    if s0 is not None:
+        side = (p @ m < s0) if medial else (p @ m >= s0)
+        p, nv = p[side], nv[side]
+    cos_lim = np.cos(np.radians(facing_angle_deg))
+    excess, normals_o = [], []
+    for other, T in facing:
+        d, closest, n_o = distances_to_posed_surface(p, other, T)
+        to = closest - p
+        ln = np.linalg.norm(to, axis=1)
+        u = np.where(ln[:, None] > 1e-9, to / np.maximum(ln, 1e-300)[:, None], -n_o)
+        ok = (np.einsum("ij,ij->i", nv, u) >= cos_lim) & (np.einsum("ij,ij->i", n_o, -u) >= cos_lim)
+        d = np.where(ok, d, np.inf)
+        g = d.min() if len(d) else np.inf
+        excess.append(d - g if np.isfinite(g) else d)
+        normals_o.append(n_o)
+    if not excess:
+        return np.zeros((0, 3)), np.zeros((0, 3)), app
+    E = np.stack(excess)
+    best = E.min(axis=0)
+    keep = best <= margin_mm
+    if window is not None and keep.any():
+        idx = np.flatnonzero(keep)
+        k = np.argmin(E[:, idx], axis=0)
+        fn = np.stack(normals_o)[k, idx]
+        ok = sagittal_window(p[idx], best[idx], m, window[0], window[1], facing_normals=fn)
+        keep[idx[~ok]] = False
+    return p[keep], nv[keep], app
 
 
 def select_surfaces(
@@ -570,10 +782,12 @@ def select_surfaces(
     hinge_poses: list[str] | None = None,
     min_points: int = 0,
     margin_steps_mm: tuple[float, ...] = (),
+    min_area_mm2: float = 0.0,
     ml_midpoint: ArrayLike | None = None,
     tf_window_deg: float = TF_WINDOW_DEG,
+    dense_spacing_mm: float | None = None,
 ) -> dict[str, SurfaceSelection]:
-    """All automatic selections (rules 1-4 of the module docstring).
+    """All automatic selections (rules 1-5 of the module docstring).
 
     Parameters
     ----------
@@ -589,25 +803,27 @@ def select_surfaces(
     ml_dir : (3,) float
         Medial-to-lateral direction (femur mesh frame).
     gap_margin_mm : float
-        ``trochlea.gap_margin_mm``.
+        ``trochlea.gap_margin_mm``: margin above each side's smallest gap (mm).
     facing_angle_deg : float
         Facing tolerance of rule 1 (deg).
     hinge_poses : list of str, optional
         Poses whose contact regions form the hinge union (default: every pose given).
     min_points : int
-        With ``margin_steps_mm``: when the medial or lateral part of a single-pose region
-        (efc, ffc, tf_extension, tf_flexion) has fewer vertices, the margin is widened to the
-        next step (e.g. a patella riding laterally at EOS_0 faces only the lateral facet); the
-        hinge union is widened the same way (all its poses together). The margin used is in
-        ``info``.
+        With ``margin_steps_mm`` and without ``dense_spacing_mm``: a side patch with fewer
+        vertices is widened (rule 1c), so that a fit to the vertices can run.
     margin_steps_mm : tuple of float
         Wider margins to try in order (only those above ``gap_margin_mm``).
+    min_area_mm2 : float
+        With ``margin_steps_mm``: a side patch covering less area (mm^2) is widened (rule 1c).
     ml_midpoint : (3,) float, optional
         A point of the femur's ML midline (e.g. the epicondyle midpoint, mm): the split plane
         when a union of regions lies on one side only, and the point of the epicondylar axis
         of the condylar arc window (rule 5; without it no window is applied).
     tf_window_deg : float
         Half-width of the condylar arc window (deg), rule 5.
+    dense_spacing_mm : float, optional
+        When given, each selection is also refined on dense face samples at this spacing
+        (rule 6, :func:`dense_patch`; ``SurfaceSelection.dense_points``).
 
     Returns
     -------
@@ -626,102 +842,120 @@ def select_surfaces(
         raise ValueError(f"hinge_poses {sorted(missing)} are not in T_femur_patella_by_pose")
     fallback = None if ml_midpoint is None else float(np.asarray(ml_midpoint, float) @ m)
     base = float(gap_margin_mm)
-    wider = tuple(sorted(x for x in margin_steps_mm if x > base))
+    margins = (base, *sorted(x for x in margin_steps_mm if x > base))
+    search = SIDE_GAP_SEARCH_MM + margins[-1]
+    area = vertex_areas(femur)
     out: dict[str, SurfaceSelection] = {}
 
-    # Patellofemoral: regions at every pose, ONE groove plane from their union (rule 2).
-    pf = {
-        pose: facing_region(
-            femur, patella, T, gap_margin_mm=base, facing_angle_deg=facing_angle_deg
-        )
-        for pose, T in T_femur_patella_by_pose.items()
-    }
-    s_pf = _split_plane(femur, list(pf.values()), m, fallback)
-    hinge_regions = {p: pf[p] for p in T_femur_patella_by_pose if p in hinge_set}
-    hinge_margin = base
-    for wider_margin in (None, *wider):
-        if wider_margin is not None:
-            hinge_margin = wider_margin
-            hinge_regions = {
-                p: facing_region(
-                    femur,
-                    patella,
-                    T_femur_patella_by_pose[p],
-                    gap_margin_mm=wider_margin,
-                    facing_angle_deg=facing_angle_deg,
-                )
-                for p in hinge_regions
-            }
-        hinge_ids, hinge_med = union_of_regions(
-            [r.vertex_ids for r in hinge_regions.values()],
-            [_sides(femur, r, m, s_pf) for r in hinge_regions.values()],
-            [r.distance_mm - r.min_gap_mm for r in hinge_regions.values()],
-        )
-        if min(int(hinge_med.sum()), int((~hinge_med).sum())) >= min_points:
-            break
-    hinge_info = {p: _info(r, s_pf, hinge_margin) for p, r in hinge_regions.items()}
-    for key, pose in (("efc", extension_pose), ("ffc", flexion_pose)):
-        reg, med, margin = _widened(
-            femur,
-            patella,
-            T_femur_patella_by_pose[pose],
-            pf[pose],
-            base,
-            m,
-            s_pf,
-            wider,
-            facing_angle_deg,
-            min_points,
-        )
-        for side, mask in (("medial", med), ("lateral", ~med)):
-            out[f"{key}_{side}"] = SurfaceSelection(
-                reg.vertex_ids[mask], "auto", (pose,), {pose: _info(reg, s_pf, margin)}
+    def wide_regions(other: Surface, T_by_pose: dict, poses: list[str]) -> dict:
+        return {
+            p: facing_region(
+                femur, other, T_by_pose[p], gap_margin_mm=search, facing_angle_deg=facing_angle_deg
             )
-    poses = tuple(hinge_regions)
-    for side, mask in (("medial", hinge_med), ("lateral", ~hinge_med)):
-        out[f"hinge_{side}"] = SurfaceSelection(hinge_ids[mask], "auto", poses, hinge_info)
+            for p in poses
+        }
+
+    def at_pose_gap(w: ContactRegion) -> ContactRegion:
+        keep = w.distance_mm <= w.min_gap_mm + base
+        return ContactRegion(
+            w.vertex_ids[keep], w.distance_mm[keep], w.min_gap_mm, w.min_gap_mm + base
+        )
+
+    def emit(key, wides, s0, window_point=None, other=None, T_by_pose=None):
+        poses = tuple(wides)
+        med = {p: _sides(femur, w, m, s0) for p, w in wides.items()}
+        info: dict = {p: {} for p in poses}
+        for side in ("medial", "lateral"):
+            masks = {p: (med[p] if side == "medial" else ~med[p]) for p in poses}
+            # With the dense refinement (rule 6) the fit does not use the vertices and the
+            # area that decides the widening (rule 1c) is that of the refined patch, measured as
+            # the truth measures it; without it, the vertices' area and count.
+            steps = margins if dense_spacing_mm else (None,)
+            for step in steps:
+                if step is None:
+                    ids, regs, margin = _side_patch(
+                        wides, masks, margins, area, min_area_mm2, min_points
+                    )
+                else:
+                    ids, regs, margin = _side_patch(wides, masks, (step,), area, 0.0, 0)
+                extra: dict = {}
+                if window_point is not None and len(ids):
+                    ((_, reg),) = regs.items()
+                    ok = sagittal_window(
+                        femur.vertices[reg.vertex_ids],
+                        reg.distance_mm,
+                        m,
+                        window_point,
+                        tf_window_deg,
+                        facing_normals=reg.facing_normal,
+                    )
+                    if ok.sum() >= max(0 if dense_spacing_mm else min_points, 1):
+                        ids = reg.vertex_ids[ok]
+                    extra = {
+                        "window_deg": tf_window_deg,
+                        "window_dropped": int(len(reg.vertex_ids) - len(ids)),
+                    }
+                dp = dn = None
+                dense_area = 0.0
+                if dense_spacing_mm and len(ids):
+                    dp, dn, app = dense_patch(
+                        femur,
+                        ids,
+                        [(other, T_by_pose[p]) for p in poses],
+                        margin_mm=margin,
+                        ml_dir=m,
+                        s0=s0,
+                        medial=side == "medial",
+                        facing_angle_deg=facing_angle_deg,
+                        window=None if window_point is None else (window_point, tf_window_deg),
+                        spacing_mm=dense_spacing_mm,
+                    )
+                    dense_area = len(dp) * app
+                    extra.update(n_dense=len(dp), dense_area_mm2=dense_area)
+                if step is None or dense_area >= min_area_mm2:
+                    break
+            for p, r in regs.items():
+                info[p][side] = {**_info(r, wides[p].min_gap_mm, s0, margin, area), **extra}
+            out[f"{key}_{side}"] = SurfaceSelection(ids, "auto", poses, info, dp, dn)
+        # back-compatible flat keys: the pose's smallest gap, the split and the widest margin
+        for p in poses:
+            sides = info[p]
+            info[p].update(
+                min_gap_mm=wides[p].min_gap_mm,
+                groove_s_mm=s0,
+                gap_margin_mm=max(
+                    sides["medial"]["gap_margin_mm"], sides["lateral"]["gap_margin_mm"]
+                ),
+            )
+
+    # Patellofemoral: regions at every pose, ONE groove plane from their union (rule 2).
+    pf_poses = list(T_femur_patella_by_pose)
+    pf = wide_regions(patella, T_femur_patella_by_pose, pf_poses)
+    s_pf = _split_plane(femur, [at_pose_gap(w) for w in pf.values()], m, fallback, dense_spacing_mm)
+    # Rule 2, second pass: relocate the groove on the union of the PER-SIDE regions (rule 1b).
+    # Against each pose's single smallest gap a patella riding laterally selects mostly the
+    # lateral facet, which shifts the central search interval of the profile laterally (on
+    # sample S03 the groove moved 5 mm with 5-6 deg of patellar registration error).
+    if s_pf is not None:
+        per_side = []
+        for w in pf.values():
+            med = _sides(femur, w, m, s_pf)
+            per_side += [side_region(w, med, base), side_region(w, ~med, base)]
+        s_pf = _split_plane(femur, per_side, m, fallback, dense_spacing_mm)
+    Tp = T_femur_patella_by_pose
+    emit("efc", {extension_pose: pf[extension_pose]}, s_pf, None, patella, Tp)
+    emit("ffc", {flexion_pose: pf[flexion_pose]}, s_pf, None, patella, Tp)
+    emit("hinge", {p: pf[p] for p in pf_poses if p in hinge_set}, s_pf, None, patella, Tp)
 
     # Tibiofemoral: distal and posterior condyles, one notch plane from their union.
     if tibia is not None:
         tf_poses = [p for p in (extension_pose, flexion_pose) if p in T_femur_tibia_by_pose]
-        tf = {
-            p: facing_region(
-                femur,
-                tibia,
-                T_femur_tibia_by_pose[p],
-                gap_margin_mm=base,
-                facing_angle_deg=facing_angle_deg,
-            )
-            for p in tf_poses
-        }
-        s_tf = _notch_plane(femur, list(tf.values()), m, fallback)
+        tf = wide_regions(tibia, T_femur_tibia_by_pose, tf_poses)
+        s_tf = _notch_plane(femur, [at_pose_gap(w) for w in tf.values()], m, fallback)
+        wp = None if ml_midpoint is None else np.asarray(ml_midpoint, dtype=float)
         for key, pose in (("tf_extension", extension_pose), ("tf_flexion", flexion_pose)):
-            if pose not in tf:
-                continue
-            reg, med, margin = _widened(
-                femur,
-                tibia,
-                T_femur_tibia_by_pose[pose],
-                tf[pose],
-                base,
-                m,
-                s_tf,
-                wider,
-                facing_angle_deg,
-                min_points,
-            )
-            reg, med, win = _windowed(
-                femur,
-                reg,
-                med,
-                m,
-                None if ml_midpoint is None else np.asarray(ml_midpoint, dtype=float),
-                min_points,
-                tf_window_deg,
-            )
-            info = {pose: {**_info(reg, s_tf, margin), **win}}
-            for side, mask in (("medial", med), ("lateral", ~med)):
-                out[f"{key}_{side}"] = SurfaceSelection(reg.vertex_ids[mask], "auto", (pose,), info)
+            if pose in tf:
+                emit(key, {pose: tf[pose]}, s_tf, wp, tibia, T_femur_tibia_by_pose)
     order = ["hinge", "efc", "ffc", "tf_extension", "tf_flexion"]
     return {
         f"{k}_{s}": out[f"{k}_{s}"]

@@ -12,7 +12,16 @@ geometric ``|(p - x0) x a| - r`` over all points (mm). Cases:
 1. synthetic cylinder patches (radius 22 mm, 15 mm long, 500 points, 0.05 mm noise) of 30-120 deg
    of arc, with and without 10 % gross outliers (uniform +-8 mm), against the known axis;
 2. the real knee (../shared/real-geometry/opensim-jam-lenhart2015, when present): the femoral
-   surfaces kneepipe selects over the measured dynamic-MRI patellar and tibial poses.
+   surfaces kneepipe selects over the measured dynamic-MRI patellar and tibial poses;
+3. the sample cohort (data-samples/, 3 subjects): per subject and axis, the direction error (deg)
+   and the worst facet-centre error (mm) of the stage's selection and fit against the truth,
+   once with the TRUE poses (truth/poses.json: selection and fit error only) and once with the
+   pipeline's REGISTERED poses (``kneepipe run configs/sample-study.yaml``, run under ``nice``
+   when its output is missing: registration error included). The truth is recomputed on the fly
+   from the subject's files (:func:`sample_truth`, the definition of kneepipe.synth.truth), so
+   a changed truth definition is measured before data-samples is regenerated.
+
+``--cohort-only`` / ``--no-cohort`` select the sections.
 
 kneepipe's default ``robust=True`` (Huber) is used for the facet fits; the plain least-squares
 variant is printed as well. Times are the median of several runs (ms) on this machine.
@@ -158,10 +167,236 @@ def real_knee() -> None:
         row(name, F.vertices[ids], F.vertex_normals[ids], repeat=3)
 
 
+def sample_truth(subject_dir: Path) -> dict:
+    """Truth axes of a written synthetic subject, recomputed (femur mesh frame, mm).
+
+    Rebuilds the generator's inputs of :func:`kneepipe.synth.truth.trochlea_truth` from the
+    subject's files: shape parameters and canonical frames (truth/generation.json), the MRI
+    meshes mapped back to the canonical frames, the true poses (truth/poses.json) and the
+    exact landmarks (truth/landmarks.json); the constructed medial/lateral splits are those of
+    ``kneepipe.synth._trochlea_truth``.
+    """
+    import json
+
+    import trimesh
+
+    from kneepipe.geometry.transforms import invert_transform
+    from kneepipe.synth import anatomy, truth
+
+    gen = json.loads((subject_dir / "truth" / "generation.json").read_text())
+    sh = anatomy.BoneShape(**gen["shape"])
+    T_mri = {b: np.asarray(v, float) for b, v in gen["T_mri_canonical"].items()}
+    mesh = {}
+    for b in ("femur", "patella", "tibia"):
+        m = trimesh.load(subject_dir / "mri" / f"{b}.stl")
+        v = trimesh.transform_points(m.vertices, invert_transform(T_mri[b]))
+        mesh[b] = trimesh.Trimesh(v, m.faces, process=False)
+    poses = json.loads((subject_dir / "truth" / "poses.json").read_text())
+    Tc = {p: {b: np.asarray(d[b], float) @ T_mri[b] for b in d} for p, d in poses.items()}
+    T_fp = {p: invert_transform(d["femur"]) @ d["patella"] for p, d in Tc.items()}
+    T_ft = {p: invert_transform(Tc[p]["femur"]) @ Tc[p]["tibia"] for p in ("EOS_0", "EOS_90")}
+    lm_mri = json.loads((subject_dir / "truth" / "landmarks.json").read_text())
+    inv = invert_transform(T_mri["femur"])
+    lm = {
+        k: inv[:3, :3] @ np.asarray(v, float) + inv[:3, 3]
+        for k, v in lm_mri["landmarks"]["femur"].items()
+    }
+    sc, tilt = sh.scale, np.radians(sh.troch_tilt_deg)
+    tub = np.asarray(gen["tuberosity_unit"], float)
+    axes_c, surf, _ = truth.trochlea_truth(
+        mesh["femur"],
+        mesh["patella"],
+        mesh["tibia"],
+        lambda P: anatomy.femur_sdf(P / sc, sh) * sc,
+        lambda P: anatomy.patella_sdf(P / sc, sh) * sc,
+        lambda P: anatomy.tibia_sdf(P / sc, sh, tub) * sc,
+        T_fp,
+        T_ft,
+        lm["lateral_epicondyle"] - lm["medial_epicondyle"],
+        lambda P: (P[:, 2] * np.cos(tilt) + P[:, 1] * np.sin(tilt) * 0.3) / sc < sh.groove_z,
+        lambda P: P[:, 2] / sc < 0.5 * sh.groove_z,
+        ml_midpoint=0.5 * (lm["lateral_epicondyle"] + lm["medial_epicondyle"]),
+    )
+    T = T_mri["femur"]
+    return {
+        "axes": {k: {s: T[:3, :3] @ v + T[:3, 3] for s, v in a.items()} for k, a in axes_c.items()},
+        "radius": {k: v["radius"] for k, v in surf.items()},
+    }
+
+
+def _stage_on_poses(cfg, paths, subject: str, which: str):
+    """The stage's selection and fits of one subject with its true or registered poses."""
+    import json
+
+    import trimesh
+
+    from kneepipe.geometry.mesh import Surface
+    from kneepipe.geometry.transforms import invert_transform
+    from kneepipe.stages import trochlea as stage
+
+    def surface(bone):
+        m = trimesh.load(paths.canonical_mesh(subject, bone), process=False, force="mesh")
+        return Surface(np.asarray(m.vertices, float), np.asarray(m.faces, np.int64))
+
+    poses = list(cfg.active_poses)
+    if which == "true":
+        doc = json.loads((paths.inputs(subject).truth_dir / "poses.json").read_text())
+        W = {p: {b: np.asarray(doc[p][b], float) for b in doc[p]} for p in poses}
+    else:
+        W = {}
+        for p in poses:
+            bones = json.loads(paths.registered_pose(subject, p).read_text())["bones"]
+            W[p] = {b: np.asarray(v["T_world_bone"], float) for b, v in bones.items()}
+    ext, flex = stage._calibration_pair(cfg)
+    T_fp = {p: invert_transform(W[p]["femur"]) @ W[p]["patella"] for p in poses}
+    T_ft = {p: invert_transform(W[p]["femur"]) @ W[p]["tibia"] for p in (ext, flex)}
+    lm = stage._femur_landmarks(paths.canonical_landmarks(subject))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        _, facets, axes, _ = stage.select_and_fit(
+            surface("femur"),
+            surface("patella"),
+            surface("tibia"),
+            T_fp,
+            T_ft,
+            lm,
+            extension_pose=ext,
+            flexion_pose=flex,
+            hinge_poses=poses,
+            settings=cfg.trochlea,
+        )
+    return facets, axes
+
+
+def axis_errors(axis: dict, truth_axis: dict) -> tuple[float, float]:
+    """(direction error deg, worst facet-centre error mm) of one axis entry against the truth."""
+    a = np.subtract(axis["lateral_centre"], axis["medial_centre"])
+    t = np.subtract(truth_axis["lateral_centre"], truth_axis["medial_centre"])
+    cos = a @ t / np.linalg.norm(a) / np.linalg.norm(t)
+    ang = float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
+    centre = max(
+        float(np.linalg.norm(np.subtract(axis[k], truth_axis[k])))
+        for k in ("medial_centre", "lateral_centre")
+    )
+    return ang, centre
+
+
+def line_error(axis: dict, truth_axis: dict) -> float:
+    """Largest distance (mm) of the truth's facet centres from the pipeline's axis LINE.
+
+    The facet-centre error mixes a shift along the axis (where the patch centroid lies, i.e.
+    the patch extent) with the offset of the line itself, which is what a hinge or moving-axis
+    model rotates about.
+    """
+    a = np.asarray(axis["medial_centre"], float)
+    d = np.subtract(axis["lateral_centre"], a)
+    d /= np.linalg.norm(d)
+    out = 0.0
+    for k in ("medial_centre", "lateral_centre"):
+        q = np.asarray(truth_axis[k], float) - a
+        out = max(out, float(np.linalg.norm(q - (q @ d) * d)))
+    return out
+
+
+def relative_pose_errors(paths, subject: str, poses: list[str]) -> dict[str, tuple]:
+    """Registered vs true relative pose of patella and tibia in the femur, per pose.
+
+    Returns ``{pose: (rot_p, trans_p, rot_t, trans_t)}``: rotation error (deg) and the
+    displacement (mm) of the bone's mesh-vertex centroid, patella then tibia.
+    """
+    import json
+
+    import trimesh
+
+    from kneepipe.geometry.transforms import invert_transform
+
+    doc = json.loads((paths.inputs(subject).truth_dir / "poses.json").read_text())
+    out = {}
+    for p in poses:
+        reg = json.loads(paths.registered_pose(subject, p).read_text())["bones"]
+        row = []
+        for bone in ("patella", "tibia"):
+            Tt = invert_transform(np.asarray(doc[p]["femur"])) @ np.asarray(doc[p][bone])
+            Tr = invert_transform(np.asarray(reg["femur"]["T_world_bone"])) @ np.asarray(
+                reg[bone]["T_world_bone"]
+            )
+            E = invert_transform(Tt) @ Tr
+            ang = np.degrees(np.arccos(np.clip((np.trace(E[:3, :3]) - 1) / 2, -1.0, 1.0)))
+            c = np.asarray(trimesh.load(paths.canonical_mesh(subject, bone)).vertices).mean(0)
+            shift = np.linalg.norm((Tr[:3, :3] @ c + Tr[:3, 3]) - (Tt[:3, :3] @ c + Tt[:3, 3]))
+            row += [float(ang), float(shift)]
+        out[p] = tuple(row)
+    return out
+
+
+def sample_cohort(study: Path | None = None) -> None:
+    import subprocess
+
+    from kneepipe.config import load_config
+    from kneepipe.paths import StudyPaths
+    from kneepipe.trochlea.axes import AXIS_SURFACES
+
+    study = study or REPO / "configs" / "sample-study.yaml"
+    cfg = load_config(study)
+    paths = StudyPaths.from_config(cfg)
+    subjects = sorted(p.name for p in Path(cfg.subjects.root).iterdir() if p.is_dir())
+    missing = [
+        s
+        for s in subjects
+        if not all(paths.registered_pose(s, p).is_file() for p in cfg.active_poses)
+    ]
+    if missing:
+        print(f"== sample cohort: no registered poses for {missing}; running kneepipe run (nice)")
+        subprocess.run(
+            ["nice", "-n", "19", sys.executable, "-m", "kneepipe", "run", str(study), "--quiet"],
+            check=True,
+        )
+    names = list(AXIS_SURFACES)
+    print(
+        "== sample cohort vs truth (recomputed): direction error deg / worst facet-centre "
+        "error mm; target <= 2 deg / <= 1 mm"
+    )
+    print(f"{'subject':8s} {'poses':10s} " + " ".join(f"{n:>14s}" for n in names))
+    worst: dict[str, list[float]] = {}
+    for s in subjects:
+        tr = sample_truth(paths.inputs(s).folder)
+        for which in ("true", "registered"):
+            facets, axes = _stage_on_poses(cfg, paths, s, which)
+            cells, lines = [], []
+            for n in names:
+                ang, c = axis_errors(axes[n], tr["axes"][n])
+                w = worst.setdefault(f"{which}:{n}", [0.0, 0.0, 0.0])
+                ln = line_error(axes[n], tr["axes"][n])
+                w[0], w[1], w[2] = max(w[0], ang), max(w[1], c), max(w[2], ln)
+                cells.append(f"{ang:6.1f} /{c:6.1f}")
+                lines.append(f"{ln:6.1f}")
+            print(f"{s:8s} {which:10s} " + " ".join(f"{c:>14s}" for c in cells))
+            print(f"{'':8s} {'  line mm':10s} " + " ".join(f"{c:>14s}" for c in lines))
+        radii = ", ".join(
+            f"{k} {facets[k].cylinder.radius:.0f} ({tr['radius'][k]:.0f})"
+            for k in ("tf_flexion_medial", "tf_flexion_lateral")
+        )
+        print(f"{'':8s} radii mm, registered (truth): {radii}")
+        err = relative_pose_errors(paths, s, list(cfg.active_poses))
+        print(
+            f"{'':8s} registration error (deg / mm) patella, tibia in femur: "
+            + ", ".join(f"{p} {e[0]:.1f}/{e[1]:.1f}, {e[2]:.1f}/{e[3]:.1f}" for p, e in err.items())
+        )
+    for which in ("true", "registered"):
+        cells = [f"{worst[f'{which}:{n}'][0]:6.1f} /{worst[f'{which}:{n}'][1]:6.1f}" for n in names]
+        print(f"{'worst':8s} {which:10s} " + " ".join(f"{c:>14s}" for c in cells))
+        cells = [f"{worst[f'{which}:{n}'][2]:6.1f}" for n in names]
+        print(f"{'':8s} {'  line mm':10s} " + " ".join(f"{c:>14s}" for c in cells))
+
+
 def main() -> None:
-    print(f"peer: scikit-spatial {'available' if Cylinder is not None else 'NOT installed'}")
-    synthetic()
-    real_knee()
+    args = sys.argv[1:]
+    if "--cohort-only" not in args:
+        print(f"peer: scikit-spatial {'available' if Cylinder is not None else 'NOT installed'}")
+        synthetic()
+        real_knee()
+    if "--no-cohort" not in args:
+        sample_cohort()
 
 
 if __name__ == "__main__":

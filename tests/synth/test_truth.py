@@ -71,3 +71,34 @@ def test_trochlea_truth_patches_are_dense_and_fitted(subject: Path) -> None:
     for name in ("hinge", "ffc"):
         a = np.subtract(doc["axes"][name]["lateral_centre"], doc["axes"][name]["medial_centre"])
         assert np.degrees(np.arccos(a @ ml / np.linalg.norm(a))) < 20.0, name
+
+
+def test_select_patch_uses_each_sides_own_gap() -> None:
+    # a small sphere off the big sphere's z axis towards +x: the x < 0 ("medial") side is
+    # farther away; it is still selected at the base margin, relative to its own gap
+    big = trimesh.creation.icosphere(subdivisions=4, radius=20.0)
+    p, n, area_pp = truth.dense_surface(big, np.ones(len(big.vertices), bool), _sphere_field(20.0))
+    small = trimesh.creation.icosphere(subdivisions=4, radius=10.0)
+    q, m, _ = truth.dense_surface(
+        small, np.ones(len(small.vertices), bool), _sphere_field(10.0), spacing_mm=0.35
+    )
+    from scipy.spatial import cKDTree
+
+    T = np.eye(4)
+    T[:3, 3] = 35.0 * np.array([0.1, 0.0, 1.0]) / np.linalg.norm([0.1, 0.0, 1.0])
+    medial = p[:, 0] < 0
+    mask, info = truth.select_patch(p, n, medial, (q, m, cKDTree(q)), [T], 0.0, area_pp)
+    g = info["gap_mm"][0]
+    g_med, g_lat = info["side_gap_mm"]["medial"][0], info["side_gap_mm"]["lateral"][0]
+    assert abs(g - 5.0) < 0.05 and abs(g_lat - g) < 1e-9
+    assert g_med > g + 0.2  # the x = 0 meridian is farther than the closest point
+    assert (mask & medial).sum() >= truth.MIN_DENSE_POINTS
+    assert not info["fallback"] and info["gap_margin_mm"] == truth.GAP_MARGINS_MM[0]
+    # every selected point is within its side's gap + margin
+    d = np.linalg.norm(p - T[:3, 3], axis=1) - 10.0
+    margin = truth.GAP_MARGINS_MM[0]
+    assert np.all(d[mask & medial] <= g_med + margin + 0.05)
+    assert np.all(d[mask & ~medial] <= g_lat + margin + 0.05)
+    # the larger area requirement widens the margin
+    _, wide = truth.select_patch(p, n, medial, (q, m, cKDTree(q)), [T], 150.0, area_pp)
+    assert wide["gap_margin_mm"] > margin

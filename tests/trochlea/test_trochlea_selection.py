@@ -190,3 +190,142 @@ def test_margin_widening_for_one_sided_contact(knee, surfaces, ml):
     # the hinge union (two poses) has enough on both sides: it keeps the base margin
     assert wide["hinge_medial"].info["EOS_0"]["gap_margin_mm"] == 1.0
     assert wide["ffc_medial"].info["EOS_90"]["gap_margin_mm"] == 1.0
+
+
+def test_side_region_uses_each_sides_own_gap():
+    from kneepipe.trochlea.selection import ContactRegion, side_region
+
+    wide = ContactRegion(
+        vertex_ids=np.arange(6, dtype=np.int64),
+        distance_mm=np.array([5.0, 6.0, 9.0, 8.0, 9.5, 12.0]),
+        min_gap_mm=5.0,
+        threshold_mm=20.0,
+    )
+    medial = np.array([True, True, True, False, False, False])
+    med = side_region(wide, medial, 2.5)
+    lat = side_region(wide, ~medial, 2.5)
+    np.testing.assert_array_equal(med.vertex_ids, [0, 1])  # 5 + 2.5
+    np.testing.assert_array_equal(lat.vertex_ids, [3, 4])  # its own gap: 8 + 2.5
+    assert lat.min_gap_mm == 8.0 and lat.threshold_mm == 10.5
+    empty = side_region(wide, np.zeros(6, bool), 2.5)
+    assert len(empty.vertex_ids) == 0 and np.isinf(empty.min_gap_mm)
+
+
+def test_one_sided_contact_keeps_the_base_margin_with_side_gaps(knee, surfaces, ml):
+    # a patella shifted 9 mm laterally at EOS_0: the medial facet is farther away than the
+    # lateral one; the per-side gap (rule 1b) still selects it at the base margin, and the area
+    # rule (1c) widens only a side that stays too small
+    F, P, _ = surfaces
+    from kneepipe.geometry.transforms import make_transform
+    from kneepipe.trochlea.selection import vertex_areas
+
+    shift = knee.T_femur_model @ make_transform(np.eye(3), [0.0, 0.0, 9.0])
+    T0 = shift @ np.linalg.inv(knee.T_femur_model) @ knee.T_femur_patella(30.0)
+    poses = {"EOS_0": T0, "EOS_90": knee.T_femur_patella(-75.0)}
+    kw = dict(extension_pose="EOS_0", flexion_pose="EOS_90", ml_dir=ml, gap_margin_mm=1.0)
+    base = select_surfaces(F, P, None, poses, {}, **kw)
+    info = base["efc_medial"].info["EOS_0"]
+    assert info["medial"]["side_gap_mm"] > info["lateral"]["side_gap_mm"]
+    assert len(base["efc_medial"].vertex_ids) > 0
+    area = vertex_areas(F)
+    need = area[base["efc_medial"].vertex_ids].sum() + 100.0
+    wide = select_surfaces(
+        F, P, None, poses, {}, **kw, min_area_mm2=need, margin_steps_mm=(4.0, 6.0, 8.0, 10.0)
+    )
+    w = wide["efc_medial"].info["EOS_0"]
+    assert w["medial"]["gap_margin_mm"] > 1.0
+    assert area[wide["efc_medial"].vertex_ids].sum() >= need
+    assert len(wide["efc_medial"].vertex_ids) > len(base["efc_medial"].vertex_ids)
+
+
+def test_vertex_areas_sum_to_the_mesh_area(surfaces):
+    from kneepipe.trochlea.selection import vertex_areas
+
+    F = surfaces[0]
+    assert np.isclose(vertex_areas(F).sum(), F.mesh.area, rtol=1e-9)
+
+
+def test_groove_bins_follow_a_coarse_mesh():
+    # rule 2 on a coarse sampling (3.5 mm apart): 1 mm bins are mostly empty by sampling
+    # alone; the mesh-adapted bin width still finds the valley at s = 3
+    from kneepipe.geometry.mesh import Surface
+    from kneepipe.trochlea.selection import profile_bin_mm
+
+    s = np.arange(-24.0, 24.01, 3.5)
+    t = np.arange(-10.0, 10.01, 3.5)
+    S, Tg = np.meshgrid(s, t, indexing="ij")
+    h = 0.2 * np.abs(S - 3.0)  # V-shaped valley, deepest at s = 3
+    pts = np.column_stack([Tg.ravel(), h.ravel(), S.ravel()])  # x along groove, y up, z = ML
+    nrm = np.tile([0.0, 1.0, 0.0], (len(pts), 1))
+    ni, nj = S.shape
+    idx = np.arange(ni * nj).reshape(ni, nj)
+    a, b, c, d = idx[:-1, :-1], idx[1:, :-1], idx[:-1, 1:], idx[1:, 1:]
+    faces = np.concatenate(
+        [np.stack([a, b, c], -1).reshape(-1, 3), np.stack([b, d, c], -1).reshape(-1, 3)]
+    )
+    bin_mm = profile_bin_mm(Surface(pts, faces))
+    assert bin_mm >= 3.5 - 1e-9
+    got = groove_position(pts, nrm, [0.0, 0.0, 1.0], bin_mm=bin_mm)
+    assert abs(got - 3.0) < 2.0
+
+
+def test_dense_refinement_samples_the_selected_faces(knee, surfaces, ml):
+    # rule 6: the refined patch (this mesh is already fine: about one sample per vertex) lies
+    # on the selected side and satisfies the same gap rule (within the side's smallest sample
+    # gap + margin)
+    from kneepipe.geometry.mesh import distances_to_posed_surface
+
+    F, P, _ = surfaces
+    poses = {p: knee.T_femur_patella(a) for p, a in knee.patella_angle.items()}
+    sel = select_surfaces(
+        F,
+        P,
+        None,
+        poses,
+        {},
+        extension_pose="EOS_0",
+        flexion_pose="EOS_90",
+        ml_dir=ml,
+        gap_margin_mm=1.5,
+        dense_spacing_mm=0.5,
+    )
+    for side in ("medial", "lateral"):
+        s = sel[f"efc_{side}"]
+        pts, nrm = s.dense_points, s.dense_normals
+        assert len(pts) > 0.5 * len(s.vertex_ids)
+        np.testing.assert_allclose(np.linalg.norm(nrm, axis=1), 1.0, atol=1e-9)
+        s0 = s.info["EOS_0"]["groove_s_mm"]
+        m = ml / np.linalg.norm(ml)
+        assert np.all((pts @ m < s0) if side == "medial" else (pts @ m >= s0))
+        d, _, _ = distances_to_posed_surface(pts, P, poses["EOS_0"])
+        assert d.max() - d.min() <= 1.5 + 1e-6
+    # without the option there are no dense points
+    base = select_surfaces(
+        F,
+        P,
+        None,
+        poses,
+        {},
+        extension_pose="EOS_0",
+        flexion_pose="EOS_90",
+        ml_dir=ml,
+        gap_margin_mm=1.5,
+    )
+    assert base["efc_medial"].dense_points is None
+
+
+def test_condylar_window_follows_the_plateau_direction():
+    # points on an arc about the z axis from phi = 120 to 240 deg; the plateau faces -x
+    # (outward tibial normal +x), so the window centres on phi = 180 deg whatever vertex is
+    # closest (here the distances make phi = 231 deg the closest point)
+    from kneepipe.trochlea.selection import sagittal_window
+
+    phi = np.radians(np.arange(121.0, 240.0, 2.0))
+    pts = np.column_stack([22.0 * np.cos(phi), 22.0 * np.sin(phi), np.zeros_like(phi)])
+    d = np.abs(np.degrees(phi) - 231.0)
+    normals = np.tile([1.0, 0.0, 0.0], (len(phi), 1))
+    by_plateau = sagittal_window(pts, d, [0, 0, 1.0], [0, 0, 0], 30.0, facing_normals=normals)
+    by_closest = sagittal_window(pts, d, [0, 0, 1.0], [0, 0, 0], 30.0)
+    deg = np.degrees(phi)
+    np.testing.assert_array_equal(by_plateau, np.abs(deg - 180.0) <= 30.0 + 1e-9)
+    np.testing.assert_array_equal(by_closest, np.abs(deg - 231.0) <= 30.0 + 1e-9)

@@ -83,8 +83,9 @@ def test_stage_contract_and_outputs(knee, tmp_path):
     for name, surf in fits["surfaces"].items():
         for key in ("point", "direction", "radius", "rms_mm", "n_points", "axis_sd_deg"):
             assert key in surf, (name, key)
-        # PLY stores float32 vertices: exact to ~1e-5 mm here
-        assert surf["radius"] == pytest.approx(20.0 if name.endswith("medial") else 24.0, abs=1e-4)
+        # fitted to Phong-tessellated samples between the (float32 PLY) vertices (selection
+        # rule 6): exact to fourth order in the edge angle, ~2e-4 mm on this 20 mm cylinder
+        assert surf["radius"] == pytest.approx(20.0 if name.endswith("medial") else 24.0, abs=1e-3)
         np.testing.assert_allclose(surf["direction"], knee.axis_dir, atol=1e-5)
     for entry in fits["axes"].values():
         for side in ("medial_centre", "lateral_centre"):
