@@ -128,12 +128,18 @@ class RegistrationSettings:
     )
     outline_error_correlation_mm: float = _f(
         0.0,
-        "Gaussian correlation length along the traced arc of the outline error model; the "
-        "residuals are whitened with it (generalised least squares). 0 = independent errors "
-        "(plain Huber fit; measured best on the synthetic cohort) (mm)",
+        "FIXED Gaussian correlation length along the traced arc of the outline error model; the "
+        "residuals are whitened with it (generalised least squares) throughout. 0 = no fixed "
+        "model (see estimate_outline_error) (mm)",
     )
     outline_error_correlated_fraction: float = _f(
         0.75, "share of the outline error variance that is correlated (0 to < 1; with a length > 0)"
+    )
+    estimate_outline_error: bool = _f(
+        True,
+        "when no fixed model is set: after the independent-error fit, estimate the outline error "
+        "correlation along the arc from its residuals and, if correlated, re-fit with it "
+        "(feasible generalised least squares); false = plain Huber fit",
     )
 
 

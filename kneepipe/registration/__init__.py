@@ -6,6 +6,8 @@ files and calls these.
 * :class:`ViewData` (traced points of one view) and :func:`outline_residuals`: the cost
   (:mod:`.cost`);
 * :func:`refine_pose`: Levenberg-Marquardt with a documented stopping rule (:mod:`.optimise`);
+  :func:`refine_correlated`: the final re-fit with the outline error correlation estimated from
+  the residuals (:func:`estimate_error_model`; feasible generalised least squares);
 * :func:`auto_register`: registration with no initial pose, :func:`register_from`: from a given
   start with restarts against near-symmetric minima (:mod:`.init`);
 * :func:`points_from_polylines`: traced polylines -> evenly spaced points and open-end points;
@@ -32,6 +34,8 @@ from .optimise import (
     ERROR_CORRELATION_MM,
     RegistrationResult,
     ViewFit,
+    estimate_error_model,
+    refine_correlated,
     refine_pose,
     view_fits,
     whitened,
@@ -47,11 +51,13 @@ __all__ = [
     "apply_increment",
     "auto_register",
     "candidate_rotations",
+    "estimate_error_model",
     "huber_rho",
     "huber_weights",
     "outline_direction_world",
     "outline_residuals",
     "points_from_polylines",
+    "refine_correlated",
     "refine_pose",
     "register_from",
     "translate_to_outlines",

@@ -9,8 +9,16 @@ For traced point ``q`` of a view, the nearest OUTER outline sample (cKDTree) nam
 silhouette edge ``[p_a, p_b]`` it lies on; the residual is the signed distance from ``q`` to the
 line of that edge, ``r = n . (q - p_a)`` with ``n`` the unit normal of ``p_b - p_a`` (point-to-line,
 the 2-D analogue of point-to-plane ICP: exact where the outline is a polyline, and Gauss-Newton
-converges in a few steps). Matching goes one way only, traced -> projected: projected outline
-where nothing was traced (the mesh's cut end, a stretch hidden by another bone) costs nothing.
+converges in a few steps). ``n`` points OUTWARD, away from the projected bone (``r > 0``: the
+traced point lies outside the projected silhouette), with one convention along each traced
+polyline (:func:`_outward_sign`). The sign does not matter to independent-error least squares,
+but a sign that flips from edge to edge (mesh edges have an arbitrary vertex order) turns an
+error that is smooth along the arc into one that jumps, and the correlated error model
+(:meth:`ViewData.whitener`) then fits the jumps: measured, it made the fit worse than plain least
+squares instead of halving the rotation error about a long bone's axis.
+
+Matching goes one way only, traced -> projected: projected outline where nothing was traced (the
+mesh's cut end, a stretch hidden by another bone) costs nothing.
 
 Pose increment
 --------------
@@ -95,6 +103,45 @@ class ViewData:
         W = _whitener(self, *key)
         self._cache[key] = W
         return W
+
+    def arc_normals(self) -> FloatArray | None:
+        """Unit normals (n, 2) of the traced polylines from their point order, or None.
+
+        ``perp(q[i + h] - q[i - h])`` with ``h = ARC_NORMAL_HALF_WIDTH`` points (one-sided at the
+        ends of an open polyline, wrapping on a closed one): one consistent side of each
+        polyline, whichever way it was traced. Used to give the residuals one sign convention
+        along the arc (:func:`outline_residuals`). None when ``polyline_id`` is None. Cached.
+        """
+        if "arc_normals" not in self._cache:
+            self._cache["arc_normals"] = _arc_normals(self)
+        return self._cache["arc_normals"]
+
+
+#: Half-width (points) of the chord that gives the traced normal (:meth:`ViewData.arc_normals`).
+ARC_NORMAL_HALF_WIDTH = 2
+
+
+def _arc_normals(view: ViewData) -> FloatArray | None:
+    if view.polyline_id is None:
+        return None
+    q = view.points_uv_mm
+    ids = np.asarray(view.polyline_id)
+    out = np.zeros_like(q)
+    h = ARC_NORMAL_HALF_WIDTH
+    for pid in np.unique(ids):
+        rows = np.flatnonzero(ids == pid)
+        n = len(rows)
+        if n < 2:
+            continue
+        i = np.arange(n)
+        if view.closed and n > 2:
+            ahead, behind = (i + h) % n, (i - h) % n
+        else:
+            ahead, behind = np.minimum(i + h, n - 1), np.maximum(i - h, 0)
+        t = q[rows[ahead]] - q[rows[behind]]
+        out[rows] = np.stack([-t[:, 1], t[:, 0]], axis=1)
+    norm = np.linalg.norm(out, axis=1, keepdims=True)
+    return np.where(norm > 0, out / np.maximum(norm, 1e-300), 0.0)
 
 
 def _whitener(view: ViewData, ell: float, frac: float) -> FloatArray | None:
@@ -214,6 +261,10 @@ def outline_residuals(
             diff = dq[short]
             dn = np.linalg.norm(diff, axis=1)
             nrm[short] = np.where(dn[:, None] > 0, diff / np.maximum(dn, 1e-300)[:, None], 0.0)
+        # orient every normal OUTWARD (away from the projected silhouette): mesh edges have an
+        # arbitrary vertex order, and a sign that flips from edge to edge along the arc breaks
+        # the correlated outline error model (whitening mixes neighbouring residuals)
+        nrm *= _outward_sign(smesh, T, view, ol, e, nrm)[:, None]
         r = np.einsum("ij,ij->i", nrm, dq)
         rs.append(r)
         if jacobian:
@@ -227,6 +278,75 @@ def outline_residuals(
     r_all = np.concatenate(rs) if rs else np.zeros(0)
     J_all = np.concatenate(Js) if jacobian and Js else None
     return Residuals(r_all, J_all, slices, outlines)
+
+
+#: Smallest ``|n_edge . n_traced|`` at which the traced normal decides a residual's sign.
+ARC_SIGN_MIN_COS = 0.3
+
+
+def _outward_sign(
+    smesh: SilhouetteMesh,
+    T_world_bone: FloatArray,
+    view: ViewData,
+    ol: Outline,
+    e: NDArray[np.int64],
+    nrm: FloatArray,
+) -> FloatArray:
+    """Sign (+1 / -1) per traced point that turns its edge normal ``nrm`` OUTWARD.
+
+    Mesh test: a triangle next to an edge of the outer outline projects inside the silhouette,
+    so its third vertex ``p3`` lies on the inner side of the edge: the outward normal has
+    ``n . (p3 - p_a) < 0`` (the edge's first adjacent face decides, the second when the first
+    is seen edge-on; +1 when both are). The test fails on the interior silhouette edges the
+    outline keeps next to the boundary (a fold of the surface outward): measured 1-9 % of the
+    traced points, and a sign flipped there breaks the correlated error model. So when the
+    traced arc order is known (:meth:`ViewData.arc_normals`) the sign follows the traced normal
+    wherever ``|n . n_traced| >= ARC_SIGN_MIN_COS`` (one convention along each polyline), turned
+    per polyline to agree with the majority of the mesh test; the mesh test decides elsewhere.
+
+    Parameters
+    ----------
+    e : (n,) int
+        Matched row of ``ol.edge_uv_mm`` per traced point.
+    nrm : (n, 2) float
+        Unit normal of the matched edge per traced point (detector frame).
+
+    Returns
+    -------
+    (n,) float
+    """
+    ue, inv = np.unique(e, return_inverse=True)
+    eid = ol.edge_ids[ue]
+    ends = smesh.edges[eid]  # (m, 2) vertex indices
+    pa = ol.edge_uv_mm[e, 0]
+    T = np.asarray(T_world_bone, dtype=float)
+    side = np.zeros(len(e))
+    for col in (0, 1):
+        f = smesh.edge_faces[eid, col]
+        ok = f >= 0
+        F = smesh.faces[np.maximum(f, 0)]
+        is_third = (F != ends[:, :1]) & (F != ends[:, 1:])
+        third = F[np.arange(len(F)), np.argmax(is_third, axis=1)]
+        p3 = view.projection.project(smesh.vertices[third] @ T[:3, :3].T + T[:3, 3])
+        s_col = np.einsum("ij,ij->i", nrm, p3[inv] - pa)
+        todo = (np.abs(side) <= 1e-6) & ok[inv]
+        side[todo] = s_col[todo]
+    sign = np.where(side > 0.0, -1.0, 1.0)
+    tn = view.arc_normals()
+    if tn is None:
+        return sign
+    cos = np.einsum("ij,ij->i", nrm, tn)
+    firm = np.abs(cos) >= ARC_SIGN_MIN_COS
+    arc = np.sign(cos)
+    ids = np.asarray(view.polyline_id)
+    for pid in np.unique(ids):
+        rows = ids == pid
+        use = rows & firm
+        if not np.any(use):
+            continue
+        turn = 1.0 if float(np.sum(sign[use] * arc[use])) >= 0.0 else -1.0
+        sign[use] = turn * arc[use]
+    return sign
 
 
 def huber_rho(r: ArrayLike, scale_mm: float) -> FloatArray:

@@ -11,27 +11,41 @@ the Huber loss) and ``W_view`` the whitening matrix of the outline error model
 (:meth:`kneepipe.registration.cost.ViewData.whitener`: error correlated along the traced arc with
 Gaussian correlation length ``error_correlation_mm`` carrying ``error_correlated_fraction`` of
 the variance, the rest independent per point). With ``W = I`` (correlation 0) this is the plain
-Huber M-estimator, the default.
+Huber M-estimator, what :func:`refine_pose` does by default; :func:`refine_correlated` re-fits its
+result with the model estimated from the residuals.
 
 Measured on the synthetic cohort's default noise model (kneepipe.synth.imaging.NoiseModel:
-0.15 mm white + 0.3 mm correlated over 6 mm + pixel quantisation), 10-30 noise realisations per
-bone-pose started from the truth: the pose error is variance, not bias (mean errors 0.1 deg and
-0.05 mm against SDs of 0.3-0.7 deg about a long bone's axis and 2-5 deg for the patella's
-weakest rotation; noise-free outlines recover the pose to 0.01 mm), and its size is the
-sandwich covariance ``(J^T J)^-1 J^T Sigma J (J^T J)^-1`` of independent-error least squares
-under correlated outline error. The generalised least squares bound ``(J^T Sigma^-1 J)^-1``
-would halve it, but whitening with the generator's own correlation model (or an exponential
-one, or 5 mm / 0.5) did not: the realised error on polyline outlines of a faceted mesh has
-short-scale structure the Gaussian model lacks, and the whitened fit lost 20-100 % in
-translation SD for at most 10-25 % in rotation SD. So the model is off by default and kept as
-an option (``registration.outline_error_correlation_mm``) for outlines whose error is known to
-follow it.
+0.15 mm white + 0.3 mm correlated over 6 mm + pixel quantisation), 10-40 noise realisations per
+bone-pose: the pose error of the independent-error fit is variance, not bias (noise-free
+outlines recover the pose to 0.01 mm), dominated by the rotation about a long bone's axis and
+one of the patella's, and it is the sandwich covariance ``(J^T J)^-1 J^T Sigma J (J^T J)^-1`` of
+least squares under correlated outline error. Whitening needs residuals with ONE sign
+convention along the arc (:mod:`.cost` orients every normal outward): with the sign of the
+arbitrarily ordered mesh edge instead, the smooth error turned into one that jumps every few
+edges and the whitened fit was worse than plain least squares (the cause of the earlier
+"no gain"). With the outward convention, the generalised least squares fit of the generator's
+own model cuts the RMS error of the weakest rotation by 45-60 % (one Gauss-Newton step from the
+truth, 40 realisations; about the long axis femur 0.37 -> 0.20 deg, tibia 0.51 -> 0.19 deg;
+patella 3.1 -> 1.4 deg).
+But a FIXED model is fragile when the error is in fact independent: with 0.4 mm white error
+alone, a fixed 6 mm / 0.75 model multiplied the rotation error from the truth by 3.6 and,
+started 2 mm / 2 deg away, found whitened-cost minima 1-3 mm away (the whitened cost is flat
+along smooth misfits). Hence the default: fit with independent errors, estimate the error
+correlation from that fit's residuals (:func:`estimate_error_model`) and re-fit locally with it
+when it is correlated (:func:`refine_correlated`); a fixed model (``error_correlation_mm > 0``)
+remains an option. On the sample cohort (tests/benchmarks/bench_registration.py, 15 bone-poses
+per bone, automatic initialisation) this moved the median mTRE / rotation error from 0.29 mm /
+0.44 deg to 0.24 / 0.29 (femur), 0.21 / 0.35 to 0.19 / 0.25 (tibia), 0.77 / 2.8 to 0.58 / 2.4
+(patella); with 0.4 mm white error alone the estimate finds no correlation and the result is
+the independent-error fit's.
 
 Each evaluation recomputes the projected outline and the traced -> outline matches at the trial
 pose, so ``C`` is a proper function of the pose and a step is accepted only if it lowers ``C``.
 
-Step: Gauss-Newton with IRLS weights ``w = min(1, k / |r|)`` (Huber), whitened,
-``Jw = W diag(sqrt(w)) J``, ``rw = W diag(sqrt(w)) r``, and Marquardt's scaled damping,
+Step: without whitening, Gauss-Newton with IRLS weights ``w = min(1, k / |r|)`` (Huber),
+``Jw = diag(sqrt(w)) J``, ``rw = diag(sqrt(w)) r``; with whitening, Gauss-Newton on the whitened
+pseudo-residuals, ``rw = W psi(r)``, ``Jw = W diag(psi'(r)) J`` (whose gradient is that of ``C``;
+IRLS weights inside ``W`` are not); Marquardt's scaled damping,
 ``(A + lambda diag(A)) delta = -g`` with ``A = Jw^T Jw``, ``g = Jw^T rw``; lambda /3 after an
 accepted step, x8 after a rejected one.
 
@@ -64,8 +78,9 @@ from .cost import Residuals, ViewData, apply_increment, huber_weights, outline_r
 
 FloatArray = NDArray[np.float64]
 FTOL = 1e-4
-#: Default outline error model (study.yaml ``registration.outline_error_correlation_mm`` and
-#: ``registration.outline_error_correlated_fraction``): off, see the module docstring.
+#: Default FIXED outline error model (study.yaml ``registration.outline_error_correlation_mm``
+#: and ``registration.outline_error_correlated_fraction``): none, the model is estimated instead
+#: (:func:`refine_correlated`, ``registration.estimate_outline_error``; module docstring).
 ERROR_CORRELATION_MM = 0.0
 ERROR_CORRELATED_FRACTION = 0.75
 
@@ -82,11 +97,11 @@ def whitened(
     Returns
     -------
     rw : (N,) float
-        ``W sqrt(w) r`` per view, stacked (mm), with ``w = min(1, k / |r|)`` the IRLS weights of
-        the Huber loss.
+        Per view, stacked (mm): ``sqrt(w) r`` with ``w = min(1, k / |r|)`` the IRLS weights of
+        the Huber loss when the view is not whitened, else ``W psi(r)``.
     Jw : (N, 6) float or None
-        ``W diag(sqrt(w)) J`` (None when ``res.J`` is None). ``Jw^T Jw delta = -Jw^T rw`` is the
-        IRLS Gauss-Newton step (with ``W = I`` exactly the step of the plain Huber fit).
+        ``diag(sqrt(w)) J``, or ``W diag(psi'(r)) J`` when whitened (None when ``res.J`` is
+        None). ``Jw^T Jw delta = -Jw^T rw`` is the Gauss-Newton step.
     cost : float
         ``||W psi(r)||^2 / 2`` (mm^2).
     """
@@ -97,24 +112,24 @@ def whitened(
     psi = r.copy()
     psi[out] = np.sign(r[out]) * np.sqrt(2.0 * k * a[out] - k * k)
     sw = np.sqrt(huber_weights(r, k))
-    rs = sw * r
-    Js = None if res.J is None else res.J * sw[:, None]
+    dpsi = np.ones_like(r)  # d psi / d r
+    dpsi[out] = k / np.maximum(np.abs(psi[out]), 1e-300)
     rw = np.empty_like(r)
-    Jw = None if Js is None else np.empty_like(Js)
+    Jw = None if res.J is None else np.empty_like(res.J)
     cost = 0.0
     for v, sl in zip(views, res.view_slices, strict=True):
         W = v.whitener(error_correlation_mm, error_correlated_fraction)
-        if W is None:
-            rw[sl] = rs[sl]
+        if W is None:  # IRLS: sqrt(w) r, sqrt(w) J
+            rw[sl] = sw[sl] * r[sl]
             cost += 0.5 * float(psi[sl] @ psi[sl])
             if Jw is not None:
-                Jw[sl] = Js[sl]
-        else:
-            rw[sl] = W @ rs[sl]
+                Jw[sl] = res.J[sl] * sw[sl, None]
+        else:  # Gauss-Newton on the whitened pseudo-residuals: W psi, W diag(psi') J
             wp = W @ psi[sl]
+            rw[sl] = wp
             cost += 0.5 * float(wp @ wp)
             if Jw is not None:
-                Jw[sl] = W @ Js[sl]
+                Jw[sl] = W @ (res.J[sl] * dpsi[sl, None])
     return rw, Jw, cost
 
 
@@ -305,3 +320,142 @@ def refine_pose(
         views=view_fits(res, views),
         evaluations=n_eval,
     )
+
+
+#: Correlation lengths (mm) among which :func:`estimate_error_model` chooses.
+ESTIMATE_LENGTHS_MM = (3.0, 4.5, 6.0, 8.5, 12.0)
+#: Arc lags (mm) whose residual autocorrelation :func:`estimate_error_model` fits: from 2 mm (the
+#: resampling of a traced polyline correlates neighbouring points at shorter lags whatever the
+#: tracing error) to 25 mm.
+ESTIMATE_LAGS_MM = (2.0, 25.0)
+#: Estimated correlated fraction below which the independent-error fit is kept.
+ESTIMATE_MIN_FRACTION = 0.15
+#: Largest correlated fraction used.
+ESTIMATE_MAX_FRACTION = 0.9
+
+
+def estimate_error_model(res: Residuals, views: Sequence[ViewData], robust_scale_mm: float) -> dict:
+    """Correlated outline error model estimated from the residuals of a fit (feasible GLS).
+
+    The residuals ``r`` (clipped at ``robust_scale_mm``) of every traced polyline of every view
+    are pooled into an autocovariance ``c(d)`` over arc lags ``d`` (mm, binned to the nearest mm;
+    point lag times the polyline's mean point spacing, wrapping on a closed outline). The model
+    of :meth:`ViewData.whitener`, ``c(d) = s^2 f exp(-d^2 / (2 l^2))`` for ``d > 0`` and ``c(0)
+    = s^2``, is fitted to ``c(d) / c(0)`` over ``ESTIMATE_LAGS_MM`` by least squares weighted by
+    the number of pairs: ``f`` in closed form for each ``l`` of ``ESTIMATE_LENGTHS_MM``, the
+    ``l`` of smallest residual kept, ``f`` clipped to ``[0, ESTIMATE_MAX_FRACTION]``.
+
+    Returns
+    -------
+    dict
+        ``correlation_mm`` (l), ``correlated_fraction`` (f), ``sd_mm`` (s) and ``n_points``.
+        Views without ``polyline_id`` contribute nothing.
+    """
+    k = float(robust_scale_mm)
+    lo, hi = ESTIMATE_LAGS_MM
+    nbin = int(np.ceil(hi)) + 1
+    ssum, npair = np.zeros(nbin), np.zeros(nbin)
+    n_pts = 0
+    for v, sl in zip(views, res.view_slices, strict=True):
+        if v.polyline_id is None:
+            continue
+        r = np.clip(res.r[sl], -k, k)
+        q = v.points_uv_mm
+        ids = np.asarray(v.polyline_id)
+        for pid in np.unique(ids):
+            rows = np.flatnonzero(ids == pid)
+            m = len(rows)
+            if m < 2:
+                continue
+            n_pts += m
+            rp = r[rows]
+            step = float(np.mean(np.linalg.norm(np.diff(q[rows], axis=0), axis=1)))
+            ssum[0] += float(rp @ rp)
+            npair[0] += m
+            closed = v.closed and m > 2
+            max_lag = min(int(np.floor(hi / max(step, 1e-9))), (m // 2) if closed else m - 1)
+            for lag in range(1, max_lag + 1):
+                b = round(lag * step)
+                if b < 1 or b >= nbin:
+                    continue
+                prod = rp * np.roll(rp, -lag) if closed else rp[:-lag] * rp[lag:]
+                ssum[b] += float(prod.sum())
+                npair[b] += len(prod)
+    out = {"correlation_mm": 0.0, "correlated_fraction": 0.0, "sd_mm": 0.0, "n_points": n_pts}
+    if npair[0] == 0 or ssum[0] <= 0:
+        return out
+    c0 = ssum[0] / npair[0]
+    d = np.arange(nbin, dtype=float)
+    use = (d >= lo) & (d <= hi) & (npair > 0)
+    rho = np.where(npair > 0, ssum / np.maximum(npair, 1) / c0, 0.0)
+    best = None
+    for ell in ESTIMATE_LENGTHS_MM:
+        g = np.exp(-0.5 * (d[use] / ell) ** 2)
+        w = npair[use]
+        f = float(np.sum(w * g * rho[use]) / max(np.sum(w * g * g), 1e-300))
+        f = min(max(f, 0.0), ESTIMATE_MAX_FRACTION)
+        sse = float(np.sum(w * (rho[use] - f * g) ** 2))
+        if best is None or sse < best[0]:
+            best = (sse, ell, f)
+    out.update(correlation_mm=best[1], correlated_fraction=best[2], sd_mm=float(np.sqrt(c0)))
+    return out
+
+
+def refine_correlated(
+    smesh: SilhouetteMesh,
+    views: Sequence[ViewData],
+    T_fit: ArrayLike,
+    *,
+    max_iterations: int = 60,
+    tolerance_mm: float = 1e-4,
+    robust_scale_mm: float = 1.0,
+    sample_mm: float = 0.25,
+    cell_mm: float = 0.35,
+    ftol: float = FTOL,
+) -> RegistrationResult:
+    """Re-fit a converged independent-error pose with the outline error model estimated from it.
+
+    Feasible generalised least squares: :func:`estimate_error_model` on the residuals at
+    ``T_fit``, then :func:`refine_pose` from ``T_fit`` (no pre-alignment) with that model when
+    its correlated fraction reaches ``ESTIMATE_MIN_FRACTION``; otherwise the independent-error
+    fit at ``T_fit`` is returned as it is (evaluated once). Starting from the independent-error
+    optimum keeps the search local: the whitened cost is flat along smooth misfits, which is
+    right for correlated error but lets a distant start wander.
+
+    Parameters
+    ----------
+    T_fit : (4, 4) float
+        Independent-error optimum (bone-mesh -> world, mm), e.g. from :func:`refine_pose`.
+    max_iterations, tolerance_mm, robust_scale_mm, sample_mm, cell_mm, ftol :
+        As for :func:`refine_pose`.
+
+    Returns
+    -------
+    RegistrationResult
+        ``info["error_model"]`` holds the estimate and whether it was ``used``.
+    """
+    T = np.array(T_fit, dtype=float)
+    c = T[:3, :3] @ smesh.centre + T[:3, 3]
+    res = outline_residuals(smesh, T, views, c, sample_mm=sample_mm, cell_mm=cell_mm)
+    est = estimate_error_model(res, views, robust_scale_mm)
+    used = est["correlated_fraction"] >= ESTIMATE_MIN_FRACTION
+    if used:
+        out = refine_pose(
+            smesh,
+            views,
+            T,
+            max_iterations=max_iterations,
+            tolerance_mm=tolerance_mm,
+            robust_scale_mm=robust_scale_mm,
+            sample_mm=sample_mm,
+            cell_mm=cell_mm,
+            pre_align=False,
+            ftol=ftol,
+            error_correlation_mm=est["correlation_mm"],
+            error_correlated_fraction=est["correlated_fraction"],
+        )
+    else:
+        _, _, cost = whitened(res, views, robust_scale_mm, 0.0, 0.0)
+        out = RegistrationResult(T, 0, True, cost, view_fits(res, views), evaluations=1)
+    out.info["error_model"] = {**est, "used": bool(used)}
+    return out

@@ -34,7 +34,14 @@ Flagging (never passed on silently)
 
 Outline points: traced polylines are resampled every ``registration.point_spacing_mm`` (1.0 mm)
 along their arc (:func:`kneepipe.registration.view_from_polylines`, which keeps the arc order for
-the optional correlated outline error model ``registration.outline_error_correlation_mm``).
+the correlated outline error model).
+
+Outline error model (``registration.estimate_outline_error``, default true): the search and
+refinement above fit with independent errors (Huber); the pose found is then re-fitted with the
+outline error correlation along the arc estimated from that fit's residuals
+(:func:`kneepipe.registration.refine_correlated`, feasible generalised least squares), which
+keeps the first fit when the residuals are not correlated. A fixed model
+(``registration.outline_error_correlation_mm > 0``) is used throughout instead.
 """
 
 from __future__ import annotations
@@ -62,13 +69,14 @@ from ..registration import (
     RegistrationResult,
     ViewData,
     auto_register,
+    refine_correlated,
     register_from,
     view_from_polylines,
 )
 
 STAGE = "register"
 PER_SUBJECT = True
-ALGORITHM_VERSION = "2"
+ALGORITHM_VERSION = "3"
 log = get_logger("register")
 
 
@@ -207,7 +215,38 @@ def register_bone(
     T_file: np.ndarray | None = None,
     T_neighbour: np.ndarray | None = None,
 ) -> RegistrationResult:
-    """Register one bone in one pose following ``registration.init`` (see the module docstring)."""
+    """Register one bone in one pose following ``registration.init`` (see the module docstring).
+
+    With ``registration.estimate_outline_error`` (and no fixed model) the pose found is then
+    re-fitted with the outline error model estimated from its residuals
+    (:func:`kneepipe.registration.refine_correlated`); iterations and evaluations add up.
+    """
+    res = _register_independent(smesh, views, reg, T_file=T_file, T_neighbour=T_neighbour)
+    if not reg.estimate_outline_error or reg.outline_error_correlation_mm > 0:
+        return res
+    fine = refine_correlated(
+        smesh,
+        views,
+        res.T_world_bone,
+        max_iterations=reg.max_iterations,
+        tolerance_mm=reg.tolerance_mm,
+        robust_scale_mm=reg.robust_scale_mm,
+    )
+    fine.init = res.init
+    fine.iterations += res.iterations
+    fine.evaluations += res.evaluations
+    fine.converged = fine.converged and res.converged
+    return fine
+
+
+def _register_independent(
+    smesh: SilhouetteMesh,
+    views: list[ViewData],
+    reg: Any,
+    *,
+    T_file: np.ndarray | None = None,
+    T_neighbour: np.ndarray | None = None,
+) -> RegistrationResult:
     kw = dict(
         max_iterations=reg.max_iterations,
         tolerance_mm=reg.tolerance_mm,

@@ -5,7 +5,8 @@ Usage::
     python benchmarks/bench_registration.py                 # built-in synthetic bones
     python benchmarks/bench_registration.py --quick         # fewer trials
     python benchmarks/bench_registration.py --white-only    # also 0.4 mm white noise alone
-    python benchmarks/bench_registration.py --error-correlation 5 0.5   # GLS outline error model
+    python benchmarks/bench_registration.py --error-correlation 5 0.5   # FIXED GLS error model
+    python benchmarks/bench_registration.py --independent  # plain Huber fit, no estimated model
     python benchmarks/bench_registration.py --real 5        # the real knee in ../shared, 5 frames
     python benchmarks/bench_registration.py PATH [--study study.yaml]
         PATH = one subject folder of the input layout, or a folder of subject folders:
@@ -16,6 +17,11 @@ Usage::
 Outline noise: the synthetic cohort's DEFAULT segmentation error model
 (``kneepipe.synth.imaging.NoiseModel()`` applied by ``kneepipe.synth.imaging.noisy_outline``, the
 generator's own functions, so benchmark and ``kneepipe synth`` agree).
+
+Fit: as ``kneepipe register`` with the study.yaml defaults: the independent-error fit, then the
+re-fit with the outline error correlation estimated from its residuals
+(:func:`kneepipe.registration.refine_correlated`, ``registration.estimate_outline_error``), unless
+``--independent`` or a fixed ``--error-correlation`` is given.
 
 Figures: mTRE = mean vertex displacement (mm) between the true and the found pose over the
 bone's vertices; rotation error = angle of the relative rotation (deg). Capture: success rate from
@@ -64,6 +70,7 @@ from kneepipe.geometry.silhouette import SilhouetteMesh  # noqa: E402
 from kneepipe.registration import (  # noqa: E402
     ViewData,
     auto_register,
+    refine_correlated,
     refine_pose,
     register_from,
     view_from_polylines,
@@ -76,6 +83,8 @@ SPACING_MM = [1.0]  # traced-point spacing (set by --spacing)
 #: refine_pose / auto_register / register_from options (set by --error-correlation)
 REFINE_KW: dict = {}
 WHITE_ONLY = [False]
+#: re-fit with the estimated outline error model (off with --independent or a fixed model)
+ESTIMATE = [True]
 
 
 def _proj(study: Path | None) -> dict[str, Projection]:
@@ -135,6 +144,13 @@ def synthetic_views(
     return views
 
 
+def _final(sm: SilhouetteMesh, views: list[ViewData], res):
+    """The stage's final step: re-fit with the estimated outline error model (when on)."""
+    if not ESTIMATE[0]:
+        return res
+    return refine_correlated(sm, views, res.T_world_bone)
+
+
 def run_case(
     bone: str,
     sm: SilhouetteMesh,
@@ -147,13 +163,13 @@ def run_case(
     V = sm.vertices
     # automatic (no initial pose)
     c0 = _cpu()
-    res = auto_register(sm, views, **REFINE_KW)
+    res = _final(sm, views, auto_register(sm, views, **REFINE_KW))
     rec["sec_auto"].append(_cpu() - c0)
     e = (mtre_mm(V, T, res.T_world_bone), rotation_error_deg(T, res.T_world_bone))
     rec["auto_mtre"].append(e[0])
     rec["auto_rot"].append(e[1])
     rec["auto_ok"].append(_success(bone, *e))
-    ref = refine_pose(sm, views, T, **REFINE_KW)  # optimum near the truth
+    ref = _final(sm, views, refine_pose(sm, views, T, **REFINE_KW))  # optimum near the truth
     # automatic search found a worse minimum than the one next to the truth (a search failure)
     rec["auto_worse"].append(
         res.cost > ref.cost * 1.01 and mtre_mm(V, ref.T_world_bone, res.T_world_bone) > 0.25
@@ -161,7 +177,9 @@ def run_case(
     rec["auto_same"].append(mtre_mm(V, ref.T_world_bone, res.T_world_bone) <= 0.25)
     # refinement from 5 mm / 5 deg
     c0 = _cpu()
-    r5 = refine_pose(sm, views, perturb(T, rng, 5.0, 5.0, sm.centre), **REFINE_KW)
+    r5 = _final(
+        sm, views, refine_pose(sm, views, perturb(T, rng, 5.0, 5.0, sm.centre), **REFINE_KW)
+    )
     rec["sec_refine"].append(_cpu() - c0)
     rec["refine_evals"].append(r5.evaluations)
     rec["mtre"].append(mtre_mm(V, T, r5.T_world_bone))
@@ -169,12 +187,12 @@ def run_case(
     for r in (10.0, 20.0):
         for _ in range(n_capture):
             rr_start = perturb(T, rng, r, r, sm.centre)
-            rr = refine_pose(sm, views, rr_start, **REFINE_KW)
+            rr = _final(sm, views, refine_pose(sm, views, rr_start, **REFINE_KW))
             e = (mtre_mm(V, T, rr.T_world_bone), rotation_error_deg(T, rr.T_world_bone))
             rec[f"cap{int(r)}"].append(_success(bone, *e))
             rec[f"same{int(r)}"].append(mtre_mm(V, ref.T_world_bone, rr.T_world_bone) < 0.25)
             c0 = _cpu()
-            rp = register_from(sm, views, rr_start, **REFINE_KW)
+            rp = _final(sm, views, register_from(sm, views, rr_start, **REFINE_KW))
             rec["sec_from"].append(_cpu() - c0)
             e = (mtre_mm(V, T, rp.T_world_bone), rotation_error_deg(T, rp.T_world_bone))
             rec[f"pcap{int(r)}"].append(_success(bone, *e))
@@ -430,9 +448,15 @@ def main() -> None:
         "_correlated_fraction); default: the study.yaml defaults",
     )
     ap.add_argument("--white-only", action="store_true", help="also 0.4 mm white noise alone")
+    ap.add_argument(
+        "--independent",
+        action="store_true",
+        help="plain Huber fit: no re-fit with the estimated outline error model",
+    )
     a = ap.parse_args()
     SPACING_MM[0] = a.spacing
     WHITE_ONLY[0] = a.white_only
+    ESTIMATE[0] = not a.independent and a.error_correlation is None
     if a.error_correlation is not None:
         REFINE_KW.update(
             error_correlation_mm=a.error_correlation[0],

@@ -15,11 +15,16 @@ from kneepipe.geometry.projection import Projection
 from kneepipe.geometry.silhouette import SilhouetteMesh
 from kneepipe.registration import (
     ViewData,
+    estimate_error_model,
+    outline_residuals,
     points_from_polylines,
+    refine_correlated,
     refine_pose,
     register_from,
     view_from_polylines,
+    whitened,
 )
+from kneepipe.synth.imaging import NoiseModel, noisy_outline
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from synthetic_bones import (
@@ -161,3 +166,112 @@ def test_registration_settings_validated(tmp_path: Path) -> None:
     reg = load_config(path, check_files=False).registration
     assert (reg.point_spacing_mm, reg.outline_error_correlation_mm) == (0.5, 4.0)
     assert reg.outline_error_correlated_fraction == 0.75
+    assert reg.estimate_outline_error is True
+
+
+def _outward_normals(ring: np.ndarray) -> np.ndarray:
+    """Outward unit normals of a closed ring (k, 2) (shoelace orientation)."""
+    t = np.roll(ring, -1, axis=0) - np.roll(ring, 1, axis=0)
+    t /= np.linalg.norm(t, axis=1, keepdims=True)
+    ccw = np.sum(ring[:, 0] * np.roll(ring[:, 1], -1) - np.roll(ring[:, 0], -1) * ring[:, 1]) > 0
+    n = np.stack([t[:, 1], -t[:, 0]], axis=1)
+    return n if ccw else -n
+
+
+@pytest.mark.parametrize("offset_mm", [0.3, -0.3])
+def test_residuals_are_signed_outward_along_the_arc(offset_mm: float) -> None:
+    """Traced points moved out of (into) the silhouette have r > 0 (< 0), without sign flips.
+
+    The mesh edges have an arbitrary vertex order; before the outward convention about half the
+    residuals came out with the opposite sign, in runs of a few edges, which broke whitening.
+    """
+    m = long_bone_mesh("femur")
+    sm = SilhouetteMesh.from_trimesh(m)
+    T = true_pose("femur", 3)
+    for v, p in PROJ.items():
+        ro = resample_closed(raster_outline(m, T, p, px_mm=0.04), 0.5)
+        q = ro + offset_mm * _outward_normals(ro)
+        keep = ro[:, 1] < ro[:, 1].max() - 40.0
+        view = view_from_polylines(v, p, open_outline(q, keep), False, 1.0)
+        c = T[:3, :3] @ sm.centre + T[:3, 3]
+        r = outline_residuals(sm, T, [view], c, jacobian=False).r * np.sign(offset_mm)
+        assert np.mean(r > 0) >= 0.99, v
+        assert np.median(r) == pytest.approx(abs(offset_mm), abs=0.03)
+        # the mesh test alone (no arc order) gets most of them (measured 91-100 %)
+        bare = ViewData(v, p, view.points_uv_mm)
+        r2 = outline_residuals(sm, T, [bare], c, jacobian=False).r * np.sign(offset_mm)
+        assert np.mean(r2 > 0) >= 0.85, v
+
+
+def _true_outlines(m, T) -> dict[str, list[np.ndarray]]:
+    """0.1 mm rasterised outline per view at 0.5 mm spacing, open 40 mm short of the femur cut."""
+    out = {}
+    for v, p in PROJ.items():
+        ro = resample_closed(raster_outline(m, T, p, px_mm=0.1), 0.5)
+        out[v] = open_outline(ro, ro[:, 1] < ro[:, 1].max() - 40.0)
+    return out
+
+
+def _noisy_views(true: dict, rng, noise: NoiseModel) -> list[ViewData]:
+    out = []
+    for v, lines in true.items():
+        noisy, _ = noisy_outline(rng, lines, False, [], noise)
+        out.append(view_from_polylines(v, PROJ[v], noisy, False, 1.0))
+    return out
+
+
+def test_estimated_error_model_tells_correlated_from_white() -> None:
+    """The synth default error is estimated correlated (f ~ 0.8), 0.4 mm white error is not."""
+    m = long_bone_mesh("femur")
+    sm = SilhouetteMesh.from_trimesh(m)
+    T = true_pose("femur", 3)
+    c = T[:3, :3] @ sm.centre + T[:3, 3]
+    rng = np.random.default_rng(5)
+    white = NoiseModel(white_sd_mm=0.4, correlated_sd_mm=0.0, pixel_mm=0.0, p_missing_overlap=0)
+    true = _true_outlines(m, T)
+    for noise, lo, hi in ((NoiseModel(p_missing_overlap=0.0), 0.5, 0.9), (white, 0.0, 0.1)):
+        views = _noisy_views(true, rng, noise)
+        est = estimate_error_model(outline_residuals(sm, T, views, c), views, 1.0)
+        assert lo <= est["correlated_fraction"] <= hi
+        assert est["sd_mm"] == pytest.approx(noise.expected_rms_mm, rel=0.3)
+        if hi > 0.5:
+            assert 4.5 <= est["correlation_mm"] <= 12.0
+    # white error: the re-fit keeps the independent-error pose
+    res = refine_correlated(sm, views, T)
+    assert not res.info["error_model"]["used"]
+    np.testing.assert_array_equal(res.T_world_bone, T)
+
+
+def test_estimated_error_model_reduces_pose_error_on_correlated_outline_error() -> None:
+    """Synth default error: the whitened step with the estimated model beats the plain one.
+
+    One Gauss-Newton step from the truth (the linearised estimators; the full fits add a
+    near-equal-minima spread): the RMS rotation error about the long axis over 30 realisations
+    drops by > 25 % (measured 0.65 -> 0.37 deg with the generator's own model, 0.39 with the
+    estimated one). With the residual sign of the
+    mesh edge's vertex order, the whitened step was WORSE than the plain one.
+    """
+    m = long_bone_mesh("femur")
+    sm = SilhouetteMesh.from_trimesh(m)
+    T = true_pose("femur", 3)
+    c = T[:3, :3] @ sm.centre + T[:3, 3]
+    axis = T[:3, :3] @ sm.axes[:, 0]
+    rng = np.random.default_rng(9)
+    true = _true_outlines(m, T)
+    e_ols, e_gls = [], []
+    for i in range(30):
+        views = _noisy_views(true, rng, NoiseModel(p_missing_overlap=0.0))
+        res = outline_residuals(sm, T, views, c)
+        est = estimate_error_model(res, views, 1.0)
+        for model, out in (
+            ((0.0, 0.0), e_ols),
+            ((est["correlation_mm"], est["correlated_fraction"]), e_gls),
+        ):
+            rw, Jw, _ = whitened(res, views, 1.0, *model)
+            delta = -np.linalg.lstsq(Jw, rw, rcond=None)[0]
+            out.append(np.degrees(delta[:3] @ axis))
+        if i < 2:  # the full re-fit runs with the estimated model and converges
+            fit = refine_correlated(sm, views, refine_pose(sm, views, T).T_world_bone)
+            assert fit.info["error_model"]["used"] and fit.converged
+    rms = lambda e: float(np.sqrt(np.mean(np.square(e))))  # noqa: E731
+    assert rms(e_gls) < 0.75 * rms(e_ols)
