@@ -28,9 +28,17 @@ rejected ``"free_fit"``; a fallback is also listed in ``"warnings"``.
 
 Margins. Each side (medial, lateral) of each surface is selected within its own smallest gap +
 ``trochlea.gap_margin_mm`` (a patella riding laterally at EOS_0 is farther from the medial facet);
-a side patch covering less than ``MIN_PATCH_AREA_MM2`` (150 mm^2), or fewer than
-``trochlea.min_points`` vertices, is widened through ``MARGIN_STEPS_MM``; gaps and margins used
-are recorded per side in ``selections.json`` (rules 1b-1c of :mod:`kneepipe.trochlea.selection`).
+a side whose dense patch (after the condylar window) covers less than ``MIN_PATCH_AREA_MM2``
+(150 mm^2) is widened through ``MARGIN_STEPS_MM`` (the vertex count plays no part); gaps and
+margins used are recorded per side in ``selections.json`` (rules 1b-1c and 5-6 of
+:mod:`kneepipe.trochlea.selection`; a side facing nothing at a pose has ``side_gap_mm`` and
+``threshold_mm`` null).
+
+Fit points. Automatic surfaces are fitted to their dense Phong samples (selection rule 6);
+``fits.json`` records per surface ``"fit_points": "dense" | "vertices"``. ``"vertices"`` (the
+selected femur vertices and their normals) is used for user selections and whenever a surface
+has fewer dense samples than selected vertices (not expected: then it is also listed in
+``"warnings"``).
 
 Pure entry point: :func:`select_and_fit` (meshes, relative poses and landmarks in, selections,
 fits and axes out), used by :func:`run` and by the benchmark with the synthetic TRUE poses.
@@ -84,6 +92,8 @@ from ..trochlea.axes import (
 from ..trochlea.selection import (
     DENSE_SPACING_MM,
     MIN_PATCH_AREA_MM2,
+    SIDE_GAP_SEARCH_MM,
+    TF_WINDOW_DEG,
     SurfaceSelection,
     select_surfaces,
     vertex_ids_from_patch,
@@ -99,7 +109,7 @@ HINGE_POSES = "all"
 #: Wider selection margins tried when a single-pose facet has too few vertices (mm).
 MARGIN_STEPS_MM = (4.0, 6.0, 8.0, 10.0)
 #: Bump when the algorithm changes results (part of the cache key).
-ALGORITHM_VERSION = 4
+ALGORITHM_VERSION = 5
 USER_SELECTIONS = "selections.json"
 
 
@@ -143,6 +153,8 @@ def settings(cfg: Any) -> dict:
         "margin_steps_mm": list(MARGIN_STEPS_MM),
         "min_patch_area_mm2": MIN_PATCH_AREA_MM2,
         "dense_spacing_mm": DENSE_SPACING_MM,
+        "tf_window_deg": TF_WINDOW_DEG,
+        "side_gap_search_mm": SIDE_GAP_SEARCH_MM,
         "ml_constrained_axes": list(ML_CONSTRAINED_AXES),
         "fallback_axes": list(FALLBACK_AXES),
         "algorithm_version": ALGORITHM_VERSION,
@@ -340,6 +352,31 @@ class SurfaceError(ValueError):
         self.name, self.kind, self.selection = name, kind, selection
 
 
+def fit_points(femur: Surface, sel: SurfaceSelection | None) -> tuple[np.ndarray, np.ndarray, str]:
+    """The points a surface is fitted to (femur mesh frame, mm).
+
+    Parameters
+    ----------
+    femur : Surface
+        Canonical femur mesh.
+    sel : SurfaceSelection or None
+        The surface's selection (None: no selection).
+
+    Returns
+    -------
+    points, normals : (n, 3) float
+        The dense samples of selection rule 6 and their outward unit normals when there are at
+        least as many as selected vertices, else the selected vertices and their normals.
+    kind : str
+        ``"dense"`` or ``"vertices"`` (fits.json ``fit_points``).
+    """
+    if sel is None:
+        return np.zeros((0, 3)), np.zeros((0, 3)), "vertices"
+    if sel.dense_points is not None and len(sel.dense_points) >= len(sel.vertex_ids):
+        return sel.dense_points, sel.dense_normals, "dense"
+    return femur.vertices[sel.vertex_ids], femur.vertex_normals[sel.vertex_ids], "vertices"
+
+
 def select_and_fit(
     femur: Surface,
     patella: Surface,
@@ -383,7 +420,8 @@ def select_and_fit(
     Raises
     ------
     SurfaceError
-        A surface with fewer than ``settings.min_points`` vertices, or whose fit fails.
+        A surface with no selected vertex or fewer than ``settings.min_points`` fitted points
+        (dense samples or vertices, :func:`fit_points`), or whose fit fails.
     """
     st = settings
     lm = landmarks
@@ -417,13 +455,13 @@ def select_and_fit(
     for name in SURFACE_NAMES:
         sel = selections.get(name)
         n = 0 if sel is None else len(sel.vertex_ids)
-        if sel is not None and sel.dense_points is not None and len(sel.dense_points) >= n:
-            pts, nrm = sel.dense_points, sel.dense_normals  # rule 6: the refined patch
-            what = "dense surface samples"
-        else:
-            pts = femur.vertices[sel.vertex_ids] if sel is not None else np.zeros((0, 3))
-            nrm = femur.vertex_normals[sel.vertex_ids] if sel is not None else pts
-            what = "femoral vertices"
+        pts, nrm, kind = fit_points(femur, sel)
+        what = "dense surface samples" if kind == "dense" else "femoral vertices"
+        if sel is not None and sel.source == "auto" and kind == "vertices" and n:
+            n_dense = 0 if sel.dense_points is None else len(sel.dense_points)
+            notes.append(
+                f"{name}: fitted to its {n} selected vertices: only {n_dense} dense samples"
+            )
         if n == 0 or len(pts) < st.min_points:
             raise SurfaceError(
                 name, "too_few", f"{len(pts)} {what} selected, need {st.min_points}", sel
@@ -516,7 +554,10 @@ def run(cfg: Any, paths: Any, subject: str) -> dict:
         "extension_pose": ext,
         "flexion_pose": flex,
         "hinge_poses": hinge_poses,
-        "surfaces": {name: f.to_dict() for name, f in facets.items()},
+        "surfaces": {
+            name: {**f.to_dict(), "fit_points": fit_points(femur, selections.get(name))[2]}
+            for name, f in facets.items()
+        },
         "axes": axes,
         "warnings": notes,
     }
@@ -677,6 +718,7 @@ __all__ = [
     "PER_SUBJECT",
     "STAGE",
     "SurfaceError",
+    "fit_points",
     "inputs",
     "outputs",
     "qc_figure",

@@ -29,20 +29,21 @@ Trochlear and condylar axes (``truth/trochlea.json``)
        and it faces the bone: the angle between its normal and the direction to its closest
        point, and between the facing bone's normal there and the reverse direction, are both
        below ``FACING_ANGLE_DEG`` (60 deg).
-    3. Per side, margin and window (:func:`select_patch`), the stage's rules 1b, 1c and 5: each
-       side (step 4) is selected within ITS OWN smallest facing distance + margin (a side
-       farther than ``SIDE_GAP_SEARCH_MM`` + 10 mm above the pose's gap faces nothing); the
-       margin is ``GAP_MARGINS_MM`` = 2.5 mm (the stage default ``trochlea.gap_margin_mm``),
-       widened for that side alone through 4, 6, 8, 10 mm (the stage's ``MARGIN_STEPS_MM``)
-       until it covers ``MIN_PATCH_AREA_MM2`` (150 mm^2, the stage's criterion: an area, so
-       that it means the same on dense samples and on mesh vertices). For the hinge a side is
-       the union over the poses of its per-pose regions. The condylar surfaces then keep, per
-       side, the points within ``TF_WINDOW_DEG`` (30 deg) of sagittal angle about the
-       epicondylar axis (through ``ml_midpoint``) of the direction the plateau faces (minus
-       the mean outward tibial normal at the side's closest samples). A side still
-       below ``MIN_DENSE_POINTS`` (200) points takes its 200 facing points closest to the bone
-       instead (``"fallback": true`` in ``selection``), so generation never fails for lack of
-       truth points.
+    3. Per side, margin and window (:func:`select_patch`): the stage's rules 1b, 1c and 5, in
+       the stage's order (:mod:`kneepipe.trochlea.selection`, rule 1c). Each side (step 4) is
+       selected within ITS OWN smallest facing distance + margin (a side farther than
+       ``SIDE_GAP_SEARCH_MM`` + 10 mm above the pose's gap faces nothing); for the hinge a side
+       is the union over the poses of its per-pose regions. The margin starts at
+       ``GAP_MARGINS_MM`` = 2.5 mm (the stage default ``trochlea.gap_margin_mm``) and at each
+       margin the condylar surfaces keep only the points within ``TF_WINDOW_DEG`` (30 deg) of
+       sagittal angle about the epicondylar axis (through ``ml_midpoint``) of the direction
+       the plateau faces (minus the mean outward tibial normal at the side's selected points);
+       only then is the area tested, and the margin is widened for that side alone through 4,
+       6, 8, 10 mm (the stage's ``MARGIN_STEPS_MM``) until it covers ``MIN_PATCH_AREA_MM2``
+       (150 mm^2). A side still below ``MIN_DENSE_POINTS`` (200) points at the widest margin
+       takes its 200 facing points closest to the bone instead (``"fallback": true`` in
+       ``selection``; the truth's own safeguard, so that generation never fails for lack of
+       truth points; the stage reports too few points instead).
     4. Medial/lateral split by construction, not estimated: trochlear surfaces at the sulcus of
        the trochlear profile (medial when ``z cos(tilt) + 0.3 y sin(tilt) < groove_z``, unit
        canonical mm, :func:`kneepipe.synth.anatomy.femur_sdf`), condyles at the notch centre
@@ -235,6 +236,8 @@ def contact_region(
     gap_mm : float
         Smallest distance over the dense points (mm).
     """
+    from kneepipe.trochlea.selection import facing_mask
+
     if tree is None:
         tree = cKDTree(other_points)
     inv = np.linalg.inv(T_femur_other)
@@ -244,13 +247,7 @@ def contact_region(
     near = np.isfinite(d)
     gap = float(d[near].min()) if near.any() else float("inf")
     jn = np.where(near, j, 0)
-    to = (other_points[jn] - q) / np.maximum(d, 1e-12)[:, None]
-    cos_lim = np.cos(np.radians(facing_angle_deg))
-    facing = (
-        near
-        & (np.einsum("ij,ij->i", qn, to) >= cos_lim)
-        & (np.einsum("ij,ij->i", other_normals[jn], -to) >= cos_lim)
-    )
+    facing = near & facing_mask(q, qn, other_points[jn], other_normals[jn], facing_angle_deg)
     excess = np.where(facing, d - gap, np.inf)
     if return_normals:
         return excess, gap, other_normals[jn] @ T_femur_other[:3, :3].T
@@ -421,7 +418,9 @@ def select_patch(
         Area represented by one dense femoral point.
     window : (ml_dir, axis_point, half_width_deg), optional
         Condylar arc window (the stage's rule 5): each side keeps the points whose sagittal
-        angle about the epicondylar axis is within ``half_width_deg`` of its closest point.
+        angle about the epicondylar axis is within ``half_width_deg`` of the direction the
+        plateau faces (minus the mean facing normal of the side's points), applied at each
+        margin before its area is tested.
 
     Returns
     -------
@@ -455,18 +454,18 @@ def select_patch(
             sg.append(g)
             excess.append(ds - g if np.isfinite(g) else ds)
         best = np.min(excess, axis=0)
+        # the stage's rule 1c: at each margin select, window (rule 5), THEN test the area
         for margin in GAP_MARGINS_MM:
             sel = best <= margin
+            if window is not None and sel.any():
+                ml, centre, half = window
+                idx = np.flatnonzero(sel)
+                k = np.argmin(np.stack(excess)[:, idx], axis=0)  # closest pose of each point
+                fn = np.stack(facing_normals)[k, idx]
+                ok = sagittal_window(points[idx], best[idx], ml, centre, half, facing_normals=fn)
+                sel[idx[~ok]] = False
             if sel.sum() * area_per_point_mm2 >= min_area_mm2:
                 break
-        if window is not None and sel.any():
-            ml, centre, half = window
-            idx = np.flatnonzero(sel)
-            k = np.argmin(np.stack(excess)[:, idx], axis=0)  # closest pose of each point
-            fn = np.stack(facing_normals)[k, idx]
-            ok = sagittal_window(points[idx], best[idx], ml, centre, half, facing_normals=fn)
-            if ok.sum() >= MIN_DENSE_POINTS:
-                sel[idx[~ok]] = False
         if sel.sum() < MIN_DENSE_POINTS:
             fallback = True
             idx = np.flatnonzero(sm & np.isfinite(best))

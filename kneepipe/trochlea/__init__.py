@@ -23,7 +23,6 @@ from .selection import (
     groove_position,
     select_surfaces,
     split_medial_lateral,
-    union_of_regions,
     vertex_ids_from_patch,
 )
 
@@ -40,6 +39,5 @@ __all__ = [
     "groove_position",
     "select_surfaces",
     "split_medial_lateral",
-    "union_of_regions",
     "vertex_ids_from_patch",
 ]

@@ -26,15 +26,21 @@ Rules (the paper selected by hand in 3-Matic; these are kneepipe's automatic equ
    grew the other side onto flat surfaces (on the sample cohort: tf_flexion patches reaching
    the posterior metaphysis, radii 70-1150 mm). A side whose closest facing vertex lies more
    than ``SIDE_GAP_SEARCH_MM`` (8 mm) + the largest margin above the pose's gap faces nothing.
-1c. Widening by area (``select_surfaces(min_area_mm2=..., margin_steps_mm=...)``). A side patch
-   (for the hinge: its union over the hinge poses) covering less than ``min_area_mm2``
-   (stage: ``MIN_PATCH_AREA_MM2`` = 150 mm^2) is reselected at the next margin step, each
-   side on its own. The criterion is an area, not a vertex count, so that it does not depend on
-   the mesh resolution (the synthetic truth applies the same rule to dense exact samples).
-   Without the dense refinement (rule 6) a side still short of ``min_points`` vertices is
-   widened too, so that a fit to the vertices can run; with it (the stage) only the area
-   counts (on sample S03 the vertex count alone widened a registered tf_extension side from
-   2.5 to 4 mm and moved its axis by 9 deg).
+1c. Widening by area (``select_surfaces(min_area_mm2=..., margin_steps_mm=...)``). THE ORDER,
+   shared with the synthetic truth (:func:`kneepipe.synth.truth.select_patch`, on dense exact
+   samples): for each side on its own, at each margin in turn (``gap_margin_mm``, then the
+   wider ``margin_steps_mm``),
+   (i) select the side at that margin (rules 1b, 3; for the hinge: its union over the hinge
+       poses), (ii) apply the condylar arc window (rule 5, tf surfaces only; always applied),
+       (iii) refine on dense samples (rule 6, when enabled), and only then (iv) measure the
+       patch's area; stop at the first margin whose patch covers ``min_area_mm2`` (stage:
+       ``MIN_PATCH_AREA_MM2`` = 150 mm^2), else keep the widest. The area is that of the
+       dense patch (rule 6: samples x area per sample), without the refinement that of the
+       vertices (:func:`vertex_areas`). The criterion is an area, not a vertex count, so that
+       it does not depend on the mesh resolution. Without the dense refinement a side must also
+       have ``min_points`` vertices, so that a fit to the vertices can run; with it (the stage)
+       only the area counts (on sample S03 the vertex count alone widened a registered
+       tf_extension side from 2.5 to 4 mm and moved its axis by 9 deg).
 2. Medial/lateral split (:func:`groove_position`). Seen along the mean outward normal ``u`` of
    the region (towards the patella), the trochlea is a valley running across ``ml_dir``. Each
    vertex gets an ML coordinate ``s = v . ml_dir``, a height ``h = v . u`` and a coordinate along
@@ -63,8 +69,9 @@ Rules (the paper selected by hand in 3-Matic; these are kneepipe's automatic equ
    stand at the same height and the facing region has no valley; on the sample it put the
    split inside the medial condyle (lateral patches reaching 15 mm medial). Without
    ``ml_midpoint`` rule 2 is used.
-3. Hinge region (:func:`union_of_regions`): the union over the hinge poses of the patellar
-   contact regions (1). Which poses are hinge poses is the caller's choice
+3. Hinge region: per side, the union over the hinge poses of the per-side patellar contact
+   regions (1-1b; a vertex belongs to the side it lies on, rule 2, whichever pose selected it),
+   widened as one (1c). Which poses are hinge poses is the caller's choice
    (``select_surfaces(hinge_poses=...)``; the stage default is every registered pose, as the
    synthetic truth defines it; ``calibration`` keeps evaluation poses out of the hinge model).
 4. Condyles: rules 1-1c with the tibia as the facing bone at the extension pose (EOS_0, distal
@@ -84,7 +91,9 @@ Rules (the paper selected by hand in 3-Matic; these are kneepipe's automatic equ
    closest vertex instead, the window followed whichever of two near-equal distance minima a
    mesh happened to sample: on sample S03 the medial closest point lay on the flat
    condyle-metaphysis transition at 40 deg proximal of the condylar contact, giving truth
-   radii of 400 mm.) A side that would fall below ``min_points`` keeps its unwindowed vertices.
+   radii of 400 mm.) The window is applied at every margin before the area test (rule 1c);
+   with the dense refinement the samples are windowed, and the vertex ids (which only seed
+   the sampled faces) keep their unwindowed set when the window would leave none.
 6. Dense refinement (:func:`dense_patch`, ``select_surfaces(dense_spacing_mm=...)``; the
    stage uses ``DENSE_SPACING_MM`` = 0.5 mm). Mesh vertices resolve a patch boundary only to
    the edge length (3-3.6 mm on the synthetic sample: 30-60 vertices per facet). The faces
@@ -94,6 +103,9 @@ Rules (the paper selected by hand in 3-Matic; these are kneepipe's automatic equ
    again to the samples; the cylinder is fitted to them (the vertex ids stay the selection
    reported and drawn). This is the synthetic truth's procedure on the mesh instead of the
    exact surface; on the sample it brought the EFC errors from 3-5 deg / 2-3 mm to 0.2-0.7 deg.
+   The samples' closest-point queries stop at the side's vertex threshold +
+   ``DENSE_CUT_SLACK_MM`` (speed only: a pose is re-queried without the cut-off when its
+   smallest sample distance + margin exceeds it, so the result never depends on it).
 7. A user selection (vertex ids of the canonical femur mesh, or a patch mesh in its frame)
    replaces the automatic one for that surface (:func:`vertex_ids_from_patch`).
 """
@@ -121,6 +133,10 @@ SIDE_GAP_SEARCH_MM = 8.0
 DENSE_SPACING_MM = 0.5
 #: Default smallest area of a side patch before its margin is widened (mm^2), rule 1c.
 MIN_PATCH_AREA_MM2 = 150.0
+#: Closest-point queries of the dense samples (rule 6) stop at the side's vertex threshold
+#: at the pose + this (mm). Speed only: :func:`dense_patch` re-queries a pose without the
+#: cut-off whenever its smallest sample distance + margin exceeds it.
+DENSE_CUT_SLACK_MM = 1.0
 
 
 @dataclass(frozen=True)
@@ -154,6 +170,46 @@ def unit_vector(v: ArrayLike, name: str) -> FloatArray:
     if v.shape != (3,) or not np.all(np.isfinite(v)) or np.linalg.norm(v) == 0:
         raise ValueError(f"{name} must be a finite non-zero (3,) vector, got {v!r}")
     return v / np.linalg.norm(v)
+
+
+def facing_mask(
+    points: ArrayLike,
+    normals: ArrayLike,
+    closest: ArrayLike,
+    other_normals: ArrayLike,
+    facing_angle_deg: float,
+) -> NDArray[np.bool_]:
+    """The facing test of rule 1 (shared by the stage's vertex and dense selections and the truth).
+
+    Parameters
+    ----------
+    points : (k, 3) float
+        Femoral points (any one frame, mm).
+    normals : (k, 3) float
+        Their outward unit normals (same frame).
+    closest : (k, 3) float
+        Each point's closest point on the other bone (same frame, mm).
+    other_normals : (k, 3) float
+        Outward unit normal of the other bone at ``closest`` (same frame).
+    facing_angle_deg : float
+        Largest angle (deg) between ``normals`` and the direction ``u`` from the point to its
+        closest point, and between ``other_normals`` and ``-u``.
+
+    Returns
+    -------
+    (k,) bool
+        True where both angles are within the limit. Where the two points coincide (touching
+        bones, ``|closest - point| <= 1e-9`` mm) ``u`` is undefined and ``-other_normals`` is
+        used.
+    """
+    p = np.asarray(points, dtype=float)
+    n_f = np.asarray(normals, dtype=float)
+    n_o = np.asarray(other_normals, dtype=float)
+    to = np.asarray(closest, dtype=float) - p
+    length = np.linalg.norm(to, axis=1)
+    u = np.where(length[:, None] > 1e-9, to / np.maximum(length, 1e-300)[:, None], -n_o)
+    cos_lim = np.cos(np.radians(facing_angle_deg))
+    return (np.einsum("ij,ij->i", n_f, u) >= cos_lim) & (np.einsum("ij,ij->i", n_o, -u) >= cos_lim)
 
 
 def facing_region(
@@ -192,15 +248,12 @@ def facing_region(
         femur.vertices, other, T_femur_other, max_distance_mm=threshold
     )
     near = np.flatnonzero(np.isfinite(d))
-    cos_lim = np.cos(np.radians(facing_angle_deg))
-    n_f = femur.vertex_normals[near]
-    n_o = normal_other[near]
-    to_other = closest[near] - femur.vertices[near]
-    length = np.linalg.norm(to_other, axis=1)
-    # Where the bones touch (length ~ 0) the direction is undefined: use the other normal.
-    u = np.where(length[:, None] > 1e-9, to_other / np.maximum(length, 1e-300)[:, None], -n_o)
-    facing = (np.einsum("ij,ij->i", n_f, u) >= cos_lim) & (
-        np.einsum("ij,ij->i", n_o, -u) >= cos_lim
+    facing = facing_mask(
+        femur.vertices[near],
+        femur.vertex_normals[near],
+        closest[near],
+        normal_other[near],
+        facing_angle_deg,
     )
     ids = near[facing]
     return ContactRegion(
@@ -308,41 +361,6 @@ def split_medial_lateral(
     return np.asarray(points, dtype=float) @ m < s_groove
 
 
-def union_of_regions(
-    ids_by_pose: list[IntArray],
-    medial_by_pose: list[NDArray[np.bool_]],
-    score_by_pose: list[FloatArray],
-) -> tuple[IntArray, NDArray[np.bool_]]:
-    """Union of per-pose regions with one side label per vertex: rule 3.
-
-    Parameters
-    ----------
-    ids_by_pose : list of (k_p,) int
-        Femur vertex ids selected at each pose.
-    medial_by_pose : list of (k_p,) bool
-        Their medial flags at that pose.
-    score_by_pose : list of (k_p,) float
-        Distance above that pose's smallest gap (mm); the lowest score decides the side.
-
-    Returns
-    -------
-    ids : (k,) int
-        Sorted unique vertex ids.
-    medial : (k,) bool
-        Side of each (from the pose where it was closest).
-    """
-    if not ids_by_pose:
-        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=bool)
-    ids = np.concatenate([np.asarray(i, dtype=np.int64) for i in ids_by_pose])
-    med = np.concatenate([np.asarray(m, dtype=bool) for m in medial_by_pose])
-    score = np.concatenate([np.asarray(s, dtype=float) for s in score_by_pose])
-    order = np.lexsort((score, ids))  # by id, then best score first
-    ids, med = ids[order], med[order]
-    first = np.ones(len(ids), dtype=bool)
-    first[1:] = ids[1:] != ids[:-1]
-    return ids[first], med[first]
-
-
 def vertex_ids_from_patch(
     femur: Surface,
     patch_vertices: ArrayLike,
@@ -391,11 +409,14 @@ class SurfaceSelection:
     vertex_ids : (k,) int
         Femur vertex ids (canonical femur mesh), ascending.
     source : str
-        ``"auto"`` (rules 1-4) or ``"user"`` (rule 5).
+        ``"auto"`` (rules 1-6) or ``"user"`` (rule 7).
     poses : tuple of str
         Poses the selection came from (empty for user selections).
     info : dict
-        JSON-able diagnostics: per pose ``min_gap_mm``, ``threshold_mm``, ``groove_s_mm``.
+        JSON-able diagnostics: per pose ``min_gap_mm``, ``groove_s_mm``, ``gap_margin_mm`` and
+        per side (``"medial"``, ``"lateral"``) the entries of :func:`_info` (None, never inf,
+        for a side facing nothing) plus, for windowed / refined surfaces, ``window_deg``,
+        ``window_dropped``, ``n_dense``, ``dense_area_mm2``.
     dense_points, dense_normals : (n, 3) float, optional
         The same rules applied to dense samples of the mesh faces around the selection
         (:func:`dense_patch`, rule 6): the points the cylinder is fitted to, when present.
@@ -410,9 +431,20 @@ class SurfaceSelection:
 
 
 def profile_bin_mm(femur: Surface) -> float:
-    """ML bin width of the groove profile (mm): 1 mm, or the median mesh edge length when the
-    mesh is coarser (rule 2: with 3-4 mm edges most 1 mm bins are empty by sampling alone and
-    the empty-run rule then places the groove at random)."""
+    """ML bin width of the groove profile on mesh vertices: rule 2.
+
+    Parameters
+    ----------
+    femur : Surface
+        Femur mesh (femur mesh frame, mm).
+
+    Returns
+    -------
+    float
+        1 mm, or the median edge length of the mesh (mm) when it is coarser: with 3-4 mm edges
+        most 1 mm bins are empty by sampling alone and the empty-run rule then places the
+        groove at random. (The dense refinement, rule 6, bins its face samples at 1 mm.)
+    """
     e = femur.faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
     length = np.linalg.norm(femur.vertices[e[:, 0]] - femur.vertices[e[:, 1]], axis=1)
     return max(1.0, float(np.median(length)))
@@ -436,7 +468,7 @@ def _split_plane(
     if len(ids) < 10:
         return fallback_s
     if dense_spacing_mm:
-        pts, nrm = face_samples(femur, ids, dense_spacing_mm)
+        pts, nrm, _ = face_samples(femur, ids, dense_spacing_mm)
         s0 = groove_position(pts, nrm, ml_dir, bin_mm=1.0)
     else:
         pts, nrm = femur.vertices[ids], femur.vertex_normals[ids]
@@ -455,14 +487,20 @@ def sagittal_window(
     window_deg: float = TF_WINDOW_DEG,
     facing_normals: ArrayLike | None = None,
 ) -> NDArray[np.bool_]:
-    """Mask (k,) of the points within ``window_deg`` of the closest-approach point: rule 5.
+    """Mask (k,) of the points within ``window_deg`` of sagittal angle of a reference: rule 5.
+
+    The reference is the direction the plateau faces (minus the mean of ``facing_normals``)
+    when they are given (the stage and the truth), else the closest-approach point (the
+    smallest ``distance_mm``). Angles are about the axis through ``axis_point`` along
+    ``ml_dir`` (femur mesh frame).
 
     Parameters
     ----------
     points : (k, 3) float
         One side of a condylar region (femur mesh frame, mm).
     distance_mm : (k,) float
-        Their distances to the facing bone (mm); the smallest marks the closest approach.
+        Their distances to the facing bone (mm); without ``facing_normals`` the smallest marks
+        the reference (the closest approach).
     ml_dir : (3,) float
         Medial-to-lateral direction (the axis of the sagittal angle).
     axis_point : (3,) float
@@ -557,7 +595,10 @@ def _notch_plane(
     return notch_position(femur.vertices[ids.astype(np.int64)], ml_dir, s_mid)
 
 
-def _sides(femur: Surface, reg: ContactRegion, ml_dir: FloatArray, s0: float | None):
+def _sides(
+    femur: Surface, reg: ContactRegion, ml_dir: FloatArray, s0: float | None
+) -> NDArray[np.bool_]:
+    """Medial mask of a region's vertices at the split ``s0`` (all False without a split)."""
     if s0 is None:
         return np.zeros(len(reg.vertex_ids), dtype=bool)
     return split_medial_lateral(femur.vertices[reg.vertex_ids], ml_dir, s0)
@@ -599,35 +640,60 @@ def side_region(wide: ContactRegion, mask: NDArray[np.bool_], margin_mm: float) 
     )
 
 
-def _side_patch(
-    wides: dict[str, ContactRegion],
-    masks: dict[str, NDArray[np.bool_]],
-    margins: tuple[float, ...],
+def _side_union(
+    wides: dict[str, ContactRegion], masks: dict[str, NDArray[np.bool_]], margin_mm: float
+) -> tuple[IntArray, dict[str, ContactRegion]]:
+    """One side's regions at each pose within its own gap + ``margin_mm`` (rule 1b) and the
+    union of their vertex ids (ascending; for the hinge over the hinge poses, rule 3)."""
+    regs = {p: side_region(w, masks[p], margin_mm) for p, w in wides.items()}
+    ids = (
+        np.unique(np.concatenate([r.vertex_ids for r in regs.values()]))
+        if regs
+        else np.zeros(0, np.int64)
+    ).astype(np.int64)
+    return ids, regs
+
+
+def _finite_or_none(x: float | None) -> float | None:
+    """``float(x)``, or None (JSON null) for None and non-finite values (a side facing nothing)."""
+    return None if x is None or not np.isfinite(x) else float(x)
+
+
+def _info(
+    reg: ContactRegion,
+    pose_gap: float,
+    s0: float | None,
+    margin: float,
     area: FloatArray,
-    min_area_mm2: float,
-    min_points: int,
-) -> tuple[IntArray, dict[str, ContactRegion], float]:
-    """Union over poses of one side's regions at the first margin covering ``min_area_mm2``
-    (and ``min_points`` vertices); the last margin when none does (rule 1c)."""
-    for margin in margins:
-        regs = {p: side_region(w, masks[p], margin) for p, w in wides.items()}
-        ids = (
-            np.unique(np.concatenate([r.vertex_ids for r in regs.values()]))
-            if regs
-            else np.zeros(0, np.int64)
-        ).astype(np.int64)
-        if area[ids].sum() >= min_area_mm2 and len(ids) >= min_points:
-            break
-    return ids, regs, float(margin)
+) -> dict:
+    """JSON-able diagnostics of one side of one pose (``SurfaceSelection.info[pose][side]``).
 
+    Parameters
+    ----------
+    reg : ContactRegion
+        The side's region at the pose (:func:`side_region`).
+    pose_gap : float
+        The pose's smallest bone-to-bone gap (mm).
+    s0 : float or None
+        Split plane (``ml_dir . v``, femur mesh frame, mm).
+    margin : float
+        Margin used (mm).
+    area : (n_vertices,) float
+        Area represented by each femur vertex (mm^2, :func:`vertex_areas`).
 
-def _info(reg: ContactRegion, pose_gap: float, s0: float | None, margin: float, area) -> dict:
+    Returns
+    -------
+    dict
+        ``min_gap_mm``, ``side_gap_mm``, ``gap_margin_mm``, ``threshold_mm``, ``groove_s_mm``
+        (mm), ``n_vertices``, ``area_mm2``. A side that faces nothing at the pose has no gap:
+        its ``side_gap_mm`` and ``threshold_mm`` are None (JSON null), never inf.
+    """
     return {
-        "min_gap_mm": pose_gap,
-        "side_gap_mm": reg.min_gap_mm,
-        "gap_margin_mm": margin,
-        "threshold_mm": reg.threshold_mm,
-        "groove_s_mm": s0,
+        "min_gap_mm": _finite_or_none(pose_gap),
+        "side_gap_mm": _finite_or_none(reg.min_gap_mm),
+        "gap_margin_mm": float(margin),
+        "threshold_mm": _finite_or_none(reg.threshold_mm),
+        "groove_s_mm": _finite_or_none(s0),
         "n_vertices": len(reg.vertex_ids),
         "area_mm2": float(area[reg.vertex_ids].sum()),
     }
@@ -638,8 +704,7 @@ def face_samples(
     ids: ArrayLike,
     spacing_mm: float = DENSE_SPACING_MM,
     rings: int = 0,
-    with_area: bool = False,
-):
+) -> tuple[FloatArray, FloatArray, float]:
     """Even samples of the mesh faces touching ``ids`` (plus ``rings`` one-rings), rule 6.
 
     Barycentric grids (points at most 0.7 spacing apart) thinned to one per ``spacing_mm``
@@ -647,9 +712,27 @@ def face_samples(
     is averaged with its projection onto the three vertices' tangent planes. Flat samples lie on
     the chords, inside a convex surface by ~ R theta^2 / 2 (theta = half the angle an edge
     subtends), the projections outside by as much: the mean is exact on a sphere or cylinder
-    to fourth order. Normals are the interpolated vertex normals. Femur mesh frame, mm.
-    Returns ``(points, normals)``, with ``with_area`` also the sampled faces' area per sample
-    (mm^2).
+    to fourth order. Normals are the interpolated vertex normals.
+
+    Parameters
+    ----------
+    femur : Surface
+        Femur mesh (femur mesh frame, mm).
+    ids : (k,) int
+        Femur vertex ids whose incident faces are sampled.
+    spacing_mm : float
+        Sample spacing (mm): one sample per cube of this size.
+    rings : int
+        Number of one-rings of faces added around those faces.
+
+    Returns
+    -------
+    points : (n, 3) float
+        Samples (femur mesh frame, mm).
+    normals : (n, 3) float
+        Interpolated outward unit vertex normals at the samples (femur mesh frame).
+    area_per_sample_mm2 : float
+        Area of the sampled faces over the number of samples (mm^2; 0 without samples).
     """
     faces = femur.faces
     vm = np.zeros(len(femur.vertices), dtype=bool)
@@ -660,7 +743,7 @@ def face_samples(
         fm = vm[faces].any(axis=1)
     sel = faces[fm]
     if len(sel) == 0:
-        return (np.zeros((0, 3)), np.zeros((0, 3))) + ((0.0,) if with_area else ())
+        return np.zeros((0, 3)), np.zeros((0, 3)), 0.0
     tri, ntri = femur.vertices[sel], femur.vertex_normals[sel]
     face_area = (
         0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum()
@@ -683,9 +766,27 @@ def face_samples(
     first = np.sort(first)
     p, nv = p[first], nv[first]
     nv /= np.maximum(np.linalg.norm(nv, axis=1, keepdims=True), 1e-12)
-    if with_area:
-        return p, nv, float(face_area / len(p))
-    return p, nv
+    return p, nv, float(face_area / len(p))
+
+
+def _facing_distances(
+    points: FloatArray,
+    normals: FloatArray,
+    other: Surface,
+    T_femur_other: ArrayLike,
+    facing_angle_deg: float,
+    max_distance_mm: float | None,
+) -> tuple[FloatArray, FloatArray]:
+    """Distance (mm; inf where not facing, rule 1, or beyond ``max_distance_mm``) of femoral
+    points to the posed other bone, and its outward normal there (femur frame; NaN beyond the
+    cut-off)."""
+    d, closest, n_o = distances_to_posed_surface(
+        points, other, T_femur_other, max_distance_mm=max_distance_mm
+    )
+    near = np.flatnonzero(np.isfinite(d))
+    ok = np.zeros(len(d), dtype=bool)
+    ok[near] = facing_mask(points[near], normals[near], closest[near], n_o[near], facing_angle_deg)
+    return np.where(ok, d, np.inf), n_o
 
 
 def dense_patch(
@@ -700,6 +801,7 @@ def dense_patch(
     facing_angle_deg: float = 60.0,
     window: tuple[FloatArray, float] | None = None,
     spacing_mm: float = DENSE_SPACING_MM,
+    max_distance_mm: list[float | None] | None = None,
 ) -> tuple[FloatArray, FloatArray, float]:
     """Rules 1-1b and 5 re-applied to dense samples of the faces around a selection: rule 6.
 
@@ -725,6 +827,12 @@ def dense_patch(
         Condylar arc window (rule 5) about the epicondylar axis through ``axis_point``.
     spacing_mm : float
         Sample spacing (mm).
+    max_distance_mm : list of (float or None), optional
+        Per entry of ``facing``, a cut-off of the closest-point queries (mm; speed only): the
+        stage passes the side's vertex threshold at that pose + ``DENSE_CUT_SLACK_MM``. A
+        sample is kept only within the side's smallest sample distance + ``margin_mm``; when
+        that exceeds the cut-off (or no facing sample lies within it) the pose is queried
+        again without one, so the result never depends on it.
 
     Returns
     -------
@@ -735,22 +843,22 @@ def dense_patch(
         ``len(points) * area_per_sample_mm2``).
     """
     m = unit_vector(ml_dir, "ml_dir")
-    p, nv, app = face_samples(femur, ids, spacing_mm, rings=1, with_area=True)
+    p, nv, app = face_samples(femur, ids, spacing_mm, rings=1)
     if len(p) == 0:
         return p, nv, app
     if s0 is not None:
         side = (p @ m < s0) if medial else (p @ m >= s0)
         p, nv = p[side], nv[side]
-    cos_lim = np.cos(np.radians(facing_angle_deg))
+    cuts = max_distance_mm if max_distance_mm is not None else [None] * len(facing)
     excess, normals_o = [], []
-    for other, T in facing:
-        d, closest, n_o = distances_to_posed_surface(p, other, T)
-        to = closest - p
-        ln = np.linalg.norm(to, axis=1)
-        u = np.where(ln[:, None] > 1e-9, to / np.maximum(ln, 1e-300)[:, None], -n_o)
-        ok = (np.einsum("ij,ij->i", nv, u) >= cos_lim) & (np.einsum("ij,ij->i", n_o, -u) >= cos_lim)
-        d = np.where(ok, d, np.inf)
+    for (other, T), cut in zip(facing, cuts, strict=True):
+        if cut is not None and not np.isfinite(cut):
+            cut = None
+        d, n_o = _facing_distances(p, nv, other, T, facing_angle_deg, cut)
         g = d.min() if len(d) else np.inf
+        if cut is not None and not (np.isfinite(g) and g + margin_mm <= cut):
+            d, n_o = _facing_distances(p, nv, other, T, facing_angle_deg, None)
+            g = d.min() if len(d) else np.inf
         excess.append(d - g if np.isfinite(g) else d)
         normals_o.append(n_o)
     if not excess:
@@ -810,11 +918,13 @@ def select_surfaces(
         Poses whose contact regions form the hinge union (default: every pose given).
     min_points : int
         With ``margin_steps_mm`` and without ``dense_spacing_mm``: a side patch with fewer
-        vertices is widened (rule 1c), so that a fit to the vertices can run.
+        vertices (after the window) is widened (rule 1c), so that a fit to the vertices can
+        run.
     margin_steps_mm : tuple of float
         Wider margins to try in order (only those above ``gap_margin_mm``).
     min_area_mm2 : float
-        With ``margin_steps_mm``: a side patch covering less area (mm^2) is widened (rule 1c).
+        With ``margin_steps_mm``: a side patch covering less area (mm^2) after the window and
+        the dense refinement is widened (rule 1c).
     ml_midpoint : (3,) float, optional
         A point of the femur's ML midline (e.g. the epicondyle midpoint, mm): the split plane
         when a union of regions lies on one side only, and the point of the epicondylar axis
@@ -861,23 +971,25 @@ def select_surfaces(
             w.vertex_ids[keep], w.distance_mm[keep], w.min_gap_mm, w.min_gap_mm + base
         )
 
-    def emit(key, wides, s0, window_point=None, other=None, T_by_pose=None):
+    def emit(
+        key: str,
+        wides: dict[str, ContactRegion],
+        s0: float | None,
+        window_point: FloatArray | None,
+        other: Surface,
+        T_by_pose: dict[str, ArrayLike],
+    ) -> None:
+        """Select, window and refine both sides of surface ``key`` (rules 1b-6) into ``out``."""
         poses = tuple(wides)
         med = {p: _sides(femur, w, m, s0) for p, w in wides.items()}
         info: dict = {p: {} for p in poses}
         for side in ("medial", "lateral"):
             masks = {p: (med[p] if side == "medial" else ~med[p]) for p in poses}
-            # With the dense refinement (rule 6) the fit does not use the vertices and the
-            # area that decides the widening (rule 1c) is that of the refined patch, measured as
-            # the truth measures it; without it, the vertices' area and count.
-            steps = margins if dense_spacing_mm else (None,)
-            for step in steps:
-                if step is None:
-                    ids, regs, margin = _side_patch(
-                        wides, masks, margins, area, min_area_mm2, min_points
-                    )
-                else:
-                    ids, regs, margin = _side_patch(wides, masks, (step,), area, 0.0, 0)
+            # Rule 1c: at each margin select (1b, 3), window (5), refine (6), THEN test the
+            # area: with the dense refinement that of the refined patch (as the truth measures
+            # it), without it that of the vertices (and their count, for a fit to them).
+            for margin in margins:
+                ids, regs = _side_union(wides, masks, margin)
                 extra: dict = {}
                 if window_point is not None and len(ids):
                     ((_, reg),) = regs.items()
@@ -889,30 +1001,40 @@ def select_surfaces(
                         tf_window_deg,
                         facing_normals=reg.facing_normal,
                     )
-                    if ok.sum() >= max(0 if dense_spacing_mm else min_points, 1):
+                    # The dense samples are windowed in dense_patch; the vertex ids only seed
+                    # which faces are sampled, so they keep their unwindowed set if the window
+                    # leaves no vertex.
+                    if ok.any() or not dense_spacing_mm:
                         ids = reg.vertex_ids[ok]
                     extra = {
                         "window_deg": tf_window_deg,
                         "window_dropped": int(len(reg.vertex_ids) - len(ids)),
                     }
                 dp = dn = None
-                dense_area = 0.0
-                if dense_spacing_mm and len(ids):
-                    dp, dn, app = dense_patch(
-                        femur,
-                        ids,
-                        [(other, T_by_pose[p]) for p in poses],
-                        margin_mm=margin,
-                        ml_dir=m,
-                        s0=s0,
-                        medial=side == "medial",
-                        facing_angle_deg=facing_angle_deg,
-                        window=None if window_point is None else (window_point, tf_window_deg),
-                        spacing_mm=dense_spacing_mm,
-                    )
-                    dense_area = len(dp) * app
-                    extra.update(n_dense=len(dp), dense_area_mm2=dense_area)
-                if step is None or dense_area >= min_area_mm2:
+                if dense_spacing_mm:
+                    patch_area = 0.0
+                    if len(ids):
+                        # speed only: no sample beyond this is kept (see dense_patch)
+                        cuts = [regs[p].threshold_mm + DENSE_CUT_SLACK_MM for p in poses]
+                        dp, dn, app = dense_patch(
+                            femur,
+                            ids,
+                            [(other, T_by_pose[p]) for p in poses],
+                            margin_mm=margin,
+                            ml_dir=m,
+                            s0=s0,
+                            medial=side == "medial",
+                            facing_angle_deg=facing_angle_deg,
+                            window=None if window_point is None else (window_point, tf_window_deg),
+                            spacing_mm=dense_spacing_mm,
+                            max_distance_mm=cuts,
+                        )
+                        patch_area = len(dp) * app
+                    extra.update(n_dense=0 if dp is None else len(dp), dense_area_mm2=patch_area)
+                    enough = patch_area >= min_area_mm2
+                else:
+                    enough = area[ids].sum() >= min_area_mm2 and len(ids) >= min_points
+                if enough:
                     break
             for p, r in regs.items():
                 info[p][side] = {**_info(r, wides[p].min_gap_mm, s0, margin, area), **extra}
@@ -921,8 +1043,8 @@ def select_surfaces(
         for p in poses:
             sides = info[p]
             info[p].update(
-                min_gap_mm=wides[p].min_gap_mm,
-                groove_s_mm=s0,
+                min_gap_mm=_finite_or_none(wides[p].min_gap_mm),
+                groove_s_mm=_finite_or_none(s0),
                 gap_margin_mm=max(
                     sides["medial"]["gap_margin_mm"], sides["lateral"]["gap_margin_mm"]
                 ),

@@ -21,7 +21,8 @@ geometric ``|(p - x0) x a| - r`` over all points (mm). Cases:
    from the subject's files (:func:`sample_truth`, the definition of kneepipe.synth.truth), so
    a changed truth definition is measured before data-samples is regenerated.
 
-``--cohort-only`` / ``--no-cohort`` select the sections.
+``--cohort-only`` / ``--no-cohort`` select the sections; ``--timing [S01]`` only times the
+stage's selection and fit of one sample subject (true and registered poses, seconds).
 
 kneepipe's default ``robust=True`` (Huber) is used for the facet fits; the plain least-squares
 variant is printed as well. Times are the median of several runs (ms) on this machine.
@@ -389,8 +390,45 @@ def sample_cohort(study: Path | None = None) -> None:
         print(f"{'':8s} {'  line mm':10s} " + " ".join(f"{c:>14s}" for c in cells))
 
 
+def stage_timing(subject: str = "S01", study: Path | None = None) -> None:
+    """Seconds of the stage's selection (``select_surfaces``) and of the rest (the fits) for
+    one sample subject, with its true and its registered poses (run the sample study first)."""
+    from kneepipe.config import load_config
+    from kneepipe.paths import StudyPaths
+    from kneepipe.stages import trochlea as stage
+
+    cfg = load_config(study or REPO / "configs" / "sample-study.yaml")
+    paths = StudyPaths.from_config(cfg)
+    select = stage.select_surfaces
+    spent: list[float] = []
+
+    def timed_select(*a, **k):
+        t0 = time.perf_counter()
+        out = select(*a, **k)
+        spent.append(time.perf_counter() - t0)
+        return out
+
+    stage.select_surfaces = timed_select
+    try:
+        for which in ("true", "registered"):
+            spent.clear()
+            t0 = time.perf_counter()
+            _stage_on_poses(cfg, paths, subject, which)
+            total = time.perf_counter() - t0
+            print(
+                f"== timing {subject} {which} poses: select {spent[0]:.2f} s, "
+                f"fit {total - spent[0]:.2f} s, total {total:.2f} s"
+            )
+    finally:
+        stage.select_surfaces = select
+
+
 def main() -> None:
     args = sys.argv[1:]
+    if "--timing" in args:
+        i = args.index("--timing")
+        stage_timing(args[i + 1] if i + 1 < len(args) else "S01")
+        return
     if "--cohort-only" not in args:
         print(f"peer: scikit-spatial {'available' if Cylinder is not None else 'NOT installed'}")
         synthetic()

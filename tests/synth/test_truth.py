@@ -102,3 +102,35 @@ def test_select_patch_uses_each_sides_own_gap() -> None:
     # the larger area requirement widens the margin
     _, wide = truth.select_patch(p, n, medial, (q, m, cKDTree(q)), [T], 150.0, area_pp)
     assert wide["gap_margin_mm"] > margin
+
+
+def test_select_patch_tests_the_area_after_the_window() -> None:
+    # the stage's rule 1c order: select at a margin, apply the condylar window, THEN test the
+    # area. A window of +-10 deg about +z (sagittal angle about the x axis) cuts each side of
+    # the 2.5 mm cap from ~70 to ~52 mm^2: with 60 mm^2 required the unwindowed cap would
+    # stop at 2.5 mm, the windowed one must widen
+    big = trimesh.creation.icosphere(subdivisions=4, radius=20.0)
+    p, n, area_pp = truth.dense_surface(big, np.ones(len(big.vertices), bool), _sphere_field(20.0))
+    small = trimesh.creation.icosphere(subdivisions=4, radius=10.0)
+    q, m, _ = truth.dense_surface(
+        small, np.ones(len(small.vertices), bool), _sphere_field(10.0), spacing_mm=0.35
+    )
+    from scipy.spatial import cKDTree
+
+    T = np.eye(4)
+    T[:3, 3] = [0.0, 0.0, 35.0]
+    medial = p[:, 0] < 0
+    other = (q, m, cKDTree(q))
+    base = truth.GAP_MARGINS_MM[0]
+    _, plain = truth.select_patch(p, n, medial, other, [T], 60.0, area_pp)
+    assert plain["margin_mm"] == {"medial": base, "lateral": base}
+    window = (np.array([1.0, 0.0, 0.0]), np.zeros(3), 10.0)
+    mask, info = truth.select_patch(p, n, medial, other, [T], 60.0, area_pp, window=window)
+    assert not info["fallback"]
+    for side in ("medial", "lateral"):
+        assert info["margin_mm"][side] > base, side
+        assert info["area_mm2"][side] >= 60.0, side
+    # every selected point is inside the window (no exception for small patches; its centre,
+    # minus the mean facing normal, is within a fraction of a degree of +z)
+    ang = np.degrees(np.arctan2(p[mask, 1], p[mask, 2]))
+    assert np.abs(ang).max() <= 10.5

@@ -10,7 +10,6 @@ from kneepipe.trochlea import (
     facing_region,
     groove_position,
     select_surfaces,
-    union_of_regions,
     vertex_ids_from_patch,
 )
 
@@ -93,16 +92,6 @@ def test_groove_position_of_a_valley():
     assert groove_position(pts, normals, [1.0, 0.0, 0.0]) == pytest.approx(2.0, abs=0.3)
     with pytest.raises(ValueError, match="too few"):
         groove_position(pts[:5], normals[:5], [1.0, 0.0, 0.0])
-
-
-def test_union_keeps_side_of_closest_pose():
-    ids, med = union_of_regions(
-        [np.array([1, 2, 3]), np.array([3, 4])],
-        [np.array([True, True, True]), np.array([False, False])],
-        [np.array([0.5, 0.5, 2.0]), np.array([0.1, 0.1])],
-    )
-    np.testing.assert_array_equal(ids, [1, 2, 3, 4])
-    np.testing.assert_array_equal(med, [True, True, False, False])
 
 
 def test_hinge_poses_subset(knee, surfaces, ml):
@@ -329,3 +318,45 @@ def test_condylar_window_follows_the_plateau_direction():
     deg = np.degrees(phi)
     np.testing.assert_array_equal(by_plateau, np.abs(deg - 180.0) <= 30.0 + 1e-9)
     np.testing.assert_array_equal(by_closest, np.abs(deg - 231.0) <= 30.0 + 1e-9)
+
+
+def test_dense_query_cutoff_never_changes_the_patch(knee, surfaces, ml):
+    # rule 6: the closest-point cut-off is for speed only; a cut-off below the side's smallest
+    # sample distance + margin makes dense_patch query that pose again without one
+    from kneepipe.trochlea.selection import dense_patch
+
+    F, P, _ = surfaces
+    T = knee.T_femur_patella(knee.patella_angle["EOS_0"])
+    sel = select_surfaces(
+        F,
+        P,
+        None,
+        {"EOS_0": T, "EOS_90": knee.T_femur_patella(knee.patella_angle["EOS_90"])},
+        {},
+        extension_pose="EOS_0",
+        flexion_pose="EOS_90",
+        ml_dir=ml,
+        gap_margin_mm=1.5,
+    )
+    s = sel["efc_medial"]
+    kw = dict(margin_mm=1.5, ml_dir=ml, s0=s.info["EOS_0"]["groove_s_mm"], medial=True)
+    ref = dense_patch(F, s.vertex_ids, [(P, T)], **kw)
+    assert len(ref[0]) > 100
+    threshold = s.info["EOS_0"]["medial"]["threshold_mm"]
+    for cut in (threshold + 1.0, 0.1, float("inf")):
+        got = dense_patch(F, s.vertex_ids, [(P, T)], **kw, max_distance_mm=[cut])
+        np.testing.assert_array_equal(got[0], ref[0])
+        np.testing.assert_array_equal(got[1], ref[1])
+        assert got[2] == ref[2]
+
+
+def test_facing_mask():
+    from kneepipe.trochlea.selection import facing_mask
+
+    p = np.zeros((4, 3))
+    n = np.tile([0.0, 0.0, 1.0], (4, 1))
+    closest = np.array([[0, 0, 5.0], [0, 5.0, 5.0], [0, 0, 5.0], [0, 0, 0.0]])
+    n_other = np.array([[0, 0, -1.0], [0, 0, -1.0], [0, 0, 1.0], [0, 0, -1.0]])
+    # facing; 45 deg off (within 60); other normal pointing away; touching: uses -n_other
+    np.testing.assert_array_equal(facing_mask(p, n, closest, n_other, 60.0), [1, 1, 0, 1])
+    np.testing.assert_array_equal(facing_mask(p, n, closest, n_other, 30.0), [1, 0, 0, 1])

@@ -69,6 +69,8 @@ def test_stage_contract_and_outputs(knee, tmp_path):
     assert stage.STAGE == "trochlea" and stage.PER_SUBJECT is True
     s = stage.settings(cfg)
     json.dumps(s)
+    for key in ("tf_window_deg", "side_gap_search_mm", "min_patch_area_mm2", "dense_spacing_mm"):
+        assert key in s, key
     assert s["extension_pose"] == "EOS_0" and s["flexion_pose"] == "EOS_90"
     ins = stage.inputs(cfg, paths, SUBJECT)
     assert paths.registered_pose(SUBJECT, "EOS_0") in ins
@@ -83,6 +85,7 @@ def test_stage_contract_and_outputs(knee, tmp_path):
     for name, surf in fits["surfaces"].items():
         for key in ("point", "direction", "radius", "rms_mm", "n_points", "axis_sd_deg"):
             assert key in surf, (name, key)
+        assert surf["fit_points"] == "dense", name  # automatic: selection rule 6
         # fitted to Phong-tessellated samples between the (float32 PLY) vertices (selection
         # rule 6): exact to fourth order in the edge angle, ~2e-4 mm on this 20 mm cylinder
         assert surf["radius"] == pytest.approx(20.0 if name.endswith("medial") else 24.0, abs=1e-3)
@@ -132,6 +135,9 @@ def test_user_selection_overrides(knee, knee_selections, tmp_path):
     assert sel["ffc_medial"]["source"] == "auto"
     fits = json.loads(paths.trochlea_fits(SUBJECT).read_text())
     assert fits["surfaces"]["efc_medial"]["n_points"] == len(ids)
+    assert fits["surfaces"]["efc_medial"]["fit_points"] == "vertices"
+    assert fits["surfaces"]["efc_lateral"]["fit_points"] == "vertices"
+    assert fits["surfaces"]["ffc_medial"]["fit_points"] == "dense"
 
 
 def test_user_selection_errors(knee, tmp_path):
@@ -167,3 +173,43 @@ def test_too_few_points_is_an_input_error(knee, tmp_path):
         warnings.simplefilter("ignore")
         with pytest.raises(InputError, match="ffc_medial"):
             stage.run(cfg, paths, SUBJECT)
+
+
+def _strict_json(text: str):
+    def reject(name):
+        raise ValueError(f"non-standard JSON constant {name}")
+
+    return json.loads(text, parse_constant=reject)
+
+
+def test_hinge_pose_facing_nothing_on_one_side_writes_valid_json(knee, tmp_path):
+    # tilt the patella at EOS_45 about the groove direction through its lateral patch: the
+    # medial patch lifts off and faces nothing (side gap undefined), the lateral one stays in
+    # contact; the hinge still has both sides from the other poses, so the stage completes
+    # and selections.json records the undefined gap as null (not inf, which is not JSON)
+    from scipy.spatial.transform import Rotation
+
+    from kneepipe.geometry.transforms import make_transform
+
+    cfg, paths = _write_subject(knee, tmp_path)
+    a = np.radians(knee.patella_angle["EOS_45"])
+    tangent = np.array([-np.sin(a), np.cos(a), 0.0])
+    c = np.array([29.0 * np.cos(a), 29.0 * np.sin(a), 9.5])  # lateral patch centre (model)
+    R = Rotation.from_rotvec(np.radians(45.0) * tangent).as_matrix()
+    tilt = knee.T_femur_model @ make_transform(R, c - R @ c) @ np.linalg.inv(knee.T_femur_model)
+    ppath = paths.registered_pose(SUBJECT, "EOS_45")
+    doc = json.loads(ppath.read_text())
+    T_wf = np.array(doc["bones"]["femur"]["T_world_bone"])
+    T_fp = tilt @ knee.T_femur_patella(knee.patella_angle["EOS_45"])
+    doc["bones"]["patella"]["T_world_bone"] = (T_wf @ T_fp).tolist()
+    ppath.write_text(json.dumps(doc))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        stage.run(cfg, paths, SUBJECT)
+    sel = _strict_json(paths.trochlea_selections(SUBJECT).read_text())
+    info = sel["surfaces"]["hinge_medial"]["info"]["EOS_45"]
+    assert info["medial"]["side_gap_mm"] is None and info["medial"]["threshold_mm"] is None
+    assert info["medial"]["n_vertices"] == 0
+    assert info["lateral"]["side_gap_mm"] > 0 and info["lateral"]["n_vertices"] > 0
+    fits = _strict_json(paths.trochlea_fits(SUBJECT).read_text())
+    assert fits["surfaces"]["hinge_medial"]["n_points"] > 0
