@@ -211,6 +211,7 @@ def _seat(rng: np.random.Generator, subject_id: str, target_faces: int) -> tuple
                     acs["patella"],
                     functools.partial(_tendon_length, lm, T_ft=T_ft[i]),
                     tendon[0] * (1.0 + kin.tendon_strain[i]),
+                    start_si=pf[_nearest_solved(tf[:, 0], i), 2],
                 )
                 tendon[i] = _tendon_length(lm, T_fp[i], T_ft[i])
             for i in range(n):
@@ -259,6 +260,11 @@ def _seat(rng: np.random.Generator, subject_id: str, target_faces: int) -> tuple
         )
         return seated, attempt
     raise RuntimeError(f"{subject_id}: no feasible subject in {MAX_ATTEMPTS} draws ({last_error})")
+
+
+def _nearest_solved(flexion_deg: FloatArray, i: int) -> int:
+    """Index of the pose before ``i`` (already seated) whose TF flexion is nearest pose i's."""
+    return int(np.argmin(np.abs(np.asarray(flexion_deg[:i]) - flexion_deg[i])))
 
 
 def _tendon_length(

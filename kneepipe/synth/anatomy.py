@@ -373,6 +373,13 @@ def sample_tuberosity(rng: np.random.Generator, shape: BoneShape) -> FloatArray:
     (clipped to [2, 8]). Drawn independently of the kinematics: the tendon length then follows
     from the EOS_0 pose (:mod:`kneepipe.synth.kinematics`).
 
+    Parameters
+    ----------
+    rng : numpy.random.Generator
+        The subject's random stream (three normal draws).
+    shape : BoneShape
+        The subject's shape (the anterior tibial cortex the apex stands on).
+
     Returns
     -------
     (3,) float

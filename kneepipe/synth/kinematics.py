@@ -230,8 +230,10 @@ def sample_tendon_strain(rng: np.random.Generator, theta_deg: FloatArray) -> Flo
 
     Parameters
     ----------
+    rng : numpy.random.Generator
+        The subject's random stream (one normal draw and one GP draw).
     theta_deg : (n,) float
-        TF flexion at each pose; element 0 is EOS_0.
+        TF flexion at each pose (deg); element 0 is EOS_0.
 
     Returns
     -------
@@ -441,6 +443,7 @@ def seat_patella_on_tendon(
     tendon_length_at: Callable[[FloatArray], float],
     tendon_mm: float,
     *,
+    start_si: float | None = None,
     max_iter: int = 25,
 ) -> tuple[float, float, FloatArray]:
     """Seat the patella on the femur AND on its patellar tendon.
@@ -457,6 +460,12 @@ def seat_patella_on_tendon(
         ``T_femur_patella (4, 4) -> tendon length (mm)`` (the tibia pose is fixed).
     tendon_mm : float
         Tendon length to reach (mm).
+    start_si : float, optional
+        First start height (mm; e.g. the solution at the neighbouring pose); the sampled
+        ``pf_target[2]`` is tried when the patella cannot be seated there. A trial step that
+        leaves the femur is halved back towards the last seated height.
+    max_iter : int
+        Secant iterations.
 
     Returns
     -------
@@ -476,13 +485,27 @@ def seat_patella_on_tendon(
         ap, T = seat_patella(pair, m, gap_mm, T_femur_acs, T_patella_acs)
         return tendon_length_at(T) - tendon_mm, ap, T
 
-    x0 = float(pf_target[2])
-    f0, ap, T = trial(x0)
+    starts = [float(pf_target[2])] if start_si is None else [float(start_si), float(pf_target[2])]
+    for x0 in starts:
+        try:
+            f0, ap, T = trial(x0)
+            break
+        except RuntimeError:
+            continue
+    else:
+        raise RuntimeError(f"no seated patella at the start heights {np.round(starts, 1)} mm")
     x1 = x0 - f0  # the tendon runs roughly along the femoral SI axis near extension
     for _ in range(max_iter):
         if abs(f0) < TENDON_TOL_MM:
             return x0, ap, T
-        f1, ap1, T1 = trial(x1)
+        for _halving in range(6):  # an overshoot off the femur: step back towards x0
+            try:
+                f1, ap1, T1 = trial(x1)
+                break
+            except RuntimeError:
+                x1 = 0.5 * (x0 + x1)
+        else:
+            raise RuntimeError(f"no seated patella between si {x0:.1f} and {x1:.1f} mm")
         slope = (f1 - f0) / (x1 - x0) if x1 != x0 else 1.0
         if not 0.2 <= slope <= 2.0:  # bisection noise in ap, or a kink: keep a sane slope
             slope = float(np.clip(slope, 0.2, 2.0))

@@ -87,8 +87,8 @@ def main() -> None:
 
 def cold_warm_and_changed(cohort: Path, study: Path) -> None:
     """Print the cold, no-change warm and one-changed-outline runs of ``study``."""
-    cold, _ = kneepipe("run", str(study), "--workers", "2")
-    warm, _ = kneepipe("run", str(study), "--workers", "2")
+    cold, _ = kneepipe("run", str(study), "--workers", "2", "--keep-going")
+    warm, _ = kneepipe("run", str(study), "--workers", "2", "--keep-going")
     print(
         f"cold run (2 workers): {cold:.1f} s; warm run: {warm:.2f} s "
         f"({100 * warm / cold:.1f} % of cold; target < 5 %)"
@@ -98,7 +98,7 @@ def cold_warm_and_changed(cohort: Path, study: Path) -> None:
     doc = json.loads(outline.read_text())
     doc["polylines"][0][3][0] += 0.05
     outline.write_text(json.dumps(doc))
-    t, log = kneepipe("run", str(study), "--workers", "2")
+    t, log = kneepipe("run", str(study), "--workers", "2", "--keep-going")
     units = ran_units(log)
     print(
         f"after changing {changed.name}'s EOS_45 frontal patella outline: {t:.1f} s; re-ran {units}"
@@ -118,7 +118,7 @@ def scaling(args: argparse.Namespace, cohort: Path, study: Path, tmp: Path) -> N
         doc["output"] = str(tmp / f"out-w{workers}")
         cfg = tmp / f"study-w{workers}.yaml"
         cfg.write_text(yaml.safe_dump(doc))
-        walls[workers], _ = kneepipe("run", str(cfg), "--workers", str(workers))
+        walls[workers], _ = kneepipe("run", str(cfg), "--workers", str(workers), "--keep-going")
         print(f"  {workers} worker(s): {walls[workers]:.1f} s", flush=True)
     print(
         f"{args.scaling_subjects} subjects, whole pipeline: 1 worker {walls[1]:.1f} s, "
