@@ -61,7 +61,10 @@ that ML-parallel axis line nearest the centroid. The medial-lateral axis through
 centres is NOT forced to ML: it tilts by the centres' AP/SI offsets, as the paper's axes do. The
 result records ``fit`` (``"free"`` or ``"ml_constrained"``) and ``fit_reason``; a fallback is
 reported as a :class:`FitWarning`. When even the constrained radius is outside the range the
-fit is kept but warned about (the selection is then the likely problem).
+fit is kept but warned about (the selection is then the likely problem). The condylar (TF)
+facets use all three checks; the trochlear facets (hinge, efc, ffc) only an axis more than
+60 deg from ML (:data:`FALLBACK_LIMITS`: their free axes legitimately tilt 10-48 deg, but a
+shallow extension facet can fit a cylinder lying along the groove).
 
 Why not a sphere for the distal condyles (tf_extension)? A sphere centre is also well posed
 on a small patch, and the distal condyle is nearly spherical. But (1) the joint axes are lines
@@ -78,6 +81,7 @@ from __future__ import annotations
 
 import dataclasses
 import warnings
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -240,21 +244,38 @@ def _constrained(p: FloatArray, m: FloatArray, robust: bool, min_points: int) ->
 #: ill-posed by geometry even when the fit looks plausible (on the sample cohort the free
 #: tf_flexion axes swung 40-45 deg from ML between true and registered poses).
 ML_CONSTRAINED_AXES: tuple[str, ...] = ("tf_extension", "tf_flexion")
-#: Axes whose implausible free fits fall back to the ML-constrained fit: the condylar (TF) axes,
-#: which are by definition flexion axes close to ML. The trochlear facets (hinge, efc, ffc) are
-#: inclined surfaces whose free cylinder axis legitimately deviates from ML (45-48 deg on the real
-#: Lenhart knee's lateral EFC facet), so they keep their free fit.
-FALLBACK_AXES: tuple[str, ...] = ("tf_extension", "tf_flexion")
+#: Axes whose implausible free fits fall back to the ML-constrained fit: all of them, with
+#: per-axis limits (:data:`FALLBACK_LIMITS`).
+FALLBACK_AXES: tuple[str, ...] = ("hinge", "efc", "ffc", "tf_extension", "tf_flexion")
+#: Trochlear axes (hinge, efc, ffc) fall back on the axis angle only, and at 60 deg: trochlear
+#: facets are inclined surfaces whose free cylinder axis legitimately tilts from ML (10-35 deg on
+#: the synthetic cohort, 45-48 deg on the real Lenhart knee's lateral EFC facet), but a shallow
+#: extension facet also fits a cylinder lying ALONG the groove (70-90 deg from ML on about one
+#: subject in ten: its "centre" is then tens of mm off and flips the PF moving axis); the
+#: condylar (TF) axes use every check of :func:`plausibility` at its defaults.
+FALLBACK_LIMITS: dict[str, dict[str, object]] = {
+    "trochlear": {
+        "max_angle_to_ml_deg": 60.0,
+        "radius_range_mm": (0.0, float("inf")),
+        "max_axis_sd_deg": float("inf"),
+    },
+    "condylar": {},
+}
 
 
-def fit_policy(surface: str) -> dict[str, bool]:
+def fit_policy(surface: str) -> dict[str, object]:
     """``fit_facet`` options for a surface name such as ``'tf_flexion_medial'``.
 
     One policy for the trochlea stage and the synthetic truth (kneepipe.synth.truth), so that
     the truth differs from the pipeline only by selection and registration.
     """
     axis = surface.rpartition("_")[0] if surface.endswith(("_medial", "_lateral")) else surface
-    return {"ml_constrained": axis in ML_CONSTRAINED_AXES, "fallback": axis in FALLBACK_AXES}
+    kind = "condylar" if axis.startswith("tf_") else "trochlear"
+    return {
+        "ml_constrained": axis in ML_CONSTRAINED_AXES,
+        "fallback": axis in FALLBACK_AXES,
+        "fallback_limits": FALLBACK_LIMITS[kind],
+    }
 
 
 def fit_facet(
@@ -269,6 +290,7 @@ def fit_facet(
     max_angle_to_ml_deg: float | None = None,
     fallback: bool = True,
     ml_constrained: bool = False,
+    fallback_limits: Mapping[str, object] | None = None,
 ) -> FacetFit:
     """Multi-start cylinder fit of one facet patch and its facet centre.
 
@@ -297,6 +319,9 @@ def fit_facet(
     ml_constrained : bool
         Use the ML-constrained fit whatever the free fit gives (``fit_reason`` says so; no
         warning). The free fit is still computed and reported as ``free_fit``.
+    fallback_limits : mapping, optional
+        Keyword limits for :func:`plausibility` (e.g. ``max_angle_to_ml_deg``); None: its
+        defaults.
 
     Returns
     -------
@@ -383,7 +408,7 @@ def fit_facet(
         warnings=fit.warnings,
     )
     angle = float(np.degrees(np.arccos(np.clip(abs(direction @ m), 0.0, 1.0))))
-    reasons = plausibility(fit, angle) if fallback else []
+    reasons = plausibility(fit, angle, **dict(fallback_limits or {})) if fallback else []
     if reasons or ml_constrained:
         reason = "; ".join(reasons) if reasons else "ML-constrained fit requested"
         try:
