@@ -37,6 +37,8 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from threadpoolctl import threadpool_limits
+
 from .. import __version__
 from ..config import StudyConfig, config_hash
 from ..errors import KneepipeError
@@ -237,7 +239,11 @@ def run_unit(
     t0 = time.perf_counter()
     result = UnitResult(stage, subject, "ok", reason=reason, inputs=inputs, settings_hash=s_hash)
     try:
-        summary = run_fn(cfg, paths, target) or {}
+        # one BLAS/OpenMP thread in every executor: a pool process, a dask worker (whose nanny
+        # already sets one) and an in-process run then do the same floating-point sums, so the
+        # results are bit-identical whatever --workers and --executor say
+        with threadpool_limits(limits=1):
+            summary = run_fn(cfg, paths, target) or {}
         result.summary = json.loads(json.dumps(summary, default=str))
         result.outputs = {
             _path_key(Path(p), paths): file_sha256(Path(p)) for p in outputs_fn(cfg, paths, target)
