@@ -67,6 +67,7 @@ from numpy.typing import NDArray
 from kneepipe.geometry.projection import Projection
 from kneepipe.geometry.transforms import invert_transform
 from kneepipe.io.atomic import dumps_json, write_bytes, write_text
+from kneepipe.models.pf import tendon_length_from_poses
 from kneepipe.synth import anatomy, imaging, kinematics, truth
 from kneepipe.synth.imaging import NoiseModel
 
@@ -271,10 +272,12 @@ def _tendon_length(
     lm: dict[str, dict[str, FloatArray]], T_fp: FloatArray, T_ft: FloatArray
 ) -> float:
     """Patellar-tendon length (mm): patellar ``tendon_origin`` to tibial ``tuberosity``
-    landmarks, both posed in the femur canonical frame."""
-    origin = _transform(T_fp, lm["patella"]["tendon_origin"])
-    insertion = _transform(T_ft, lm["tibia"]["tuberosity"])
-    return float(np.linalg.norm(origin - insertion))
+    landmarks, both posed in the femur canonical frame (the models' own definition)."""
+    return float(
+        tendon_length_from_poses(
+            T_fp, T_ft, lm["patella"]["tendon_origin"], lm["tibia"]["tuberosity"]
+        )[0]
+    )
 
 
 def sample_seated_pf(rng: np.random.Generator, target_faces: int = 6000) -> tuple[FloatArray, int]:

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import trimesh
+from scipy.spatial import cKDTree
 
 from kneepipe.synth import truth
 
@@ -15,6 +16,18 @@ SURFACES = ("hinge", "efc", "ffc", "tf_extension", "tf_flexion")
 
 def _sphere_field(radius: float):
     return lambda P: np.linalg.norm(P, axis=1) - radius
+
+
+def _two_spheres() -> tuple[np.ndarray, np.ndarray, float, tuple[np.ndarray, np.ndarray]]:
+    """Dense samples (points, normals, mm^2 per sample) of a 20 mm sphere about the origin, and
+    (points, normals) of a 10 mm sphere about the origin (mm)."""
+    big = trimesh.creation.icosphere(subdivisions=4, radius=20.0)
+    p, n, area_pp = truth.dense_surface(big, np.ones(len(big.vertices), bool), _sphere_field(20.0))
+    small = trimesh.creation.icosphere(subdivisions=4, radius=10.0)
+    q, m, _ = truth.dense_surface(
+        small, np.ones(len(small.vertices), bool), _sphere_field(10.0), spacing_mm=0.35
+    )
+    return p, n, area_pp, (q, m)
 
 
 def test_dense_surface_lies_on_the_implicit_surface() -> None:
@@ -29,12 +42,7 @@ def test_dense_surface_lies_on_the_implicit_surface() -> None:
 
 
 def test_contact_region_of_two_spheres() -> None:
-    big = trimesh.creation.icosphere(subdivisions=4, radius=20.0)
-    p, n, _ = truth.dense_surface(big, np.ones(len(big.vertices), bool), _sphere_field(20.0))
-    small = trimesh.creation.icosphere(subdivisions=4, radius=10.0)
-    q, m, _ = truth.dense_surface(
-        small, np.ones(len(small.vertices), bool), _sphere_field(10.0), spacing_mm=0.35
-    )
+    p, n, _, (q, m) = _two_spheres()
     T = np.eye(4)
     T[:3, 3] = [0.0, 0.0, 35.0]  # 5 mm gap along +z
     excess, gap = truth.contact_region(p, n, q, m, T)
@@ -76,14 +84,7 @@ def test_trochlea_truth_patches_are_dense_and_fitted(subject: Path) -> None:
 def test_select_patch_uses_each_sides_own_gap() -> None:
     # a small sphere off the big sphere's z axis towards +x: the x < 0 ("medial") side is
     # farther away; it is still selected at the base margin, relative to its own gap
-    big = trimesh.creation.icosphere(subdivisions=4, radius=20.0)
-    p, n, area_pp = truth.dense_surface(big, np.ones(len(big.vertices), bool), _sphere_field(20.0))
-    small = trimesh.creation.icosphere(subdivisions=4, radius=10.0)
-    q, m, _ = truth.dense_surface(
-        small, np.ones(len(small.vertices), bool), _sphere_field(10.0), spacing_mm=0.35
-    )
-    from scipy.spatial import cKDTree
-
+    p, n, area_pp, (q, m) = _two_spheres()
     T = np.eye(4)
     T[:3, 3] = 35.0 * np.array([0.1, 0.0, 1.0]) / np.linalg.norm([0.1, 0.0, 1.0])
     medial = p[:, 0] < 0
@@ -109,14 +110,7 @@ def test_select_patch_tests_the_area_after_the_window() -> None:
     # area. A window of +-10 deg about +z (sagittal angle about the x axis) cuts each side of
     # the 2.5 mm cap from ~70 to ~52 mm^2: with 60 mm^2 required the unwindowed cap would
     # stop at 2.5 mm, the windowed one must widen
-    big = trimesh.creation.icosphere(subdivisions=4, radius=20.0)
-    p, n, area_pp = truth.dense_surface(big, np.ones(len(big.vertices), bool), _sphere_field(20.0))
-    small = trimesh.creation.icosphere(subdivisions=4, radius=10.0)
-    q, m, _ = truth.dense_surface(
-        small, np.ones(len(small.vertices), bool), _sphere_field(10.0), spacing_mm=0.35
-    )
-    from scipy.spatial import cKDTree
-
+    p, n, area_pp, (q, m) = _two_spheres()
     T = np.eye(4)
     T[:3, 3] = [0.0, 0.0, 35.0]
     medial = p[:, 0] < 0
