@@ -21,7 +21,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from ..geometry.projection import Projection
-from .cost import Residuals, ViewData, apply_increment, huber_rho, huber_weights, outline_residuals
+from .cost import Residuals, ViewData, apply_increment, huber_psi, huber_weights, outline_residuals
 from .init import (
     auto_register,
     candidate_rotations,
@@ -52,7 +52,7 @@ __all__ = [
     "auto_register",
     "candidate_rotations",
     "estimate_error_model",
-    "huber_rho",
+    "huber_psi",
     "huber_weights",
     "outline_direction_world",
     "outline_residuals",

@@ -349,11 +349,28 @@ def _outward_sign(
     return sign
 
 
-def huber_rho(r: ArrayLike, scale_mm: float) -> FloatArray:
-    """Huber loss (mm^2) of residuals (mm): ``r^2/2`` inside ``scale_mm``, linear outside."""
-    a = np.abs(np.asarray(r, dtype=float))
+def huber_psi(r: ArrayLike, scale_mm: float) -> tuple[FloatArray, FloatArray]:
+    """Huber pseudo-residuals of residuals ``r`` (mm) and their derivative.
+
+    ``psi(r) = r`` inside ``scale_mm``, else ``sign(r) sqrt(2 k |r| - k^2)``, so that
+    ``psi^2 / 2`` is the Huber loss (mm^2).
+
+    Returns
+    -------
+    psi : (n,) float
+        Pseudo-residuals (mm).
+    dpsi : (n,) float
+        ``d psi / d r`` (1 inside ``scale_mm``, ``k / |psi|`` outside).
+    """
+    r = np.asarray(r, dtype=float)
     k = float(scale_mm)
-    return np.where(a <= k, 0.5 * a * a, k * a - 0.5 * k * k)
+    a = np.abs(r)
+    out = a > k
+    psi = r.copy()
+    psi[out] = np.sign(r[out]) * np.sqrt(2.0 * k * a[out] - k * k)
+    dpsi = np.ones_like(r)
+    dpsi[out] = k / np.maximum(np.abs(psi[out]), 1e-300)
+    return psi, dpsi
 
 
 def huber_weights(r: ArrayLike, scale_mm: float) -> FloatArray:

@@ -74,7 +74,14 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..geometry.silhouette import SilhouetteMesh
-from .cost import Residuals, ViewData, apply_increment, huber_weights, outline_residuals
+from .cost import (
+    Residuals,
+    ViewData,
+    apply_increment,
+    huber_psi,
+    huber_weights,
+    outline_residuals,
+)
 
 FloatArray = NDArray[np.float64]
 FTOL = 1e-4
@@ -105,15 +112,9 @@ def whitened(
     cost : float
         ``||W psi(r)||^2 / 2`` (mm^2).
     """
-    k = float(robust_scale_mm)
     r = res.r
-    a = np.abs(r)
-    out = a > k
-    psi = r.copy()
-    psi[out] = np.sign(r[out]) * np.sqrt(2.0 * k * a[out] - k * k)
-    sw = np.sqrt(huber_weights(r, k))
-    dpsi = np.ones_like(r)  # d psi / d r
-    dpsi[out] = k / np.maximum(np.abs(psi[out]), 1e-300)
+    psi, dpsi = huber_psi(r, robust_scale_mm)
+    sw = np.sqrt(huber_weights(r, robust_scale_mm))
     rw = np.empty_like(r)
     Jw = None if res.J is None else np.empty_like(res.J)
     cost = 0.0
