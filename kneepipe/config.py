@@ -117,7 +117,7 @@ class ImportSettings:
 @dataclass(frozen=True)
 class RegistrationSettings:
     max_iterations: int = _f(60, "Levenberg-Marquardt iterations per bone and pose")
-    tolerance_mm: float = _f(1e-4, "stop when the pose update moves the bone less than this (mm)")
+    tolerance_mm: float = _f(1e-2, "stop when the pose update moves the bone less than this (mm)")
     robust_scale_mm: float = _f(1.0, "Huber scale of the point-to-outline residuals (mm)")
     flag_rms_mm: float = _f(1.0, "flag a registration whose RMS outline distance exceeds this (mm)")
     init: str = _f("auto", "auto | file (the subject folder's init/<pose>.json must then exist)")

@@ -85,8 +85,8 @@ class ViewData:
     closed: bool = False
     _cache: dict = field(default_factory=dict, compare=False, repr=False)
 
-    def whitener(self, correlation_mm: float, correlated_fraction: float) -> FloatArray | None:
-        """Whitening matrix ``W`` (n, n) of the outline error model, or None (independent errors).
+    def whitener(self, correlation_mm: float, correlated_fraction: float) -> Whitener | None:
+        """Whitening operator ``W`` of the outline error model, or None (independent errors).
 
         The outline error of the traced points is modelled per polyline as a stationary Gaussian
         process along the arc: covariance ``Sigma_ij = s^2 [f rho(d_ij) + (1 - f) delta_ij]``
@@ -94,7 +94,8 @@ class ViewData:
         exp(-d^2 / (2 l^2))``, ``l = correlation_mm``, ``f = correlated_fraction``; different
         polylines are independent. ``W = L^-1`` with ``L L^T = Sigma / s^2`` (Cholesky), so that
         ``W r`` has independent unit-variance entries (in units of ``s``, which does not change
-        the estimate). None when ``correlation_mm <= 0``, ``correlated_fraction <= 0`` or
+        the estimate); :class:`Whitener` applies it without forming ``W``. None when
+        ``correlation_mm <= 0``, ``correlated_fraction <= 0`` or
         ``polyline_id`` is None. Cached on the view (the traced points never change).
         """
         key = (float(correlation_mm), float(correlated_fraction))
@@ -103,6 +104,13 @@ class ViewData:
         W = _whitener(self, *key)
         self._cache[key] = W
         return W
+
+    def polyline_rows(self) -> list[NDArray[np.int64]]:
+        """Point indices of each traced polyline in ``polyline_id`` order (none: no ids). Cached."""
+        if "polyline_rows" not in self._cache:
+            ids = np.asarray(self.polyline_id) if self.polyline_id is not None else np.zeros(0)
+            self._cache["polyline_rows"] = [np.flatnonzero(ids == pid) for pid in np.unique(ids)]
+        return self._cache["polyline_rows"]
 
     def arc_normals(self) -> FloatArray | None:
         """Unit normals (n, 2) of the traced polylines from their point order, or None.
@@ -125,11 +133,9 @@ def _arc_normals(view: ViewData) -> FloatArray | None:
     if view.polyline_id is None:
         return None
     q = view.points_uv_mm
-    ids = np.asarray(view.polyline_id)
     out = np.zeros_like(q)
     h = ARC_NORMAL_HALF_WIDTH
-    for pid in np.unique(ids):
-        rows = np.flatnonzero(ids == pid)
+    for rows in view.polyline_rows():
         n = len(rows)
         if n < 2:
             continue
@@ -144,16 +150,47 @@ def _arc_normals(view: ViewData) -> FloatArray | None:
     return np.where(norm > 0, out / np.maximum(norm, 1e-300), 0.0)
 
 
-def _whitener(view: ViewData, ell: float, frac: float) -> FloatArray | None:
+@dataclass(frozen=True)
+class Whitener:
+    """Whitening operator ``W = L^-1`` of one view's outline error model (block diagonal).
+
+    ``L L^T = Sigma / s^2`` per traced polyline (Cholesky), polylines independent. ``W`` is never
+    formed: :meth:`apply` solves ``L y = x`` per block (``O(n^2)`` per right-hand side against
+    ``O(n^3)`` for the explicit inverse, which cost 9 ms per 370-point view).
+
+    Attributes
+    ----------
+    blocks : tuple of (rows, L)
+        Point indices (into the view's traced points) of each polyline and its lower Cholesky
+        factor (m, m) of the correlation matrix.
+    n : int
+        Number of traced points of the view.
+    """
+
+    blocks: tuple[tuple[NDArray[np.int64], FloatArray], ...]
+    n: int
+
+    def apply(self, x: ArrayLike) -> FloatArray:
+        """``W x`` for ``x`` of shape (n,) or (n, k) (residuals or Jacobian columns, mm)."""
+        x = np.asarray(x, dtype=float)
+        out = np.empty_like(x)
+        for rows, L in self.blocks:
+            out[rows] = solve_triangular(L, x[rows], lower=True, check_finite=False)
+        return out
+
+    @property
+    def matrix(self) -> FloatArray:
+        """The dense (n, n) matrix ``W`` (tests and diagnostics)."""
+        return self.apply(np.eye(self.n))
+
+
+def _whitener(view: ViewData, ell: float, frac: float) -> Whitener | None:
     if ell <= 0 or frac <= 0 or view.polyline_id is None:
         return None
     frac = min(frac, 0.999)
-    q = view.points_uv_mm
-    ids = np.asarray(view.polyline_id)
-    W = np.zeros((len(q), len(q)))
-    for pid in np.unique(ids):
-        rows = np.flatnonzero(ids == pid)
-        P = q[rows]
+    blocks = []
+    for rows in view.polyline_rows():
+        P = view.points_uv_mm[rows]
         step = np.linalg.norm(np.diff(P, axis=0), axis=1)
         s = np.r_[0.0, np.cumsum(step)]
         d = np.abs(s[:, None] - s[None, :])
@@ -162,9 +199,8 @@ def _whitener(view: ViewData, ell: float, frac: float) -> FloatArray | None:
             d = np.minimum(d, perim - d)
         C = frac * np.exp(-0.5 * (d / ell) ** 2)
         C[np.diag_indices_from(C)] += 1.0 - frac
-        L = np.linalg.cholesky(C)
-        W[np.ix_(rows, rows)] = solve_triangular(L, np.eye(len(rows)), lower=True)
-    return W
+        blocks.append((rows, np.linalg.cholesky(C)))
+    return Whitener(tuple(blocks), len(view.points_uv_mm))
 
 
 @dataclass(frozen=True)
@@ -338,11 +374,9 @@ def _outward_sign(
     cos = np.einsum("ij,ij->i", nrm, tn)
     firm = np.abs(cos) >= ARC_SIGN_MIN_COS
     arc = np.sign(cos)
-    ids = np.asarray(view.polyline_id)
-    for pid in np.unique(ids):
-        rows = ids == pid
-        use = rows & firm
-        if not np.any(use):
+    for rows in view.polyline_rows():
+        use = rows[firm[rows]]
+        if not len(use):
             continue
         turn = 1.0 if float(np.sum(sign[use] * arc[use])) >= 0.0 else -1.0
         sign[use] = turn * arc[use]

@@ -47,6 +47,7 @@ from .cost import ViewData
 from .optimise import (
     ERROR_CORRELATED_FRACTION,
     ERROR_CORRELATION_MM,
+    TOLERANCE_MM,
     RegistrationResult,
     refine_pose,
 )
@@ -324,7 +325,7 @@ def auto_register(
     extra_rotations: Sequence[ArrayLike] = (),
     flag_rms_mm: float = 1.0,
     max_iterations: int = 60,
-    tolerance_mm: float = 1e-4,
+    tolerance_mm: float = TOLERANCE_MM,
     robust_scale_mm: float = 1.0,
     polish_deg: float = 20.0,
     error_correlation_mm: float = ERROR_CORRELATION_MM,
@@ -420,7 +421,7 @@ def register_from(
     T_start: ArrayLike,
     *,
     max_iterations: int = 60,
-    tolerance_mm: float = 1e-4,
+    tolerance_mm: float = TOLERANCE_MM,
     robust_scale_mm: float = 1.0,
     polish_deg: float = 20.0,
     error_correlation_mm: float = ERROR_CORRELATION_MM,

@@ -54,13 +54,19 @@ Stopping rule (documented in the register JSON as ``converged``)
 The size of a step is the largest displacement it gives any point of the bone,
 ``|nu| + |omega| * radius`` (mm, ``radius`` = largest vertex distance from the centroid).
 
-* converged: an accepted step moved the bone less than ``tolerance_mm``, or the damped step was
-  rejected while already smaller than ``tolerance_mm`` (no step that matters lowers the cost: a
-  local minimum to within the tolerance), or the last step (accepted or rejected) changed the
-  cost by less than ``FTOL = 1e-4`` of its value: the matches of noisy traced points to a
-  polyline outline make the cost piecewise smooth with near-equal minima about 0.1 mm apart
-  along weakly determined directions (measured on the patella), and polishing below that level
-  costs as many evaluations as the whole descent without making the pose more accurate;
+* converged: an accepted step moved the bone less than ``tolerance_mm`` (default
+  ``TOLERANCE_MM`` = 0.01 mm), or the damped step was rejected while already smaller than
+  ``tolerance_mm`` (no step that matters lowers the cost: a local minimum to within the
+  tolerance), or the last step (accepted or rejected) changed the cost by less than ``FTOL`` =
+  1e-3 of its value: the matches of noisy traced points to a polyline outline make the cost
+  piecewise smooth with near-equal minima about 0.1 mm apart along weakly determined directions
+  (measured on the patella), and polishing below that level costs as many evaluations as the
+  whole descent without making the pose more accurate. Measured on the sample cohort (45
+  refinements per bone from 5 mm / 5 deg, independent-error fit then the correlated re-fit):
+  0.01 mm / 1e-3 against the earlier 1e-4 mm / 1e-4 took 6 + 7 instead of 12 + 12 evaluations,
+  with median / 95th-percentile errors unchanged within their sampling error (femur 0.26 / 0.42
+  mm either way, tibia 0.19 / 0.28-0.30 mm; the patella's flat optimum moves its median by
+  +-0.1 mm with any change of the stopping point);
 * not converged: ``max_iterations`` LM iterations (accepted steps) or ``3 * max_iterations``
   cost evaluations were used up first.
 """
@@ -84,7 +90,10 @@ from .cost import (
 )
 
 FloatArray = NDArray[np.float64]
-FTOL = 1e-4
+#: Stopping rule (module docstring): relative cost change that counts as flat, and the step
+#: (largest bone displacement, mm) below which the fit has converged.
+FTOL = 1e-3
+TOLERANCE_MM = 1e-2
 #: Default FIXED outline error model (study.yaml ``registration.outline_error_correlation_mm``
 #: and ``registration.outline_error_correlated_fraction``): none, the model is estimated instead
 #: (:func:`refine_correlated`, ``registration.estimate_outline_error``; module docstring).
@@ -126,11 +135,11 @@ def whitened(
             if Jw is not None:
                 Jw[sl] = res.J[sl] * sw[sl, None]
         else:  # Gauss-Newton on the whitened pseudo-residuals: W psi, W diag(psi') J
-            wp = W @ psi[sl]
+            wp = W.apply(psi[sl])
             rw[sl] = wp
             cost += 0.5 * float(wp @ wp)
             if Jw is not None:
-                Jw[sl] = W @ (res.J[sl] * dpsi[sl, None])
+                Jw[sl] = W.apply(res.J[sl] * dpsi[sl, None])
     return rw, Jw, cost
 
 
@@ -164,6 +173,13 @@ class RegistrationResult:
         Per-view RMS, 95th percentile and number of traced points.
     init : str
         How the start was obtained (``file``, ``auto``, ``neighbour``, ``given``).
+    info : dict
+        Diagnostics (e.g. ``error_model`` of :func:`refine_correlated`, search counts).
+    covariance : (6, 6) float or None
+        Covariance of the pose increment ``(omega (rad), nu (mm))`` about ``centre_world_mm``
+        at the found pose (:func:`pose_covariance`); None when it is singular.
+    centre_world_mm : (3,) float or None
+        Rotation centre of ``covariance`` (the bone centroid at the found pose, world mm).
     """
 
     T_world_bone: FloatArray
@@ -174,6 +190,8 @@ class RegistrationResult:
     evaluations: int = 0
     init: str = "given"
     info: dict = field(default_factory=dict)
+    covariance: FloatArray | None = None
+    centre_world_mm: FloatArray | None = None
 
     @property
     def rms_mm(self) -> float:
@@ -202,7 +220,7 @@ def refine_pose(
     T_init: ArrayLike,
     *,
     max_iterations: int = 60,
-    tolerance_mm: float = 1e-4,
+    tolerance_mm: float = TOLERANCE_MM,
     robust_scale_mm: float = 1.0,
     sample_mm: float = 0.25,
     cell_mm: float = 0.35,
@@ -320,7 +338,71 @@ def refine_pose(
         cost=cost,
         views=view_fits(res, views),
         evaluations=n_eval,
+        covariance=pose_covariance(Jw, rw),
+        centre_world_mm=centre,
     )
+
+
+def pose_covariance(Jw: FloatArray | None, rw: FloatArray) -> FloatArray | None:
+    """Covariance (6, 6) of the pose increment from the (whitened) Jacobian at the optimum.
+
+    ``Cov = s^2 (Jw^T Jw)^-1`` with ``s^2 = |rw|^2 / (N - 6)``, ``rw`` and ``Jw`` the weighted
+    (or whitened) residuals and Jacobian of the last step (:func:`whitened`). This is the
+    covariance of least squares when the error model of the fit is right: with the correlated
+    re-fit (:func:`refine_correlated`) the whitening makes it so; a fit that assumed
+    independent errors where they are correlated UNDER-states it (the sandwich term is
+    missing). Units: omega in rad, nu in mm. None when ``Jw`` is None, there are at most six
+    residuals or ``Jw^T Jw`` is singular.
+    """
+    if Jw is None or len(rw) <= 6:
+        return None
+    A = Jw.T @ Jw
+    s2 = float(rw @ rw) / (len(rw) - 6)
+    try:
+        cov = s2 * np.linalg.inv(A)
+    except np.linalg.LinAlgError:
+        return None
+    return cov if np.all(np.isfinite(cov)) else None
+
+
+def pose_uncertainty(
+    covariance: ArrayLike, vertices_world_mm: ArrayLike, centre_world_mm: ArrayLike
+) -> dict[str, float]:
+    """Summary of a pose covariance in the units of the accuracy figures.
+
+    Parameters
+    ----------
+    covariance : (6, 6) float
+        Of ``(omega (rad), nu (mm))`` about ``centre_world_mm`` (:func:`pose_covariance`).
+    vertices_world_mm : (n, 3) float
+        The bone's mesh vertices at the found pose (world, mm).
+    centre_world_mm : (3,) float
+        Rotation centre of the covariance (world, mm).
+
+    Returns
+    -------
+    dict
+        ``vertex_rms_mm``: predicted RMS displacement of the vertices (sqrt of the mean over
+        vertices of ``E |dX|^2``, ``dX = omega x (X - c) + nu``; compare with mTRE, a mean
+        displacement); ``rotation_sd_deg``: SD about the least well determined axis (largest
+        principal SD of omega); ``translation_sd_mm``: largest principal SD of the centroid.
+    """
+    C = np.asarray(covariance, dtype=float)
+    d = np.asarray(vertices_world_mm, dtype=float) - np.asarray(centre_world_mm, dtype=float)
+    # E|omega x d + nu|^2 averaged over vertices = tr(C M), M = mean of [-[d]x, I]^T [-[d]x, I]
+    D = d.T @ d / len(d)
+    m = d.mean(axis=0)
+    mx = np.array([[0.0, -m[2], m[1]], [m[2], 0.0, -m[0]], [-m[1], m[0], 0.0]])
+    M = np.zeros((6, 6))
+    M[:3, :3] = np.trace(D) * np.eye(3) - D
+    M[:3, 3:] = mx
+    M[3:, :3] = mx.T
+    M[3:, 3:] = np.eye(3)
+    return {
+        "vertex_rms_mm": float(np.sqrt(max(np.trace(C @ M), 0.0))),
+        "rotation_sd_deg": float(np.degrees(np.sqrt(max(np.linalg.eigvalsh(C[:3, :3])[-1], 0.0)))),
+        "translation_sd_mm": float(np.sqrt(max(np.linalg.eigvalsh(C[3:, 3:])[-1], 0.0))),
+    }
 
 
 #: Correlation lengths (mm) among which :func:`estimate_error_model` chooses.
@@ -362,9 +444,7 @@ def estimate_error_model(res: Residuals, views: Sequence[ViewData], robust_scale
             continue
         r = np.clip(res.r[sl], -k, k)
         q = v.points_uv_mm
-        ids = np.asarray(v.polyline_id)
-        for pid in np.unique(ids):
-            rows = np.flatnonzero(ids == pid)
+        for rows in v.polyline_rows():
             m = len(rows)
             if m < 2:
                 continue
@@ -408,7 +488,7 @@ def refine_correlated(
     T_fit: ArrayLike,
     *,
     max_iterations: int = 60,
-    tolerance_mm: float = 1e-4,
+    tolerance_mm: float = TOLERANCE_MM,
     robust_scale_mm: float = 1.0,
     sample_mm: float = 0.25,
     cell_mm: float = 0.35,
@@ -456,7 +536,16 @@ def refine_correlated(
             error_correlated_fraction=est["correlated_fraction"],
         )
     else:
-        _, _, cost = whitened(res, views, robust_scale_mm, 0.0, 0.0)
-        out = RegistrationResult(T, 0, True, cost, view_fits(res, views), evaluations=1)
+        rw, Jw, cost = whitened(res, views, robust_scale_mm, 0.0, 0.0)
+        out = RegistrationResult(
+            T,
+            0,
+            True,
+            cost,
+            view_fits(res, views),
+            evaluations=1,
+            covariance=pose_covariance(Jw, rw),
+            centre_world_mm=c,
+        )
     out.info["error_model"] = {**est, "used": bool(used)}
     return out

@@ -9,7 +9,7 @@ Reads (per subject)
 Writes (atomically)
     ``register/<s>/<pose>.json`` = ``{"bones": {bone: {"T_world_bone", "views": {view: {"rms_mm",
     "p95_mm", "n_points"}}, "iterations", "converged", "seconds", "flagged", "init",
-    "flag_reasons"}}, "missing": {bone: reason}}`` and QC overlays
+    "flag_reasons", "uncertainty"}}, "missing": {bone: reason}}`` and QC overlays
     ``register/<s>/qc/<pose>_<view>.png``
     (every bone's traced outline over its projected outline at the found pose; RMS per bone in
     the title). ``register/summary.csv`` is rewritten from every subject's files by
@@ -25,6 +25,13 @@ Initial pose per bone (``registration.init``)
     (:func:`kneepipe.registration.auto_register`). Poses are processed in order of nominal
     flexion and the previous pose's unflagged result of the same bone is an extra automatic
     candidate (its orientation, translation re-solved from the outlines), always refined.
+
+Uncertainty
+    ``uncertainty`` = ``{"vertex_rms_mm", "rotation_sd_deg", "translation_sd_mm"}``: the pose
+    covariance of the final fit (:func:`kneepipe.registration.pose_covariance`, whitened by the
+    estimated outline error model) summarised as the predicted RMS vertex displacement, the SD
+    about the least determined rotation axis and the largest SD of the centroid; null when the
+    Jacobian is singular. ``summary.csv`` carries the first two.
 
 Flagging (never passed on silently)
     ``flagged`` is true when the fit did not converge, when any view's RMS exceeds
@@ -69,6 +76,7 @@ from ..registration import (
     RegistrationResult,
     ViewData,
     auto_register,
+    pose_uncertainty,
     refine_correlated,
     register_from,
     view_from_polylines,
@@ -183,7 +191,11 @@ def _views_for(
 
 
 def _entry(
-    res: RegistrationResult, seconds: float, missing_views: list[str], flag_rms: float
+    res: RegistrationResult,
+    seconds: float,
+    missing_views: list[str],
+    flag_rms: float,
+    smesh: SilhouetteMesh,
 ) -> dict:
     reasons = []
     if not res.converged:
@@ -204,7 +216,19 @@ def _entry(
         "flagged": bool(reasons),
         "init": res.init,
         "flag_reasons": reasons,
+        "uncertainty": _uncertainty(res, smesh),
     }
+
+
+def _uncertainty(res: RegistrationResult, smesh: SilhouetteMesh) -> dict | None:
+    """Predicted pose uncertainty of a fit (:func:`kneepipe.registration.pose_uncertainty`)."""
+    if res.covariance is None or res.centre_world_mm is None:
+        return None
+    T = res.T_world_bone
+    u = pose_uncertainty(
+        res.covariance, smesh.vertices @ T[:3, :3].T + T[:3, 3], res.centre_world_mm
+    )
+    return {k: round(v, 6) for k, v in u.items()}
 
 
 def register_bone(
@@ -322,7 +346,9 @@ def run(cfg: StudyConfig, paths: StudyPaths, subject: str) -> dict:
             res = register_bone(
                 meshes[bone], views, reg, T_file=init.get(bone), T_neighbour=previous.get(bone)
             )
-            entry = _entry(res, time.perf_counter() - t0, missing_views, reg.flag_rms_mm)
+            entry = _entry(
+                res, time.perf_counter() - t0, missing_views, reg.flag_rms_mm, meshes[bone]
+            )
             bones_out[bone] = entry
             fitted[bone] = (res, views)
             n_done += 1
@@ -420,6 +446,8 @@ SUMMARY_COLUMNS = (
     "lateral_rms_mm",
     "lateral_p95_mm",
     "lateral_n",
+    "predicted_vertex_rms_mm",
+    "predicted_rotation_sd_deg",
     "flag_reasons",
 )
 
@@ -452,8 +480,12 @@ def write_summary(cfg: StudyConfig, paths: StudyPaths, subjects: list[str] | Non
                 for v in VIEWS:
                     fv = e["views"].get(v)
                     row += [fv["rms_mm"], fv["p95_mm"], fv["n_points"]] if fv else ["", "", 0]
+                u = e.get("uncertainty") or {}
+                row += [u.get("vertex_rms_mm", ""), u.get("rotation_sd_deg", "")]
                 row.append("; ".join(e.get("flag_reasons", [])))
                 w.writerow(row)
             for bone, reason in doc.get("missing", {}).items():
-                w.writerow([s, pose, bone, True, False, 0, 0, "", "", "", 0, "", "", 0, reason])
+                w.writerow(
+                    [s, pose, bone, True, False, 0, 0, "", "", "", 0, "", "", 0, "", "", reason]
+                )
     return write_text(paths.register_summary, buf.getvalue())

@@ -66,8 +66,9 @@ def test_whitener_whitens_the_model_covariance() -> None:
     lines = _two_lines()
     v = view_from_polylines("frontal", PROJ["frontal"], lines, closed=False, spacing_mm=1.0)
     ell, f = 4.0, 0.6
-    W = v.whitener(ell, f)
-    assert W is v.whitener(ell, f)  # cached
+    Wop = v.whitener(ell, f)
+    assert Wop is v.whitener(ell, f)  # cached
+    W = Wop.matrix
     ids = v.polyline_id
     Sigma = np.zeros((len(ids), len(ids)))
     for pid in (0, 1):
@@ -89,7 +90,7 @@ def test_whitener_closed_outline_wraps() -> None:
     ring = np.stack([10 * np.cos(t), 10 * np.sin(t)], 1)
     v = view_from_polylines("lateral", PROJ["lateral"], [ring], closed=True, spacing_mm=1.0)
     assert v.closed
-    W = v.whitener(3.0, 0.7)
+    W = v.whitener(3.0, 0.7).matrix
     Sigma = np.linalg.inv(W.T @ W)
     n = len(v.points_uv_mm)
     # the covariance is circulant: first/last correlation equals that of neighbours

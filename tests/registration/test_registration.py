@@ -80,9 +80,13 @@ def test_exact_recovery_self_consistent(bones: dict, kind: str) -> None:
     T = true_pose(kind, 4)
     views = self_views(sm, T)
     for _ in range(3):
-        res = refine_pose(sm, views, perturb(T, rng, 5.0, 5.0, sm.centre))
+        start = perturb(T, rng, 5.0, 5.0, sm.centre)
+        res = refine_pose(sm, views, start)  # default stopping rule: the 0.01 mm
         assert res.converged
         assert mtre_mm(sm.vertices, T, res.T_world_bone) <= 0.01
+        # polished to a tight tolerance the optimum is exact: cost and Jacobian agree
+        res = refine_pose(sm, views, start, tolerance_mm=1e-7, ftol=1e-12)
+        assert res.converged
         assert all(f.rms_mm < 1e-6 for f in res.views.values())
 
 
