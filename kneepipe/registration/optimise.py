@@ -180,6 +180,8 @@ class RegistrationResult:
         at the found pose (:func:`pose_covariance`); None when it is singular.
     centre_world_mm : (3,) float or None
         Rotation centre of ``covariance`` (the bone centroid at the found pose, world mm).
+    residuals : Residuals or None
+        The residuals at the found pose (reused by :func:`refine_correlated`).
     """
 
     T_world_bone: FloatArray
@@ -192,6 +194,7 @@ class RegistrationResult:
     info: dict = field(default_factory=dict)
     covariance: FloatArray | None = None
     centre_world_mm: FloatArray | None = None
+    residuals: Residuals | None = field(default=None, repr=False)
 
     @property
     def rms_mm(self) -> float:
@@ -228,6 +231,7 @@ def refine_pose(
     ftol: float = FTOL,
     error_correlation_mm: float = ERROR_CORRELATION_MM,
     error_correlated_fraction: float = ERROR_CORRELATED_FRACTION,
+    initial_residuals: Residuals | None = None,
 ) -> RegistrationResult:
     """Refine a pose by Levenberg-Marquardt (see the module docstring).
 
@@ -257,6 +261,10 @@ def refine_pose(
     error_correlation_mm, error_correlated_fraction : float
         Outline error model (:meth:`ViewData.whitener`); correlation 0 = independent errors.
         Views without ``polyline_id`` are never whitened.
+    initial_residuals : Residuals, optional
+        :func:`outline_residuals` (with Jacobian, same sampling) already computed at ``T_init``
+        about its bone centroid, e.g. ``RegistrationResult.residuals`` of a previous fit: saves
+        the first evaluation.
 
     Returns
     -------
@@ -272,14 +280,19 @@ def refine_pose(
     k = float(robust_scale_mm)
     wk = (k, float(error_correlation_mm), float(error_correlated_fraction))
 
-    def evaluate(T_: FloatArray) -> tuple[Residuals, float, FloatArray, FloatArray, FloatArray]:
+    def evaluate(
+        T_: FloatArray, res_: Residuals | None = None
+    ) -> tuple[Residuals, float, FloatArray, FloatArray, FloatArray]:
         c_ = T_[:3, :3] @ smesh.centre + T_[:3, 3]
-        res_ = outline_residuals(smesh, T_, views, c_, sample_mm=sample_mm, cell_mm=cell_mm)
+        if res_ is None:
+            res_ = outline_residuals(smesh, T_, views, c_, sample_mm=sample_mm, cell_mm=cell_mm)
         rw_, Jw_, cost_ = whitened(res_, views, *wk)
         return res_, cost_, c_, rw_, Jw_
 
-    res, cost, centre, rw, Jw = evaluate(T)
-    n_eval, n_iter = 1, 0
+    if initial_residuals is not None and initial_residuals.J is None:
+        raise ValueError("initial_residuals needs its Jacobian")
+    res, cost, centre, rw, Jw = evaluate(T, initial_residuals)
+    n_eval, n_iter = (0 if initial_residuals is not None else 1), 0
     if pre_align:
         from .init import translate_to_outlines
 
@@ -340,6 +353,7 @@ def refine_pose(
         evaluations=n_eval,
         covariance=pose_covariance(Jw, rw),
         centre_world_mm=centre,
+        residuals=res,
     )
 
 
@@ -493,6 +507,7 @@ def refine_correlated(
     sample_mm: float = 0.25,
     cell_mm: float = 0.35,
     ftol: float = FTOL,
+    residuals: Residuals | None = None,
 ) -> RegistrationResult:
     """Re-fit a converged independent-error pose with the outline error model estimated from it.
 
@@ -509,6 +524,9 @@ def refine_correlated(
         Independent-error optimum (bone-mesh -> world, mm), e.g. from :func:`refine_pose`.
     max_iterations, tolerance_mm, robust_scale_mm, sample_mm, cell_mm, ftol :
         As for :func:`refine_pose`.
+    residuals : Residuals, optional
+        The residuals at ``T_fit`` (``RegistrationResult.residuals`` of the fit that found it,
+        same sampling): saves re-evaluating them.
 
     Returns
     -------
@@ -517,7 +535,9 @@ def refine_correlated(
     """
     T = np.array(T_fit, dtype=float)
     c = T[:3, :3] @ smesh.centre + T[:3, 3]
-    res = outline_residuals(smesh, T, views, c, sample_mm=sample_mm, cell_mm=cell_mm)
+    res = residuals
+    if res is None or res.J is None:
+        res = outline_residuals(smesh, T, views, c, sample_mm=sample_mm, cell_mm=cell_mm)
     est = estimate_error_model(res, views, robust_scale_mm)
     used = est["correlated_fraction"] >= ESTIMATE_MIN_FRACTION
     if used:
@@ -534,6 +554,7 @@ def refine_correlated(
             ftol=ftol,
             error_correlation_mm=est["correlation_mm"],
             error_correlated_fraction=est["correlated_fraction"],
+            initial_residuals=res,
         )
     else:
         rw, Jw, cost = whitened(res, views, robust_scale_mm, 0.0, 0.0)
@@ -543,9 +564,10 @@ def refine_correlated(
             True,
             cost,
             view_fits(res, views),
-            evaluations=1,
+            evaluations=0 if residuals is not None else 1,
             covariance=pose_covariance(Jw, rw),
             centre_world_mm=c,
+            residuals=res,
         )
     out.info["error_model"] = {**est, "used": bool(used)}
     return out

@@ -255,6 +255,7 @@ def register_bone(
         max_iterations=reg.max_iterations,
         tolerance_mm=reg.tolerance_mm,
         robust_scale_mm=reg.robust_scale_mm,
+        residuals=res.residuals,
     )
     fine.init = res.init
     fine.iterations += res.iterations

@@ -148,7 +148,7 @@ def _final(sm: SilhouetteMesh, views: list[ViewData], res):
     """The stage's final step: re-fit with the estimated outline error model (when on)."""
     if not ESTIMATE[0]:
         return res
-    return refine_correlated(sm, views, res.T_world_bone)
+    return refine_correlated(sm, views, res.T_world_bone, residuals=res.residuals)
 
 
 def run_case(
