@@ -8,10 +8,16 @@ Automatic initialisation (:func:`auto_register`)
    points in each view, back-projected to the plane holding that view's beam; the two planes meet
    in a 3-D direction ``w`` (one view only: its in-plane direction). For an OPEN outline (a long
    bone traced near the knee, whose traced part may be wider than tall) also the direction from
-   the traced centroid towards the open ends, which runs along the shaft.
+   the traced centroid towards the open ends, which runs along the shaft
+   (:func:`open_end_direction_world`, signed).
 2. Candidate orientations: the mesh's longest principal axis ``a1`` (and, for a bone that is not
    elongated such as the patella, also ``a2``) is mapped onto ``+w`` and ``-w``, and spun about it
-   in ``n_starts / 2`` equal steps. Extra rotations (a neighbouring pose's result) are added.
+   in ``n_starts / 2`` equal steps. For a tapered long bone with an open outline only the
+   candidates whose shaft (the mesh axis signed towards its narrow end,
+   :func:`shaft_direction_mesh`) points towards the open ends are kept: measured on the sample
+   cohort, a femur at EOS_90 (shaft nearly along the frontal beam) was otherwise registered
+   flipped by 160 deg, its condyles on the traced condyles and its shaft where nothing was
+   traced. Extra rotations (a neighbouring pose's result) are added.
 3. Translation per candidate, no optimiser: the height comes from the traced outline's extent,
    shared by both views (EOS: the same row in both views; a traced outline OPEN at one end, a long
    bone traced near the knee only, is anchored at its closed end); the frontal ``u`` gives world
@@ -90,6 +96,60 @@ def outline_direction_world(
             return w if w[2] >= 0 else -w
     w = dirs[0] / np.linalg.norm(dirs[0])
     return w if w[2] >= 0 else -w
+
+
+def open_end_direction_world(views: Sequence[ViewData]) -> FloatArray | None:
+    """Signed unit world direction (3,) from the traced points towards the open polyline ends.
+
+    A long bone traced near the knee only: its shaft runs towards the open ends. Per view the
+    2-D vector from the traced centroid to the mean end point (detector mm) gives the world
+    component along the view's ``u`` axis and, averaged over the views, the vertical one. The
+    vectors are combined UNnormalised, so a view that sees the shaft foreshortened (a femur
+    pointing at the frontal source in deep flexion) adds a short component instead of a noisy
+    unit direction. None when no view has open polylines.
+    """
+    acc = np.zeros(3)
+    n_v = 0
+    for v in views:
+        e = v.endpoints_uv_mm
+        if e is None or not len(e):
+            continue
+        d2 = e.mean(axis=0) - v.points_uv_mm.mean(axis=0)
+        acc[v.projection.horizontal_axis] += d2[0]
+        acc[2] += d2[1]
+        n_v += 1
+    if n_v == 0:
+        return None
+    acc[2] /= n_v
+    n = float(np.linalg.norm(acc))
+    return acc / n if n > 1e-6 else None
+
+
+#: Smallest ratio of the wide end's to the narrow end's radial spread for a bone to count as
+#: tapered (:func:`shaft_direction_mesh`).
+MIN_TAPER_RATIO = 1.3
+
+
+def shaft_direction_mesh(smesh: SilhouetteMesh) -> FloatArray | None:
+    """The mesh's longest principal axis signed towards its narrow end (bone frame, unit).
+
+    A distal femur or proximal tibia cut at the MRI field of view is wide at the joint (condyles,
+    plateau) and narrow at the shaft: the median distance of the vertices from the axis in the
+    outer 30 % of its length at either end tells which end is the shaft. None when neither end
+    is at least :data:`MIN_TAPER_RATIO` times wider than the other (no shaft to tell).
+    """
+    a1 = smesh.axes[:, 0]
+    d = smesh.vertices - smesh.centre
+    t = d @ a1
+    r = np.linalg.norm(d - np.outer(t, a1), axis=1)
+    lo, hi = float(t.min()), float(t.max())
+    r_pos = np.median(r[t > hi - 0.3 * (hi - lo)])
+    r_neg = np.median(r[t < lo + 0.3 * (hi - lo)])
+    if r_neg >= MIN_TAPER_RATIO * r_pos:
+        return a1.copy()
+    if r_pos >= MIN_TAPER_RATIO * r_neg:
+        return -a1
+    return None
 
 
 def _basis_with(w: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -375,15 +435,19 @@ def auto_register(
     best: RegistrationResult | None = None
     n_scored = n_refined = 0
     dirs0 = [outline_direction_world(views)]
-    if any(v.endpoints_uv_mm is not None and len(v.endpoints_uv_mm) for v in views):
-        w_open = outline_direction_world(views, towards_open_end=True)
-        if abs(w_open @ dirs0[0]) < np.cos(np.deg2rad(10.0)):
-            dirs0.append(w_open)
+    w_open = open_end_direction_world(views)
+    if w_open is not None and abs(w_open @ dirs0[0]) < np.cos(np.deg2rad(10.0)):
+        dirs0.append(w_open)
+    # the shaft must run towards the open ends: drop candidates pointing it the other way (a
+    # flipped long bone fits the traced condyles and costs nothing where nothing was traced)
+    shaft = shaft_direction_mesh(smesh) if elongated and w_open is not None else None
     tiers = [dirs0, [np.eye(3)[i] for i in range(3)]]
     for tier, dirs in enumerate(tiers):
         rots = candidate_rotations(
             smesh, dirs, n_spin if tier == 0 else 12, both_axes=not elongated
         )
+        if shaft is not None:
+            rots = [R for R in rots if (R @ shaft) @ w_open > 0.0]
         if tier == 0:
             rots = [np.asarray(R, dtype=float) for R in extra_rotations] + rots
         scored = [(s, T) for T, s in (translate_to_outlines(smesh, views, R) for R in rots)]

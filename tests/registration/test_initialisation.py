@@ -1,0 +1,72 @@
+"""Automatic initialisation: the shaft direction of a long bone and the open-end constraint."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from kneepipe.config import load_config
+from kneepipe.geometry.projection import Projection, projection_from_geometry
+from kneepipe.geometry.silhouette import SilhouetteMesh
+from kneepipe.registration import ViewData, auto_register, view_from_polylines
+from kneepipe.registration.init import open_end_direction_world, shaft_direction_mesh
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from synthetic_bones import long_bone_mesh, mtre_mm, patella_mesh, rotation_error_deg
+
+SAMPLE = Path(__file__).resolve().parents[2] / "data-samples"
+
+
+@pytest.mark.parametrize(("kind", "shaft_z"), [("femur", 1.0), ("tibia", -1.0)])
+def test_shaft_direction_points_to_the_narrow_end(kind: str, shaft_z: float) -> None:
+    """Test femur: knee end at z = -75, shaft +z; test tibia: plateau at +70, shaft -z."""
+    sm = SilhouetteMesh.from_trimesh(long_bone_mesh(kind))
+    s = shaft_direction_mesh(sm)
+    assert s is not None
+    assert s[2] * shaft_z > 0.9
+
+
+def test_shaft_direction_of_a_patella_is_undefined() -> None:
+    assert shaft_direction_mesh(SilhouetteMesh.from_trimesh(patella_mesh())) is None
+
+
+def test_open_end_direction_combines_unnormalised_view_vectors() -> None:
+    """Frontal u = world y, lateral u = world x, v = z: a shaft along +x seen end-on in the
+    frontal view (short vector) and in full in the lateral view gives a direction near +x."""
+    proj = {
+        "frontal": Projection("frontal", "eos", 987.0, 1300.0),
+        "lateral": Projection("lateral", "eos", 918.0, 1300.0),
+    }
+    rng = np.random.default_rng(0)
+    pts = rng.normal(size=(200, 2)) * 5.0
+    frontal = ViewData("frontal", proj["frontal"], pts, np.array([[1.0, 4.0], [-1.0, 6.0]]))
+    lateral = ViewData("lateral", proj["lateral"], pts, np.array([[40.0, 4.0], [44.0, 6.0]]))
+    w = open_end_direction_world([frontal, lateral])
+    c = pts.mean(axis=0)
+    expect = np.array([42.0 - c[0], 0.0 - c[0], 5.0 - c[1]])
+    np.testing.assert_allclose(w, expect / np.linalg.norm(expect), atol=1e-12)
+    assert open_end_direction_world([ViewData("frontal", proj["frontal"], pts)]) is None
+
+
+def test_flexed_femur_is_not_registered_flipped() -> None:
+    """Sample subject S02 at EOS_90: the femur's shaft points almost along the frontal beam and
+    the traced outline covers the condyles only. Without the open-end constraint the search
+    returned the femur flipped by 160 deg (condyles on the traced condyles, shaft where nothing
+    was traced); from the real files it must land within 1 mm / 1 deg of the truth."""
+    subj = SAMPLE / "subjects" / "S02"
+    cfg = load_config(SAMPLE / "study.yaml")
+    views = []
+    for v in ("frontal", "lateral"):
+        d = json.loads((subj / "eos" / "EOS_90" / f"{v}_femur.json").read_text())
+        proj = projection_from_geometry(v, getattr(cfg.imaging, v))
+        views.append(view_from_polylines(v, proj, d["polylines"], bool(d["closed"]), 1.0))
+    sm = SilhouetteMesh.from_trimesh(trimesh.load(subj / "mri" / "femur.stl", force="mesh"))
+    T = np.asarray(json.loads((subj / "truth" / "poses.json").read_text())["EOS_90"]["femur"])
+    res = auto_register(sm, views)
+    assert mtre_mm(sm.vertices, T, res.T_world_bone) < 1.0
+    assert rotation_error_deg(T, res.T_world_bone) < 1.0
