@@ -30,7 +30,8 @@ Automatic initialisation (:func:`auto_register`)
    not elongated, whose outlines have more near-equal minima) are refined by Levenberg-Marquardt
    (:func:`kneepipe.registration.optimise.refine_pose`); the lowest final cost wins.
 6. Polish: restarts from the winner turned by +-20 deg about each of its principal axes (six
-   refinements), kept when the cost drops, repeated while it does: a candidate grid of 30 deg
+   refinements; a bone that is not elongated also +-40 deg, twelve), kept when the cost drops,
+   repeated while it does: a candidate grid of 30 deg
    steps leaves starts up to about 25 deg off, at the edge of the refinement's capture range
    (measured: the patella's search failures came from there).
 7. Fallback when the winner is not converged or its RMS exceeds ``flag_rms_mm``: the same search
@@ -39,6 +40,8 @@ Automatic initialisation (:func:`auto_register`)
 
 from __future__ import annotations
 
+import dataclasses
+import itertools
 import time
 from collections.abc import Sequence
 
@@ -327,26 +330,29 @@ def _polish(
 ) -> tuple[RegistrationResult, int]:
     """Restart from the winner turned by +-angle about each of its principal axes; keep the best.
 
+    A bone that is not elongated (patella) is also turned by +-2 angle: its near-symmetric
+    outlines have wrong minima whose basins reach to within 20 deg of the truth (measured on a
+    synthetic patella 40 deg off about its second axis, cost 4x the truth's, RMS still 0.5 mm:
+    restarts at 20 deg fell back into it, at 30 or 40 deg they reached the truth).
     Repeated while a restart lowers the cost (at most two rounds).
     """
+    elongated = smesh.axis_sd_mm[1] < 0.75 * smesh.axis_sd_mm[0]
+    angles = (angle_deg,) if elongated else (angle_deg, 2.0 * angle_deg)
     n = 0
     for _ in range(2):
         T = best.T_world_bone
         c = T[:3, :3] @ smesh.centre + T[:3, 3]
         axes_world = T[:3, :3] @ smesh.axes
         improved = False
-        for k in range(3):
-            for sign in (1.0, -1.0):
-                R = Rotation.from_rotvec(
-                    sign * np.deg2rad(angle_deg) * axes_world[:, k]
-                ).as_matrix()
-                D = np.eye(4)
-                D[:3, :3] = R
-                D[:3, 3] = c - R @ c
-                res = refine_pose(smesh, views, D @ T, **kw)
-                n += 1
-                if res.cost < best.cost * (1.0 - 1e-3):
-                    best, improved = res, True
+        for k, sign, ang in itertools.product(range(3), (1.0, -1.0), angles):
+            R = Rotation.from_rotvec(sign * np.deg2rad(ang) * axes_world[:, k]).as_matrix()
+            D = np.eye(4)
+            D[:3, :3] = R
+            D[:3, 3] = c - R @ c
+            res = refine_pose(smesh, views, D @ T, **kw)
+            n += 1
+            if res.cost < best.cost * (1.0 - 1e-3):
+                best, improved = res, True
         if not improved:
             break
     return best, n
@@ -358,7 +364,7 @@ def _finish(
     """Refine the winner with the full stopping rule; iterations add up over its chain."""
     final = refine_pose(smesh, views, best.T_world_bone, pre_align=False, **kw_full)
     if final.cost > best.cost:  # cannot happen by construction (accepted steps only lower it)
-        final.T_world_bone, final.cost, final.views = best.T_world_bone, best.cost, best.views
+        final = dataclasses.replace(best, iterations=0, evaluations=0)
     final.iterations += best.iterations
     final.evaluations += best.evaluations
     return final
