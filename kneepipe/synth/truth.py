@@ -47,7 +47,11 @@ Trochlear and condylar axes (``truth/trochlea.json``)
     4. Medial/lateral split by construction, not estimated: trochlear surfaces at the sulcus of
        the trochlear profile (medial when ``z cos(tilt) + 0.3 y sin(tilt) < groove_z``, unit
        canonical mm, :func:`kneepipe.synth.anatomy.femur_sdf`), condyles at the notch centre
-       plane ``z < 0.5 groove_z``.
+       plane ``z < 0.5 groove_z``. The condyles also exclude the notch band, the stage's rule
+       2b (:func:`notch_band`): the ML gap between the medial and lateral tf_flexion patches at
+       the first margin (each side within its own gap, windowed); at extension the femoral
+       surface over the notch's anterior end faces the tibial eminence and would otherwise join
+       whichever condyle the split gives it.
     5. Surfaces: ``efc`` = PF contact at EOS_0, ``ffc`` = PF contact at EOS_90, ``hinge`` = the
        union of the PF contact regions of all five EOS poses (one margin for all, widened
        together; the stage default ``trochlea.hinge_poses: all``), ``tf_extension`` /
@@ -335,15 +339,22 @@ def trochlea_truth(
 
     window = None if ml_midpoint is None else (ml, np.asarray(ml_midpoint, float), TF_WINDOW_DEG)
     med_t, med_c = medial_trochlea(pts), medial_condyle(pts)
+    # step 4: the condyles lie outside the notch band seen at the flexion pose (with the
+    # epicondylar midpoint, as the stage)
+    cond = (med_c, ~med_c)
+    if window is not None:
+        band = notch_band(pts, nrm, med_c, dense_t, T_femur_tibia[flexion_pose], ml, window)
+        s_ml = pts @ ml
+        cond = (med_c & (s_ml < band[0]), ~med_c & (s_ml >= band[1]))
     specs = {
-        "hinge": (dense_p, list(T_femur_patella.values()), med_t),
-        "efc": (dense_p, [T_femur_patella[extension_pose]], med_t),
-        "ffc": (dense_p, [T_femur_patella[flexion_pose]], med_t),
-        "tf_extension": (dense_t, [T_femur_tibia[extension_pose]], med_c),
-        "tf_flexion": (dense_t, [T_femur_tibia[flexion_pose]], med_c),
+        "hinge": (dense_p, list(T_femur_patella.values()), (med_t, ~med_t)),
+        "efc": (dense_p, [T_femur_patella[extension_pose]], (med_t, ~med_t)),
+        "ffc": (dense_p, [T_femur_patella[flexion_pose]], (med_t, ~med_t)),
+        "tf_extension": (dense_t, [T_femur_tibia[extension_pose]], cond),
+        "tf_flexion": (dense_t, [T_femur_tibia[flexion_pose]], cond),
     }
     axes, surfaces, selection = {}, {}, {}
-    for name, (other, T_list, medial) in specs.items():
+    for name, (other, T_list, (medial, lateral)) in specs.items():
         mask, info = select_patch(
             pts,
             nrm,
@@ -353,9 +364,12 @@ def trochlea_truth(
             MIN_PATCH_AREA_MM2,
             area_pp,
             window=window if name.startswith("tf_") else None,
+            lateral=lateral,
         )
+        if name.startswith("tf_") and window is not None:
+            info["notch_band_mm"] = [float(band[0]), float(band[1])]
         centres = {}
-        for side, sm in (("medial", medial), ("lateral", ~medial)):
+        for side, sm in (("medial", medial), ("lateral", lateral)):
             sel = mask & sm
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", FitWarning)
@@ -399,6 +413,7 @@ def select_patch(
     area_per_point_mm2: float,
     *,
     window: tuple[FloatArray, FloatArray, float] | None = None,
+    lateral: NDArray[np.bool_] | None = None,
 ) -> tuple[NDArray[np.bool_], dict]:
     """Per-side union of the contact regions at the given poses (module notes, steps 2-3).
 
@@ -421,6 +436,8 @@ def select_patch(
         angle about the epicondylar axis is within ``half_width_deg`` of the direction the
         plateau faces (minus the mean facing normal of the side's points), applied at each
         margin before its area is tested.
+    lateral : (k,) bool, optional
+        Lateral side (default ``~medial``; the condyles exclude the notch band, step 4).
 
     Returns
     -------
@@ -441,10 +458,11 @@ def select_patch(
         # facing points within the side search of the pose's smallest distance (rule 1b)
         dist.append(np.where(e <= SIDE_GAP_SEARCH_MM + GAP_MARGINS_MM[-1], e + g, np.inf))
         gaps.append(g)
+    lateral = ~medial if lateral is None else lateral
     mask = np.zeros(len(points), dtype=bool)
     margins, side_gaps = {}, {}
     fallback = False
-    for side, sm in (("medial", medial), ("lateral", ~medial)):
+    for side, sm in (("medial", medial), ("lateral", lateral)):
         # distance above that side's smallest gap at each pose; the closest pose decides
         excess = []
         sg = []
@@ -488,10 +506,55 @@ def select_patch(
         "fallback": fallback,
         "area_mm2": {
             "medial": float((mask & medial).sum() * area_per_point_mm2),
-            "lateral": float((mask & ~medial).sum() * area_per_point_mm2),
+            "lateral": float((mask & lateral).sum() * area_per_point_mm2),
         },
     }
     return mask, info
+
+
+def notch_band(
+    points: FloatArray,
+    normals: FloatArray,
+    medial: NDArray[np.bool_],
+    other: tuple[FloatArray, FloatArray, cKDTree],
+    T_flexion: FloatArray,
+    ml_dir: FloatArray,
+    window: tuple[FloatArray, FloatArray, float] | None = None,
+) -> tuple[float, float]:
+    """The notch band of step 4 (the stage's rule 2b: ``kneepipe.trochlea.selection._notch_band``).
+
+    Each side of the flexion-pose tibial contact within its own smallest distance +
+    ``GAP_MARGINS_MM[0]`` and the condylar arc window (step 3; ``window`` as in
+    :func:`select_patch`), i.e. the tf_flexion patches at the first margin; returns (largest
+    ``ml_dir . p`` of the medial side, smallest of the lateral side), mm, or both at the
+    constructed split when a side is empty.
+    """
+    from kneepipe.trochlea.selection import sagittal_window
+
+    e, g, fn = contact_region(
+        points, normals, other[0], other[1], T_flexion, tree=other[2], return_normals=True
+    )
+    d = e + g
+    s = points @ ml_dir
+    ends = []
+    for sm in (medial, ~medial):
+        ds = np.where(sm, d, np.inf)
+        if not np.isfinite(ds).any():
+            ends = []
+            break
+        sel = ds <= ds.min() + GAP_MARGINS_MM[0]
+        if window is not None:
+            idx = np.flatnonzero(sel)
+            ok = sagittal_window(points[idx], ds[idx], window[0], window[1], window[2], fn[idx])
+            sel[idx[~ok]] = False
+        if not sel.any():
+            ends = []
+            break
+        ends.append(s[sel].max() if sm is medial else s[sel].min())
+    split = 0.5 * (s[medial].max() + s[~medial].min())
+    if len(ends) < 2 or ends[0] >= ends[1]:
+        return (float(split), float(split))
+    return (float(ends[0]), float(ends[1]))
 
 
 def tidy_rows(

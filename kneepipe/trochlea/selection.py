@@ -69,6 +69,17 @@ Rules (the paper selected by hand in 3-Matic; these are kneepipe's automatic equ
    stand at the same height and the facing region has no valley; on the sample it put the
    split inside the medial condyle (lateral patches reaching 15 mm medial). Without
    ``ml_midpoint`` rule 2 is used.
+   The condyles lie either side of the notch: the NOTCH BAND (:func:`_notch_band`, with
+   ``ml_midpoint``) is the ML gap between the two tf_flexion patches at the first margin
+   (each side within its own gap, rule 1b, windowed, rule 5, dense, rule 6): from the most
+   lateral medial point to the most medial lateral point. Both condylar surfaces exclude it
+   (medial ``s < lo``, lateral ``s >= hi``). At flexion the plateau faces the posterior
+   condyles on either side of the open notch; at extension the femoral surface over the notch's
+   anterior end faces the tibial eminence within the margin, so the extension regions ran
+   continuously across the midline (synthetic sample S03, cohort S05, S06, S09, S10), and which
+   condyle the midline strip joined depended on the split's exact position: 1.2 mm of split
+   difference moved a tf_extension centre by 2-4 mm (10-50 deg of axis error). That strip is
+   not condylar articular surface.
 3. Hinge region: per side, the union over the hinge poses of the per-side patellar contact
    regions (1-1b; a vertex belongs to the side it lies on, rule 2, whichever pose selected it),
    widened as one (1c). Which poses are hinge poses is the caller's choice
@@ -106,6 +117,10 @@ Rules (the paper selected by hand in 3-Matic; these are kneepipe's automatic equ
    The samples' closest-point queries stop at the side's vertex threshold +
    ``DENSE_CUT_SLACK_MM`` (speed only: a pose is re-queried without the cut-off when its
    smallest sample distance + margin exceeds it, so the result never depends on it).
+   The sampled faces are those of the side's UNWINDOWED vertex selection, so that the window
+   (rule 5) is referenced to the same region as in the truth, all the side's samples within
+   the margin (seeded by the windowed vertices, the reference followed the previous window:
+   2 deg off on sample S03, whose tf_flexion radii were then 2-4 mm larger than the truth's).
 7. A user selection (vertex ids of the canonical femur mesh, or a patch mesh in its frame)
    replaces the automatic one for that surface (:func:`vertex_ids_from_patch`).
 """
@@ -595,6 +610,59 @@ def _notch_plane(
     return notch_position(femur.vertices[ids.astype(np.int64)], ml_dir, s_mid)
 
 
+def _notch_band(
+    femur: Surface,
+    wide: ContactRegion,
+    tibia: Surface,
+    T_femur_tibia: ArrayLike,
+    ml_dir: FloatArray,
+    s0: float,
+    margin_mm: float,
+    facing_angle_deg: float,
+    dense_spacing_mm: float | None,
+    window: tuple[FloatArray, float] | None,
+) -> tuple[float, float]:
+    """The notch band ``(lo, hi)`` of rule 2b: the ML gap between the two sides of the
+    flexion-pose tibial region, each side within its own smallest gap + ``margin_mm`` (rule 1b)
+    and the condylar arc window (rule 5, ``window`` = (axis point, half-width deg)), on dense
+    samples (rule 6) when ``dense_spacing_mm`` is given, else on vertices: the tf_flexion
+    patches at the first margin. ``lo`` is the most lateral medial point, ``hi`` the most
+    medial lateral point; ``(s0, s0)`` when a side is empty."""
+    medial = _sides(femur, wide, ml_dir, s0)
+    ends = []
+    for is_medial, mask in ((True, medial), (False, ~medial)):
+        reg = side_region(wide, mask, margin_mm)
+        if len(reg.vertex_ids) == 0:
+            return (s0, s0)
+        if dense_spacing_mm:
+            pts, _, _ = dense_patch(
+                femur,
+                reg.vertex_ids,
+                [(tibia, T_femur_tibia)],
+                margin_mm=margin_mm,
+                ml_dir=ml_dir,
+                s0=s0,
+                medial=is_medial,
+                facing_angle_deg=facing_angle_deg,
+                window=window,
+                spacing_mm=dense_spacing_mm,
+                max_distance_mm=[reg.threshold_mm + DENSE_CUT_SLACK_MM],
+            )
+        else:
+            pts = femur.vertices[reg.vertex_ids]
+            if window is not None:
+                ok = sagittal_window(
+                    pts, reg.distance_mm, ml_dir, window[0], window[1], reg.facing_normal
+                )
+                pts = pts[ok]
+        if len(pts) == 0:
+            return (s0, s0)
+        s = pts @ ml_dir
+        ends.append(float(s.max()) if is_medial else float(s.min()))
+    lo, hi = ends
+    return (lo, hi) if lo < hi else (s0, s0)
+
+
 def _sides(
     femur: Surface, reg: ContactRegion, ml_dir: FloatArray, s0: float | None
 ) -> NDArray[np.bool_]:
@@ -978,18 +1046,28 @@ def select_surfaces(
         window_point: FloatArray | None,
         other: Surface,
         T_by_pose: dict[str, ArrayLike],
+        band: tuple[float, float] | None = None,
     ) -> None:
-        """Select, window and refine both sides of surface ``key`` (rules 1b-6) into ``out``."""
+        """Select, window and refine both sides of surface ``key`` (rules 1b-6) into ``out``.
+
+        ``band`` (condyles, rule 2b): the notch band; medial is ``s < band[0]``, lateral
+        ``s >= band[1]`` (default: both ``s0``)."""
         poses = tuple(wides)
-        med = {p: _sides(femur, w, m, s0) for p, w in wides.items()}
+        lo, hi = (s0, s0) if band is None else band
+        med = {p: _sides(femur, w, m, lo) for p, w in wides.items()}
+        lat = {p: ~_sides(femur, w, m, hi) for p, w in wides.items()}
+        if s0 is None:
+            lat = {p: ~med[p] for p in poses}
         info: dict = {p: {} for p in poses}
         for side in ("medial", "lateral"):
-            masks = {p: (med[p] if side == "medial" else ~med[p]) for p in poses}
+            masks = {p: (med[p] if side == "medial" else lat[p]) for p in poses}
+            side_s0 = lo if side == "medial" else hi
             # Rule 1c: at each margin select (1b, 3), window (5), refine (6), THEN test the
             # area: with the dense refinement that of the refined patch (as the truth measures
             # it), without it that of the vertices (and their count, for a fit to them).
             for margin in margins:
                 ids, regs = _side_union(wides, masks, margin)
+                seed = ids  # the dense samples cover the UNWINDOWED side (rule 6)
                 extra: dict = {}
                 if window_point is not None and len(ids):
                     ((_, reg),) = regs.items()
@@ -1001,9 +1079,9 @@ def select_surfaces(
                         tf_window_deg,
                         facing_normals=reg.facing_normal,
                     )
-                    # The dense samples are windowed in dense_patch; the vertex ids only seed
-                    # which faces are sampled, so they keep their unwindowed set if the window
-                    # leaves no vertex.
+                    # The dense samples are windowed in dense_patch, seeded by the unwindowed
+                    # side; the reported ids keep their unwindowed set if the window leaves
+                    # no vertex.
                     if ok.any() or not dense_spacing_mm:
                         ids = reg.vertex_ids[ok]
                     extra = {
@@ -1013,16 +1091,16 @@ def select_surfaces(
                 dp = dn = None
                 if dense_spacing_mm:
                     patch_area = 0.0
-                    if len(ids):
+                    if len(seed):
                         # speed only: no sample beyond this is kept (see dense_patch)
                         cuts = [regs[p].threshold_mm + DENSE_CUT_SLACK_MM for p in poses]
                         dp, dn, app = dense_patch(
                             femur,
-                            ids,
+                            seed,
                             [(other, T_by_pose[p]) for p in poses],
                             margin_mm=margin,
                             ml_dir=m,
-                            s0=s0,
+                            s0=side_s0,
                             medial=side == "medial",
                             facing_angle_deg=facing_angle_deg,
                             window=None if window_point is None else (window_point, tf_window_deg),
@@ -1036,6 +1114,8 @@ def select_surfaces(
                     enough = area[ids].sum() >= min_area_mm2 and len(ids) >= min_points
                 if enough:
                     break
+            if band is not None:
+                extra["notch_band_mm"] = [float(lo), float(hi)]
             for p, r in regs.items():
                 info[p][side] = {**_info(r, wides[p].min_gap_mm, s0, margin, area), **extra}
             out[f"{key}_{side}"] = SurfaceSelection(ids, "auto", poses, info, dp, dn)
@@ -1074,10 +1154,24 @@ def select_surfaces(
         tf_poses = [p for p in (extension_pose, flexion_pose) if p in T_femur_tibia_by_pose]
         tf = wide_regions(tibia, T_femur_tibia_by_pose, tf_poses)
         s_tf = _notch_plane(femur, [at_pose_gap(w) for w in tf.values()], m, fallback)
+        band = None
+        if s_tf is not None and flexion_pose in tf and ml_midpoint is not None:
+            band = _notch_band(
+                femur,
+                tf[flexion_pose],
+                tibia,
+                T_femur_tibia_by_pose[flexion_pose],
+                m,
+                s_tf,
+                base,
+                facing_angle_deg,
+                dense_spacing_mm,
+                None if ml_midpoint is None else (np.asarray(ml_midpoint, float), tf_window_deg),
+            )
         wp = None if ml_midpoint is None else np.asarray(ml_midpoint, dtype=float)
         for key, pose in (("tf_extension", extension_pose), ("tf_flexion", flexion_pose)):
             if pose in tf:
-                emit(key, {pose: tf[pose]}, s_tf, wp, tibia, T_femur_tibia_by_pose)
+                emit(key, {pose: tf[pose]}, s_tf, wp, tibia, T_femur_tibia_by_pose, band)
     order = ["hinge", "efc", "ffc", "tf_extension", "tf_flexion"]
     return {
         f"{k}_{s}": out[f"{k}_{s}"]

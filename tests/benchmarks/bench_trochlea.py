@@ -17,9 +17,10 @@ geometric ``|(p - x0) x a| - r`` over all points (mm). Cases:
    and the worst facet-centre error (mm) of the stage's selection and fit against the truth,
    once with the TRUE poses (truth/poses.json: selection and fit error only) and once with the
    pipeline's REGISTERED poses (``kneepipe run configs/sample-study.yaml``, run under ``nice``
-   when its output is missing: registration error included). The truth is recomputed on the fly
-   from the subject's files (:func:`sample_truth`, the definition of kneepipe.synth.truth), so
-   a changed truth definition is measured before data-samples is regenerated.
+   first, cached, so only what is stale is rebuilt: registration error included). The truth is
+   recomputed on the fly from the subject's files (:func:`sample_truth`, the definition of
+   kneepipe.synth.truth), so a changed truth definition is measured before data-samples is
+   regenerated.
 
 ``--cohort-only`` / ``--no-cohort`` select the sections; ``--timing [S01]`` only times the
 stage's selection and fit of one sample subject (true and registered poses, seconds).
@@ -341,17 +342,14 @@ def sample_cohort(study: Path | None = None) -> None:
     cfg = load_config(study)
     paths = StudyPaths.from_config(cfg)
     subjects = sorted(p.name for p in Path(cfg.subjects.root).iterdir() if p.is_dir())
-    missing = [
-        s
-        for s in subjects
-        if not all(paths.registered_pose(s, p).is_file() for p in cfg.active_poses)
-    ]
-    if missing:
-        print(f"== sample cohort: no registered poses for {missing}; running kneepipe run (nice)")
-        subprocess.run(
-            ["nice", "-n", "19", sys.executable, "-m", "kneepipe", "run", str(study), "--quiet"],
-            check=True,
-        )
+    # Always go through the runner: its cache skips what is up to date and rebuilds what a
+    # regenerated data-samples/ or a code change made stale (a plain "is the file there" check
+    # measured stale registered poses and meshes against new truth).
+    print("== sample cohort: bringing the sample study up to date (kneepipe run, nice)")
+    subprocess.run(
+        ["nice", "-n", "19", sys.executable, "-m", "kneepipe", "run", str(study), "--quiet"],
+        check=True,
+    )
     names = list(AXIS_SURFACES)
     print(
         "== sample cohort vs truth (recomputed): direction error deg / worst facet-centre "

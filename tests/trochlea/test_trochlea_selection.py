@@ -360,3 +360,31 @@ def test_facing_mask():
     # facing; 45 deg off (within 60); other normal pointing away; touching: uses -n_other
     np.testing.assert_array_equal(facing_mask(p, n, closest, n_other, 60.0), [1, 1, 0, 1])
     np.testing.assert_array_equal(facing_mask(p, n, closest, n_other, 30.0), [1, 0, 0, 1])
+
+
+def test_condyles_exclude_the_notch_band(knee, surfaces, ml):
+    # rule 2b: the notch band is the ML gap between the two tf_flexion patches (the tibia faces
+    # the condyles at 4 <= |s| <= 15, the femoral facets start at |s| = 3); both condylar
+    # surfaces keep out of it, at extension too
+    F, P, T = surfaces
+    m = ml / np.linalg.norm(ml)
+    mid = 0.5 * (knee.landmarks["medial_epicondyle"] + knee.landmarks["lateral_epicondyle"])
+    sel = select_surfaces(
+        F,
+        P,
+        T,
+        {p: knee.T_femur_patella(a) for p, a in knee.patella_angle.items()},
+        {p: knee.T_femur_tibia(a) for p, a in knee.tibia_angle.items()},
+        extension_pose="EOS_0",
+        flexion_pose="EOS_90",
+        ml_dir=ml,
+        gap_margin_mm=1.5,
+        dense_spacing_mm=0.5,
+        ml_midpoint=mid,
+    )
+    s_mid = float(mid @ m)
+    for key, pose in (("tf_extension", "EOS_0"), ("tf_flexion", "EOS_90")):
+        lo, hi = sel[f"{key}_medial"].info[pose]["medial"]["notch_band_mm"]
+        assert -7.0 < lo - s_mid < -2.0 and 2.0 < hi - s_mid < 7.0
+        assert np.all(sel[f"{key}_medial"].dense_points @ m < lo)
+        assert np.all(sel[f"{key}_lateral"].dense_points @ m >= hi)
