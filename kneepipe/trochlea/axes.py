@@ -410,7 +410,9 @@ def fit_facet(
     angle = float(np.degrees(np.arccos(np.clip(abs(direction @ m), 0.0, 1.0))))
     reasons = plausibility(fit, angle, **dict(fallback_limits or {})) if fallback else []
     if reasons or ml_constrained:
-        reason = "; ".join(reasons) if reasons else "ML-constrained fit requested"
+        reason = "; ".join(reasons)
+        if ml_constrained:  # the policy, not a fallback: the free fit is a diagnostic only
+            reason = "ML-constrained fit requested" + (f" (free fit: {reason})" if reason else "")
         try:
             con = _constrained(p, m, robust, min_points)
         except ValueError as exc:
@@ -438,7 +440,7 @@ def fit_facet(
                 f"ML-constrained radius {con.radius:.1f} mm is also outside {lo:g}-{hi:g} mm: "
                 "check the selection"
             )
-        if not reasons:
+        if ml_constrained:
             notes = notes[1:]  # requested, not a fallback: nothing to warn about
         con = dataclasses.replace(con, warnings=tuple(notes))
         for note in con.warnings:
