@@ -165,6 +165,13 @@ class _TendonPF(PFModel):
         err_minus = abs(wrap_near(alpha[0] - beta[0] - phi_expected, 0.0))
         return 1 if err_plus <= err_minus else -1
 
+    @staticmethod
+    def _root_separation_deg(model: _TendonPF, th: FloatArray, T_ft: FloatArray) -> FloatArray:
+        """Angle (deg) between the two tendon roots ``alpha +- beta`` at each flexion."""
+        _A, _C, _alpha, beta, _valid = model._sinusoid(np.asarray(th, float), T_ft)
+        two_b = np.mod(2.0 * np.degrees(beta), 360.0)
+        return np.minimum(two_b, 360.0 - two_b)
+
     def params(self) -> dict[str, Any]:
         return {
             "joint": self.joint.to_dict(),
@@ -257,11 +264,19 @@ class PFMovingAxis(_TendonPF):
                 data.flexion_pose,
             )
             if b1 != b0:
+                sep = cls._root_separation_deg(
+                    model, data.tf_flexion_deg[[i0, i1]], data.T_femur_tibia[[i0, i1]]
+                )
                 raise ModelError(
                     f"PF moving axis: the {data.flexion_pose} patella lies on the other "
                     f"rigid-tendon branch than {data.extension_pose} (flipped about the plane of "
-                    "the PF axis and the tuberosity); check the registered patella poses and "
-                    "the tendon landmarks",
+                    f"the PF axis and the tuberosity). The two tendon roots are {sep[0]:.0f} deg "
+                    f"apart at {data.extension_pose} and {sep[1]:.0f} deg at "
+                    f"{data.flexion_pose}: a small angle means the tendon is nearly tangent to "
+                    "the patella's circle there and the branch is ill-defined (the model cannot "
+                    "pass through both poses; seen on synthetic subjects even with the true "
+                    "poses and axes); otherwise check the registered patella poses and the "
+                    "tendon landmarks",
                     data.subject,
                 )
         return model

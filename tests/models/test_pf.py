@@ -122,8 +122,13 @@ def test_flipped_eos90_patella_is_refused(subject):
     T_fp = data.T_femur_patella.copy()
     T_fp[i1] = (A @ rx_transforms(other) @ C)[0]
     bad = CalibrationData(**{**data.__dict__, "T_femur_patella": T_fp})
-    with pytest.raises(ModelError, match="other rigid-tendon branch"):
+    with pytest.raises(ModelError, match="other rigid-tendon branch") as exc:
         PFMovingAxis.calibrate(bad)
+    # the message reports how far apart the two roots are at each calibration pose (2 beta,
+    # folded into 0-180 deg): the diagnosis of a nearly tangent tendon
+    sep = np.degrees(2.0 * beta[0]) % 360.0
+    sep = min(sep, 360.0 - sep)
+    assert f"{sep:.0f} deg at {data.flexion_pose}" in str(exc.value)
 
 
 def test_many_subjects_reproduce_calibration_and_close_the_tendon():
