@@ -536,7 +536,8 @@ def refine_correlated(
     T = np.array(T_fit, dtype=float)
     c = T[:3, :3] @ smesh.centre + T[:3, 3]
     res = residuals
-    if res is None or res.J is None:
+    computed = res is None or res.J is None
+    if computed:
         res = outline_residuals(smesh, T, views, c, sample_mm=sample_mm, cell_mm=cell_mm)
     est = estimate_error_model(res, views, robust_scale_mm)
     used = est["correlated_fraction"] >= ESTIMATE_MIN_FRACTION
@@ -564,10 +565,12 @@ def refine_correlated(
             True,
             cost,
             view_fits(res, views),
-            evaluations=0 if residuals is not None else 1,
+            evaluations=1 if computed else 0,
             covariance=pose_covariance(Jw, rw),
             centre_world_mm=c,
             residuals=res,
         )
+    if used and computed:  # the evaluation above, outside refine_pose's count
+        out.evaluations += 1
     out.info["error_model"] = {**est, "used": bool(used)}
     return out

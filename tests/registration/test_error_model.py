@@ -276,3 +276,20 @@ def test_estimated_error_model_reduces_pose_error_on_correlated_outline_error() 
             assert fit.info["error_model"]["used"] and fit.converged
     rms = lambda e: float(np.sqrt(np.mean(np.square(e))))  # noqa: E731
     assert rms(e_gls) < 0.75 * rms(e_ols)
+
+
+def test_correlated_refit_reusing_the_first_fits_residuals_is_identical() -> None:
+    """Passing the independent-error fit's residuals (RegistrationResult.residuals) saves one
+    evaluation and gives bit-identical poses and a whitened covariance of the pose."""
+    m = long_bone_mesh("femur")
+    sm = SilhouetteMesh.from_trimesh(m)
+    T = true_pose("femur", 3)
+    views = _noisy_views(_true_outlines(m, T), np.random.default_rng(8), NoiseModel())
+    first = refine_pose(sm, views, perturb(T, np.random.default_rng(9), 3.0, 3.0, sm.centre))
+    assert first.residuals is not None
+    a = refine_correlated(sm, views, first.T_world_bone)
+    b = refine_correlated(sm, views, first.T_world_bone, residuals=first.residuals)
+    assert a.info["error_model"]["used"]
+    np.testing.assert_array_equal(a.T_world_bone, b.T_world_bone)
+    assert b.evaluations == a.evaluations - 1
+    assert b.covariance is not None and np.all(np.linalg.eigvalsh(b.covariance) > 0)
