@@ -66,27 +66,18 @@ FloatArray = NDArray[np.float64]
 _SCORE_CAP_MM = 5.0
 
 
-def outline_direction_world(
-    views: Sequence[ViewData], *, towards_open_end: bool = False
-) -> FloatArray:
+def outline_direction_world(views: Sequence[ViewData]) -> FloatArray:
     """Unit world direction (3,) whose projections best match a 2-D direction in every view.
 
-    The 2-D direction is the major principal axis of the traced points, or with
-    ``towards_open_end`` the direction from their centroid to the mean end point of the open
-    polylines (a long bone traced near the knee only: the shaft runs towards the open end; views
-    without end points fall back to the principal axis). The result points up (``z >= 0``).
+    The 2-D direction is the major principal axis of the traced points (the shaft direction
+    towards the open ends is :func:`open_end_direction_world`). The result points up
+    (``z >= 0``).
     """
     planes, dirs = [], []
     for v in views:
-        c = v.points_uv_mm.mean(axis=0)
-        q = v.points_uv_mm - c
+        q = v.points_uv_mm - v.points_uv_mm.mean(axis=0)
         evals, evecs = np.linalg.eigh(q.T @ q)
         du, dv = evecs[:, np.argmax(evals)]
-        e = v.endpoints_uv_mm
-        if towards_open_end and e is not None and len(e):
-            d2 = e.mean(axis=0) - c
-            if np.linalg.norm(d2) > 1e-6:
-                du, dv = d2 / np.linalg.norm(d2)
         d3 = np.zeros(3)
         d3[v.projection.horizontal_axis] = du
         d3[2] = dv
@@ -321,6 +312,12 @@ def translate_to_outlines(
     return T, total / max(n, 1)
 
 
+def _elongated(smesh: SilhouetteMesh) -> bool:
+    """A long bone (femur, tibia) rather than a compact one (patella): second principal SD
+    below 0.75 of the first."""
+    return bool(smesh.axis_sd_mm[1] < 0.75 * smesh.axis_sd_mm[0])
+
+
 def _polish(
     smesh: SilhouetteMesh,
     views: Sequence[ViewData],
@@ -336,8 +333,7 @@ def _polish(
     restarts at 20 deg fell back into it, at 30 or 40 deg they reached the truth).
     Repeated while a restart lowers the cost (at most two rounds).
     """
-    elongated = smesh.axis_sd_mm[1] < 0.75 * smesh.axis_sd_mm[0]
-    angles = (angle_deg,) if elongated else (angle_deg, 2.0 * angle_deg)
+    angles = (angle_deg,) if _elongated(smesh) else (angle_deg, 2.0 * angle_deg)
     n = 0
     for _ in range(2):
         T = best.T_world_bone
@@ -429,7 +425,7 @@ def auto_register(
         raise ValueError("need n_starts >= 1 and n_refine >= 1")
     t0 = time.perf_counter()
     n_spin = max(n_starts // 2, 2)
-    elongated = smesh.axis_sd_mm[1] < 0.75 * smesh.axis_sd_mm[0]
+    elongated = _elongated(smesh)
     kw_full = dict(
         max_iterations=max_iterations,
         tolerance_mm=tolerance_mm,
