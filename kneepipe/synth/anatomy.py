@@ -14,7 +14,7 @@ Femur (distal ~150 mm, cut flat at ``y = FEMUR_CUT_Y``):
       the posterior condyles as in real femora); ``h`` is the transverse profile: in the trochlea
       two convex facets (a rounded V whose lateral facet is longer and higher: crest heights
       ``troch_lat_h``/``troch_med_h``, crest distances ``troch_lat_w``/``troch_med_w``), in the
-      condylar region two rounded condyles; the two profiles blend over phi in [-95, -65] deg.
+      condylar region two rounded condyles; the two profiles blend over phi in [-125, -40] deg.
       The sulcus depth is ``groove_depth_scale`` x the facet heights.
     * The intercondylar notch removes the central slab ``|z - z_g| < notch_half_width``
       posterior-distal of Blumensaat's line.
@@ -64,7 +64,7 @@ CUT_MARGIN_MM = 5.0  # outline points whose 3D source is this close to a cut pla
 _GROOVE_PHI_DEG = np.array(
     [-250.0, -165.0, -115.0, -72.0, -50.0, -35.0, -12.5, 8.0, 35.0, 60.0, 80.0]
 )
-_GROOVE_R_MM = np.array([16.5, 16.5, 19.0, 23.0, 24.5, 26.5, 29.8, 32.0, 34.0, 31.0, 25.0])
+_GROOVE_R_MM = np.array([16.5, 16.5, 19.0, 23.2, 25.3, 27.0, 29.8, 32.0, 34.0, 31.0, 25.0])
 
 
 # --------------------------------------------------------------------------------------------
@@ -227,12 +227,37 @@ def _trochlear_profile(z: FloatArray, phi_deg: FloatArray, s: BoneShape) -> Floa
     hl = s.condyle_lat_h * (1 - ((z - s.condyle_z) / (s.condyle_half_width + 2)) ** 2)
     h_c = _smin(-hm, -hl, 4.0) * -1.0
     h_c = np.maximum(h_c, 0.5 * np.minimum(hm, hl))  # keep finite between the humps
-    m = _smoothstep(phi_deg, -95.0, -65.0)
+    # The blend and the distal flattening are long and shallow on purpose: a height change
+    # Delta over a smoothstep of length L adds up to 6 Delta / L^2 (mm/rad^2) to r'' and so
+    # flattens the sagittal profile where it lands. Over 30-55 deg they made the distal
+    # trochlea (where the patella sits at 90 deg) flat or concave, R > 100 mm.
+    m = _smoothstep(phi_deg, -125.0, -40.0)
     # the groove fades proximally into the anterior cortex, and the facets flatten distally
     # where the trochlea widens towards the notch
     fade = 1.0 - 0.6 * _smoothstep(phi_deg, 40.0, 75.0)
-    fade = fade * (1.0 - 0.65 * _smoothstep(-phi_deg, 10.0, 65.0))
+    fade = fade * (1.0 - 0.3 * _smoothstep(-phi_deg, 0.0, 110.0))
     return (1 - m) * h_c + m * h_t * fade
+
+
+def articular_radius(phi_deg: FloatArray, z: FloatArray, shape: BoneShape) -> FloatArray:
+    """Radius of the swept articular surface, ``r_g(phi) + h(phi, z)`` (mm, unit scale).
+
+    Parameters
+    ----------
+    phi_deg : (n,) float
+        Sagittal polar angle about the epicondylar midpoint (deg; 0 = anterior, -90 = distal),
+        femur canonical frame.
+    z : (n,) float
+        Mediolateral coordinate after the trochlear tilt (mm, unit scale; + lateral).
+    shape : BoneShape
+
+    Returns
+    -------
+    (n,) float
+        The surface's distance from the canonical z axis (the ML line through the
+        epicondylar midpoint) at that angle, mm at unit scale.
+    """
+    return groove_radius(phi_deg, shape) + _trochlear_profile(z, phi_deg, shape)
 
 
 def femur_sdf(P: FloatArray, s: BoneShape) -> FloatArray:
@@ -250,7 +275,7 @@ def femur_sdf(P: FloatArray, s: BoneShape) -> FloatArray:
     rho = np.hypot(x, y)
     phi = np.degrees(np.arctan2(y, x))
     phi = np.where(phi > 100.0, phi - 360.0, phi)  # continuous from -260 to 100 deg
-    r_surf = groove_radius(phi, s) + _trochlear_profile(zt, phi, s)
+    r_surf = articular_radius(phi, zt, s)
     d_art = rho - r_surf
     # angular wedge: the swept surface exists for phi in [-255, 80] deg (the proximal gap is
     # filled by the metaphysis)

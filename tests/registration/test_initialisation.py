@@ -2,13 +2,11 @@
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
-import trimesh
 
 from kneepipe.config import load_config
 from kneepipe.geometry.projection import Projection, projection_from_geometry
@@ -53,20 +51,29 @@ def test_open_end_direction_combines_unnormalised_view_vectors() -> None:
     assert open_end_direction_world([ViewData("frontal", proj["frontal"], pts)]) is None
 
 
-def test_flexed_femur_is_not_registered_flipped() -> None:
-    """Sample subject S02 at EOS_90: the femur's shaft points almost along the frontal beam and
-    the traced outline covers the condyles only. Without the open-end constraint the search
-    returned the femur flipped by 160 deg (condyles on the traced condyles, shaft where nothing
-    was traced); from the real files it must land within 1 mm / 1 deg of the truth."""
-    subj = SAMPLE / "subjects" / "S02"
-    cfg = load_config(SAMPLE / "study.yaml")
+#: The sample subject S02 femur at EOS_90 as the generator wrote it on 2026-12-14 (mesh in its MRI
+#: frame, the two traced femur outlines, the true pose): kept as a fixture because later sample
+#: data no longer hold this geometry.
+FLIPPED_FEMUR_CASE = Path(__file__).resolve().parent / "data" / "flipped_femur_s02_eos90.npz"
+
+
+def _flipped_femur_case() -> tuple[SilhouetteMesh, list[ViewData], np.ndarray]:
+    case = np.load(FLIPPED_FEMUR_CASE)
+    cfg = load_config(SAMPLE / "study.yaml")  # the same EOS geometry as when the case was written
     views = []
     for v in ("frontal", "lateral"):
-        d = json.loads((subj / "eos" / "EOS_90" / f"{v}_femur.json").read_text())
+        lines = [case[k] for k in sorted(case.files) if k.startswith(f"{v}_polyline_")]
         proj = projection_from_geometry(v, getattr(cfg.imaging, v))
-        views.append(view_from_polylines(v, proj, d["polylines"], bool(d["closed"]), 1.0))
-    sm = SilhouetteMesh.from_trimesh(trimesh.load(subj / "mri" / "femur.stl", force="mesh"))
-    T = np.asarray(json.loads((subj / "truth" / "poses.json").read_text())["EOS_90"]["femur"])
+        views.append(view_from_polylines(v, proj, lines, False, 1.0))
+    return SilhouetteMesh(case["vertices_mm"], case["faces"]), views, case["T_world_bone_true"]
+
+
+def test_flexed_femur_is_not_registered_flipped() -> None:
+    """S02 at EOS_90 (fixture above): the femur's shaft points 21 deg from the frontal beam and
+    the traced outline covers the condyles only. Without the open-end constraint the search
+    returned the femur flipped by 160 deg (condyles on the traced condyles, shaft where nothing
+    was traced); from these noisy outlines it must land within 1 mm / 1 deg of the truth."""
+    sm, views, T = _flipped_femur_case()
     res = auto_register(sm, views)
     assert mtre_mm(sm.vertices, T, res.T_world_bone) < 1.0
     assert rotation_error_deg(T, res.T_world_bone) < 1.0
