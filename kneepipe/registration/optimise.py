@@ -67,6 +67,16 @@ The size of a step is the largest displacement it gives any point of the bone,
   with median / 95th-percentile errors unchanged within their sampling error (femur 0.26 / 0.42
   mm either way, tibia 0.19 / 0.28-0.30 mm; the patella's flat optimum moves its median by
   +-0.1 mm with any change of the stopping point);
+* converged without a trial: the decrease the local Gauss-Newton model promises for the next
+  (damped) step, ``-(g . delta + delta . A delta / 2)``, is below ``FTOL`` of the model's cost
+  ``|rw|^2 / 2``. Near the optimum the noisy matches make most trial steps fail by a few 0.1 %
+  of the cost; without this test each fit spent 4-8 evaluations on rejected steps while lambda
+  grew x8 until the step fell below ``tolerance_mm``. Measured on the 10-subject cohort (150
+  refinements per bone from 5 mm / 5 deg, with the correlated re-fit): 6.5-7.5 instead of 12
+  evaluations, 0.044 / 0.048 / 0.029 s instead of 0.064 / 0.066 / 0.039 s (femur / tibia /
+  patella), median mTRE / rotation femur 0.215 / 0.257 against 0.225 / 0.288, tibia 0.190 /
+  0.276 against 0.182 / 0.264, patella 0.54 / 2.2 either way (differences within sampling
+  error);
 * not converged: ``max_iterations`` LM iterations (accepted steps) or ``3 * max_iterations``
   cost evaluations were used up first.
 """
@@ -321,6 +331,12 @@ def refine_pose(
                 lam *= 8.0
                 continue
             move = float(np.linalg.norm(delta[3:]) + np.linalg.norm(delta[:3]) * smesh.radius)
+            # decrease the local (Gauss-Newton) model promises for this step: below ftol of the
+            # model's cost no evaluation is needed to call the cost flat (module docstring)
+            predicted = -float(g @ delta + 0.5 * delta @ (A @ delta))
+            if predicted <= ftol * 0.5 * float(rw @ rw):
+                flat = True
+                break
             T_try = apply_increment(T, delta, centre)
             n_eval += 1
             try:

@@ -84,7 +84,7 @@ from ..registration import (
 
 STAGE = "register"
 PER_SUBJECT = True
-ALGORITHM_VERSION = "4"
+ALGORITHM_VERSION = "5"
 log = get_logger("register")
 
 

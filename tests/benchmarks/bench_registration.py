@@ -75,6 +75,8 @@ from kneepipe.registration import (  # noqa: E402
     register_from,
     view_from_polylines,
 )
+from kneepipe.registration.cost import outline_residuals  # noqa: E402
+from kneepipe.registration.optimise import whitened  # noqa: E402
 from kneepipe.synth.imaging import NoiseModel, noisy_outline  # noqa: E402
 
 TARGETS = {"femur": (0.2, 0.3), "tibia": (0.2, 0.3), "patella": (0.3, 0.8)}
@@ -151,6 +153,13 @@ def _final(sm: SilhouetteMesh, views: list[ViewData], res):
     return refine_correlated(sm, views, res.T_world_bone, residuals=res.residuals)
 
 
+def _independent_cost(sm: SilhouetteMesh, views: list[ViewData], T: np.ndarray) -> float:
+    """Huber cost (mm^2) of a pose under the independent-error model, the same for any pose."""
+    c = T[:3, :3] @ sm.centre + T[:3, 3]
+    res = outline_residuals(sm, T, views, c)
+    return whitened(res, views, REFINE_KW.get("robust_scale_mm", 1.0), 0.0, 0.0)[2]
+
+
 def run_case(
     bone: str,
     sm: SilhouetteMesh,
@@ -170,9 +179,12 @@ def run_case(
     rec["auto_rot"].append(e[1])
     rec["auto_ok"].append(_success(bone, *e))
     ref = _final(sm, views, refine_pose(sm, views, T, **REFINE_KW))  # optimum near the truth
-    # automatic search found a worse minimum than the one next to the truth (a search failure)
+    # automatic search found a worse minimum than the one next to the truth (a search failure);
+    # both poses scored by one cost (the final costs belong to two different estimated models)
     rec["auto_worse"].append(
-        res.cost > ref.cost * 1.01 and mtre_mm(V, ref.T_world_bone, res.T_world_bone) > 0.25
+        _independent_cost(sm, views, res.T_world_bone)
+        > _independent_cost(sm, views, ref.T_world_bone) * 1.01
+        and mtre_mm(V, ref.T_world_bone, res.T_world_bone) > 0.25
     )
     rec["auto_same"].append(mtre_mm(V, ref.T_world_bone, res.T_world_bone) <= 0.25)
     # refinement from 5 mm / 5 deg
