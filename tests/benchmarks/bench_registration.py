@@ -189,11 +189,11 @@ def run_case(
     rec["auto_same"].append(mtre_mm(V, ref.T_world_bone, res.T_world_bone) <= 0.25)
     # refinement from 5 mm / 5 deg
     c0 = _cpu()
-    r5 = _final(
-        sm, views, refine_pose(sm, views, perturb(T, rng, 5.0, 5.0, sm.centre), **REFINE_KW)
-    )
+    r5_first = refine_pose(sm, views, perturb(T, rng, 5.0, 5.0, sm.centre), **REFINE_KW)
+    r5 = _final(sm, views, r5_first)
     rec["sec_refine"].append(_cpu() - c0)
-    rec["refine_evals"].append(r5.evaluations)
+    # both fits' evaluations (the correlated re-fit counts only its own)
+    rec["refine_evals"].append(r5.evaluations + (r5_first.evaluations if r5 is not r5_first else 0))
     rec["mtre"].append(mtre_mm(V, T, r5.T_world_bone))
     rec["rot"].append(rotation_error_deg(T, r5.T_world_bone))
     for r in (10.0, 20.0):
