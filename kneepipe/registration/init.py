@@ -92,23 +92,59 @@ def outline_direction_world(views: Sequence[ViewData]) -> FloatArray:
     return w if w[2] >= 0 else -w
 
 
-def open_end_direction_world(views: Sequence[ViewData]) -> FloatArray | None:
-    """Signed unit world direction (3,) from the traced points towards the open polyline ends.
+def open_end_gap_uv(view: ViewData) -> FloatArray | None:
+    """End points (2, 2) of the widest gap between the traced polyline ends (detector mm).
 
-    A long bone traced near the knee only: its shaft runs towards the open ends. Per view the
-    2-D vector from the traced centroid to the mean end point (detector mm) gives the world
-    component along the view's ``u`` axis and, averaged over the views, the vertical one. The
-    vectors are combined UNnormalised, so a view that sees the shaft foreshortened (a femur
-    pointing at the frontal source in deep flexion) adds a short component instead of a noisy
-    unit direction. None when no view has open polylines.
+    A long bone's cut end leaves the widest gap of its traced outline (the shaft's projected
+    width, 25-35 mm); stretches missing where two bones overlap leave narrower ones (4-15 mm in
+    the synthetic noise model) and must not be taken for it: on one subject of a 100-subject
+    cohort at EOS_0 four of the six polyline ends lay on the joint line, the mean end point
+    pointed the femur's shaft down and the tibia's up, and both were registered upside down.
+    Gaps pair each polyline end with the nearest end of another polyline, nearest pairs first;
+    a single polyline's gap lies between its own two ends. ``endpoints_uv_mm`` holds (start,
+    end) of each polyline in turn, as :func:`kneepipe.registration.view_from_polylines` writes
+    it (an odd count: every end is treated as its own polyline). None when the outline is
+    closed.
+    """
+    e = view.endpoints_uv_mm
+    if e is None or len(e) < 2:
+        return None
+    e = np.asarray(e, dtype=float)
+    owner = np.arange(len(e)) // 2 if len(e) % 2 == 0 else np.arange(len(e))
+    D = np.linalg.norm(e[:, None] - e[None], axis=-1)
+    D[np.eye(len(e), dtype=bool)] = np.inf
+    if owner.max() > 0:
+        D[owner[:, None] == owner[None]] = np.inf
+    gaps = []
+    while np.isfinite(D).any():
+        i, j = np.unravel_index(np.argmin(D), D.shape)
+        gaps.append((D[i, j], i, j))
+        D[[i, j], :] = np.inf
+        D[:, [i, j]] = np.inf
+    if not gaps:
+        return None
+    _, i, j = max(gaps)
+    return e[[i, j]]
+
+
+def open_end_direction_world(views: Sequence[ViewData]) -> FloatArray | None:
+    """Signed unit world direction (3,) from the traced points towards the open (cut) end.
+
+    A long bone traced near the knee only: its shaft runs towards the open end, the widest gap
+    of the traced outline (:func:`open_end_gap_uv`). Per view the 2-D vector from the traced
+    centroid to the middle of that gap (detector mm) gives the world component along the view's
+    ``u`` axis and, averaged over the views, the vertical one. The vectors are combined
+    UNnormalised, so a view that sees the shaft foreshortened (a femur pointing at the frontal
+    source in deep flexion) adds a short component instead of a noisy unit direction. None
+    when no view has open polylines.
     """
     acc = np.zeros(3)
     n_v = 0
     for v in views:
-        e = v.endpoints_uv_mm
-        if e is None or not len(e):
+        gap = open_end_gap_uv(v)
+        if gap is None:
             continue
-        d2 = e.mean(axis=0) - v.points_uv_mm.mean(axis=0)
+        d2 = gap.mean(axis=0) - v.points_uv_mm.mean(axis=0)
         acc[v.projection.horizontal_axis] += d2[0]
         acc[2] += d2[1]
         n_v += 1
@@ -193,9 +229,10 @@ def _extent(x: FloatArray) -> tuple[float, float]:
 
 
 def _open_ends(view: ViewData, tol_mm: float = 3.0) -> tuple[bool, bool]:
-    """(bottom_open, top_open): does a traced polyline end at the low / high end of the extent."""
-    e = view.endpoints_uv_mm
-    if e is None or len(e) == 0:
+    """(bottom_open, top_open): does the open end (:func:`open_end_gap_uv`) lie at the low /
+    high end of the traced extent."""
+    e = open_end_gap_uv(view)
+    if e is None:
         return False, False
     lo, hi = _extent(view.points_uv_mm[:, 1])
     return bool(np.any(e[:, 1] < lo + tol_mm)), bool(np.any(e[:, 1] > hi - tol_mm))

@@ -84,7 +84,7 @@ from ..registration import (
 
 STAGE = "register"
 PER_SUBJECT = True
-ALGORITHM_VERSION = "5"
+ALGORITHM_VERSION = "6"
 log = get_logger("register")
 
 

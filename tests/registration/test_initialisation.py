@@ -12,7 +12,11 @@ from kneepipe.config import load_config
 from kneepipe.geometry.projection import Projection, projection_from_geometry
 from kneepipe.geometry.silhouette import SilhouetteMesh
 from kneepipe.registration import ViewData, auto_register, view_from_polylines
-from kneepipe.registration.init import open_end_direction_world, shaft_direction_mesh
+from kneepipe.registration.init import (
+    open_end_direction_world,
+    open_end_gap_uv,
+    shaft_direction_mesh,
+)
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from synthetic_bones import long_bone_mesh, mtre_mm, patella_mesh, rotation_error_deg
@@ -49,6 +53,29 @@ def test_open_end_direction_combines_unnormalised_view_vectors() -> None:
     expect = np.array([42.0 - c[0], 0.0 - c[0], 5.0 - c[1]])
     np.testing.assert_allclose(w, expect / np.linalg.norm(expect), atol=1e-12)
     assert open_end_direction_world([ViewData("frontal", proj["frontal"], pts)]) is None
+
+
+def test_open_end_is_the_widest_gap_not_a_stretch_missing_at_the_joint() -> None:
+    """A femur traced at EOS_0 with its cut 30 mm wide at the top and two stretches (12 and
+    14 mm) missing at the joint line, where the tibia overlaps it: four of the six polyline ends
+    lie at the bottom. The open end is the top gap, and the shaft direction points up (the mean
+    of all ends pointed down, and the femur was registered upside down)."""
+    proj = Projection("frontal", "eos", 987.0, 1300.0)
+    left = np.column_stack([np.full(161, 15.0), np.linspace(120.0, -40.0, 161)])
+    bottom = np.column_stack([np.linspace(1.0, -9.0, 11), np.full(11, -41.0)])
+    right = np.column_stack([np.full(161, -15.0), np.linspace(-40.0, 120.0, 161)])
+    lines = [left, bottom, right]
+    pts = np.vstack(lines)
+    ends = np.vstack([line[[0, -1]] for line in lines])
+    view = ViewData("frontal", proj, pts, ends)
+    gap = open_end_gap_uv(view)
+    np.testing.assert_allclose(sorted(gap[:, 0]), [-15.0, 15.0])
+    np.testing.assert_allclose(gap[:, 1], [120.0, 120.0])
+    assert open_end_direction_world([view])[2] > 0.99
+    # one open polyline: its own two ends are the gap
+    single = ViewData("frontal", proj, left, left[[0, -1]])
+    np.testing.assert_allclose(open_end_gap_uv(single), left[[0, -1]])
+    assert open_end_gap_uv(ViewData("frontal", proj, pts)) is None  # closed outline
 
 
 #: The sample subject S02 femur at EOS_90 as the generator wrote it on 2026-12-14 (mesh in its MRI
