@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import subprocess
 import sys
 from pathlib import Path
 
@@ -35,11 +34,12 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO))
 
-from kneepipe.config import load_config  # noqa: E402
 from kneepipe.geometry.transforms import invert_transform  # noqa: E402
 from kneepipe.models import build_models  # noqa: E402
-from kneepipe.paths import StudyPaths  # noqa: E402
 from kneepipe.stages import calibrate  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_truth_errors import run_study  # noqa: E402
 
 COLUMNS = ("pipeline", "true axes", "true poses", "truth")
 
@@ -69,12 +69,7 @@ def outcome(cfg, data) -> str:
 
 
 def main() -> None:
-    study = Path(sys.argv[1]) if len(sys.argv) > 1 else REPO / "configs" / "sample-study.yaml"
-    subprocess.run(
-        [sys.executable, "-m", "kneepipe", "run", str(study), "--keep-going", "--quiet"], check=True
-    )
-    cfg = load_config(study)
-    paths = StudyPaths.from_config(cfg)
+    cfg, paths = run_study(sys.argv)
     subjects = sorted(p.name for p in Path(cfg.subjects.root).iterdir() if p.is_dir())
     counts = dict.fromkeys(COLUMNS, 0)
     rows = []

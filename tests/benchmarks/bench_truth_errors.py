@@ -18,19 +18,25 @@ import pandas as pd
 REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO))
 
-from kneepipe.config import load_config  # noqa: E402
+from kneepipe.config import StudyConfig, load_config  # noqa: E402
 from kneepipe.paths import StudyPaths  # noqa: E402
 
 PF = ["ml", "ap", "si", "flexion", "rotation", "tilt"]
 
 
-def main() -> None:
-    study = Path(sys.argv[1]) if len(sys.argv) > 1 else REPO / "configs" / "sample-study.yaml"
+def run_study(argv: list[str]) -> tuple[StudyConfig, StudyPaths]:
+    """Bring the study ``argv[1]`` (default: the committed sample) up to date with ``kneepipe
+    run --keep-going`` (cached) and return its config and paths."""
+    study = Path(argv[1]) if len(argv) > 1 else REPO / "configs" / "sample-study.yaml"
     subprocess.run(
         [sys.executable, "-m", "kneepipe", "run", str(study), "--keep-going", "--quiet"], check=True
     )
     cfg = load_config(study)
-    paths = StudyPaths.from_config(cfg)
+    return cfg, StudyPaths.from_config(cfg)
+
+
+def main() -> None:
+    cfg, paths = run_study(sys.argv)
     kin = pd.read_csv(paths.kinematics)
     truth = pd.concat(
         [pd.read_csv(paths.inputs(s).truth_dir / "kinematics.csv") for s in kin["subject"].unique()]

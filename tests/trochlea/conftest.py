@@ -165,19 +165,30 @@ def knee_ml(knee):
 
 
 @pytest.fixture(scope="session")
-def knee_selections(knee, knee_surfaces, knee_ml):
-    """Automatic selections over all five poses (margin 1.5 mm)."""
+def select_knee(knee, knee_surfaces, knee_ml):
+    """``select_knee(**options)``: automatic selections of the synthetic knee over all five
+    poses (margin 1.5 mm), with extra ``select_surfaces`` options."""
     from kneepipe.trochlea import select_surfaces
 
-    F, P, T = knee_surfaces
-    return select_surfaces(
-        F,
-        P,
-        T,
-        {p: knee.T_femur_patella(a) for p, a in knee.patella_angle.items()},
-        {p: knee.T_femur_tibia(a) for p, a in knee.tibia_angle.items()},
-        extension_pose="EOS_0",
-        flexion_pose="EOS_90",
-        ml_dir=knee_ml,
-        gap_margin_mm=1.5,
-    )
+    def run(**options):
+        F, P, T = knee_surfaces
+        return select_surfaces(
+            F,
+            P,
+            T,
+            {p: knee.T_femur_patella(a) for p, a in knee.patella_angle.items()},
+            {p: knee.T_femur_tibia(a) for p, a in knee.tibia_angle.items()},
+            extension_pose="EOS_0",
+            flexion_pose="EOS_90",
+            ml_dir=knee_ml,
+            gap_margin_mm=1.5,
+            **options,
+        )
+
+    return run
+
+
+@pytest.fixture(scope="session")
+def knee_selections(select_knee):
+    """Automatic selections over all five poses (margin 1.5 mm)."""
+    return select_knee()

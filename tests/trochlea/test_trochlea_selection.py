@@ -362,26 +362,13 @@ def test_facing_mask():
     np.testing.assert_array_equal(facing_mask(p, n, closest, n_other, 30.0), [1, 0, 0, 1])
 
 
-def test_condyles_exclude_the_notch_band(knee, surfaces, ml):
+def test_condyles_exclude_the_notch_band(knee, ml, select_knee):
     # rule 2b: the notch band is the ML gap between the two tf_flexion patches (the tibia faces
     # the condyles at 4 <= |s| <= 15, the femoral facets start at |s| = 3); both condylar
     # surfaces keep out of it, at extension too
-    F, P, T = surfaces
     m = ml / np.linalg.norm(ml)
     mid = 0.5 * (knee.landmarks["medial_epicondyle"] + knee.landmarks["lateral_epicondyle"])
-    sel = select_surfaces(
-        F,
-        P,
-        T,
-        {p: knee.T_femur_patella(a) for p, a in knee.patella_angle.items()},
-        {p: knee.T_femur_tibia(a) for p, a in knee.tibia_angle.items()},
-        extension_pose="EOS_0",
-        flexion_pose="EOS_90",
-        ml_dir=ml,
-        gap_margin_mm=1.5,
-        dense_spacing_mm=0.5,
-        ml_midpoint=mid,
-    )
+    sel = select_knee(dense_spacing_mm=0.5, ml_midpoint=mid)
     s_mid = float(mid @ m)
     for key, pose in (("tf_extension", "EOS_0"), ("tf_flexion", "EOS_90")):
         lo, hi = sel[f"{key}_medial"].info[pose]["medial"]["notch_band_mm"]
