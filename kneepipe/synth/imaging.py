@@ -49,7 +49,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 import shapely
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 from scipy.ndimage import gaussian_filter1d
 
 from kneepipe.geometry.projection import Projection
@@ -117,6 +117,29 @@ class NoiseModel:
         return float(
             np.sqrt(self.white_sd_mm**2 + self.correlated_sd_mm**2 + self.pixel_mm**2 / 12)
         )
+
+    def offset_covariance(self, arc_mm: ArrayLike, perimeter_mm: float | None = None) -> FloatArray:
+        """Covariance (n, n) (mm^2) of the normal offsets of points at the given arc positions.
+
+        What :func:`noisy_outline` draws, quantisation included as its variance: white noise
+        filtered by a Gaussian of SD ``correlation_mm`` along the arc has correlation
+        ``exp(-d^2 / (4 correlation_mm^2))``, so ``Sigma = correlated_sd^2 exp(-d^2 / (4 l^2)) +
+        (white_sd^2 + pixel^2 / 12) I``. Missing stretches and the loop clean-up are not modelled.
+
+        Parameters
+        ----------
+        arc_mm : (n,) float
+            Arc position of each point along one outline (mm).
+        perimeter_mm : float, optional
+            Perimeter of a closed outline (distances wrap around); None for an open one.
+        """
+        a = np.asarray(arc_mm, dtype=float)
+        d = np.abs(a[:, None] - a[None, :])
+        if perimeter_mm is not None:
+            d = np.minimum(d, perimeter_mm - d)
+        rho = np.exp(-(d**2) / (4.0 * self.correlation_mm**2))
+        white = self.white_sd_mm**2 + self.pixel_mm**2 / 12.0
+        return self.correlated_sd_mm**2 * rho + white * np.eye(len(a))
 
     def to_dict(self) -> dict:
         d = asdict(self)

@@ -14,7 +14,13 @@ from PIL import Image
 from kneepipe.config import config_from_dict
 from kneepipe.geometry.projection import Projection
 from kneepipe.synth import study_yaml_text
-from kneepipe.synth.imaging import lunge_femur_poses, mask_png, true_outline
+from kneepipe.synth.imaging import (
+    NoiseModel,
+    lunge_femur_poses,
+    mask_png,
+    noisy_outline,
+    true_outline,
+)
 
 
 def test_mask_area_and_pixel_convention() -> None:
@@ -61,3 +67,26 @@ def test_study_yaml_text_is_a_valid_config(masks: bool) -> None:
     assert cfg.imaging.frontal.projection == "pinhole"
     assert cfg.calibration_poses == ["EOS_0", "EOS_90"]
     assert (cfg.import_.mask_pixel_mm == 0.2) is masks
+
+
+def test_noise_model_covariance_matches_the_generators_draws() -> None:
+    """NoiseModel.offset_covariance is what noisy_outline draws (the registration bound uses it)."""
+    noise = NoiseModel()
+    n = 400
+    line = np.stack([np.arange(n) * noise.spacing_mm, np.zeros(n)], axis=1)
+    rng = np.random.default_rng(3)
+    offsets = []
+    for _ in range(300):
+        (noisy,), _ = noisy_outline(rng, [line], False, [], noise)
+        assert len(noisy) == n  # a straight line keeps every point
+        offsets.append(noisy[:, 1])
+    V = np.asarray(offsets)[:, 60:-60]  # away from the filter's reflecting ends
+    V = V - V.mean()
+    model = noise.offset_covariance(np.arange(n) * noise.spacing_mm)
+    for lag_mm in (0.0, 4.0, 8.0, 12.0):
+        k = round(lag_mm / noise.spacing_mm)
+        empirical = float(np.mean(V[:, : V.shape[1] - k] * V[:, k:]))
+        assert empirical == pytest.approx(model[0, k], rel=0.1), lag_mm
+    # a closed outline's distances wrap around its perimeter
+    closed = noise.offset_covariance([0.0, 99.0], perimeter_mm=100.0)
+    assert closed[0, 1] == pytest.approx(noise.correlated_sd_mm**2 * np.exp(-1 / (4 * 36.0)))
