@@ -35,7 +35,8 @@ tables: $(COHORT)/study.yaml
 	@echo "report: $(COHORT)/output/report (table1.md ... figure3.png)"
 	@cat $(COHORT)/output/report/table1.md
 
-$(COHORT)/study.yaml: $(STAMP) $(wildcard kneepipe/synth/*.py)
+# the truth's trochlear axes use the trochlea stage's fit (kneepipe/trochlea), so it is a source too
+$(COHORT)/study.yaml: $(STAMP) $(wildcard kneepipe/synth/*.py) $(wildcard kneepipe/trochlea/*.py)
 	rm -rf $(COHORT)
 	$(BIN)/kneepipe synth --subjects 10 --seed 2019 $(COHORT)
 

@@ -109,7 +109,7 @@ HINGE_POSES = "all"
 #: Wider selection margins tried when a single-pose facet has too few vertices (mm).
 MARGIN_STEPS_MM = (4.0, 6.0, 8.0, 10.0)
 #: Bump when the algorithm changes results (part of the cache key).
-ALGORITHM_VERSION = 8
+ALGORITHM_VERSION = 9
 USER_SELECTIONS = "selections.json"
 
 

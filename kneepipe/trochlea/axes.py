@@ -66,6 +66,22 @@ facets use all three checks; the trochlear facets (hinge, efc, ffc) only an axis
 60 deg from ML (:data:`FALLBACK_LIMITS`: their free axes legitimately tilt 10-48 deg, but a
 shallow extension facet can fit a cylinder lying along the groove).
 
+Condylar rims. A surface of revolution about an ML-parallel axis whose radius changes slowly
+along ML has its normals close to the sagittal plane (a cylinder's are in it). Where a condyle
+turns into the intercondylar notch or down its side, the normals tilt towards ML and the radius
+falls faster than any quadratic follows; the degree-2 profile then trades the rim's fall-off
+against the circle's centre. So the condylar (tf) facets' ML-constrained fit uses only the
+points whose normal is within :data:`CONDYLAR_MAX_NORMAL_TILT_DEG` (30 deg) of the sagittal
+plane (:func:`sagittal_points`; not applied when it would keep less than 30 % of the patch),
+and the facet centre stays that of the whole patch. 30 deg: the crown of a barrel of coronal
+radius 25 mm tilts 24 deg at 10 mm from its top. Measured on the 10-subject cohort, where the
+stage's and the truth's tf_flexion patches covered the same sagittal arc and ML range within
+0.5 mm and their points lay within 0.05 mm of a common axis: the untrimmed fits' radii still
+differed by 1.5-2.4 mm (S07, S01 lateral), the stage's patch holding a few more points on the
+notch-side rim, 0.3-0.5 mm lower; the facet centre moves with the radius. The trochlear facets
+are not trimmed: they are cones whose normals legitimately tilt 15-30 deg from the sagittal
+plane.
+
 Why not a sphere for the distal condyles (tf_extension)? A sphere centre is also well posed
 on a small patch, and the distal condyle is nearly spherical. But (1) the joint axes are lines
 through two centres of SAGITTAL curvature (the paper's cylinders; the TF moving-axis model
@@ -117,6 +133,11 @@ MAX_AXIS_SD_DEG = 10.0
 #: Degree of the radius profile along ML of the ML-constrained refit (module docstring):
 #: 2 = a surface of revolution whose radius is quadratic in the ML coordinate (cone + barrel).
 CONSTRAINED_RADIUS_DEGREE = 2
+#: Condylar facets: the ML-constrained fit uses the points whose outward normal lies within
+#: this angle (deg) of the sagittal plane (module docstring, "Condylar rims").
+CONDYLAR_MAX_NORMAL_TILT_DEG = 30.0
+#: The rim trim is not applied when it would keep fewer than this fraction of the patch.
+SAGITTAL_MIN_KEPT_FRACTION = 0.3
 
 
 def plausibility(
@@ -211,6 +232,40 @@ def _score(fit: CylinderFit, points: FloatArray, robust: bool) -> float:
     return float(1.4826 * np.median(np.abs(res))) if robust else float(np.sqrt(np.mean(res**2)))
 
 
+def sagittal_points(
+    points: FloatArray,
+    normals: FloatArray,
+    ml_dir: FloatArray,
+    max_tilt_deg: float | None,
+    min_points: int,
+) -> FloatArray:
+    """Patch points whose outward normal is within ``max_tilt_deg`` of the sagittal plane.
+
+    Parameters
+    ----------
+    points, normals : (n, 3) float
+        Patch points (femur mesh frame, mm) and their outward unit normals.
+    ml_dir : (3,) float
+        Unit medial-to-lateral direction (the sagittal plane's normal).
+    max_tilt_deg : float or None
+        Largest angle between a kept point's normal and the sagittal plane (deg); None keeps
+        every point.
+    min_points : int
+        The trim is not applied (all points returned) when it would keep fewer than this or
+        than :data:`SAGITTAL_MIN_KEPT_FRACTION` of the patch.
+
+    Returns
+    -------
+    (k, 3) float
+    """
+    if max_tilt_deg is None:
+        return points
+    keep = np.abs(normals @ ml_dir) <= np.sin(np.radians(max_tilt_deg))
+    if keep.sum() < max(min_points, SAGITTAL_MIN_KEPT_FRACTION * len(points)):
+        return points
+    return points[keep]
+
+
 def _constrained(p: FloatArray, m: FloatArray, robust: bool, min_points: int) -> CylinderFit:
     """ML-constrained refit: the radius profile of :data:`CONSTRAINED_RADIUS_DEGREE`, else a
     lower degree when that one's radius is outside :data:`RADIUS_RANGE_MM` (a short patch can
@@ -275,6 +330,9 @@ def fit_policy(surface: str) -> dict[str, object]:
         "ml_constrained": axis in ML_CONSTRAINED_AXES,
         "fallback": axis in FALLBACK_AXES,
         "fallback_limits": FALLBACK_LIMITS[kind],
+        "constrained_max_normal_tilt_deg": (
+            CONDYLAR_MAX_NORMAL_TILT_DEG if kind == "condylar" else None
+        ),
     }
 
 
@@ -291,6 +349,7 @@ def fit_facet(
     fallback: bool = True,
     ml_constrained: bool = False,
     fallback_limits: Mapping[str, object] | None = None,
+    constrained_max_normal_tilt_deg: float | None = None,
 ) -> FacetFit:
     """Multi-start cylinder fit of one facet patch and its facet centre.
 
@@ -322,6 +381,10 @@ def fit_facet(
     fallback_limits : mapping, optional
         Keyword limits for :func:`plausibility` (e.g. ``max_angle_to_ml_deg``); None: its
         defaults.
+    constrained_max_normal_tilt_deg : float, optional
+        The ML-constrained fit uses only the points whose normal is within this angle of the
+        sagittal plane (:func:`sagittal_points`; condylar rims, module docstring); the facet
+        centre stays that of the whole patch. None: every point.
 
     Returns
     -------
@@ -414,7 +477,12 @@ def fit_facet(
         if ml_constrained:  # the policy, not a fallback: the free fit is a diagnostic only
             reason = "ML-constrained fit requested" + (f" (free fit: {reason})" if reason else "")
         try:
-            con = _constrained(p, m, robust, min_points)
+            con = _constrained(
+                sagittal_points(p, nrm, m, constrained_max_normal_tilt_deg, min_points),
+                m,
+                robust,
+                min_points,
+            )
         except ValueError as exc:
             note = (
                 f"free cylinder implausible ({reason}) and the ML-constrained refit failed: {exc}"

@@ -9,7 +9,7 @@ import pytest
 
 from kneepipe.geometry.fits import CylinderFit, FitWarning
 from kneepipe.trochlea import fit_facet
-from kneepipe.trochlea.axes import RADIUS_RANGE_MM, plausibility
+from kneepipe.trochlea.axes import RADIUS_RANGE_MM, fit_policy, plausibility, sagittal_points
 from kneepipe.trochlea.selection import notch_position, sagittal_window
 
 ML = np.array([0.0, 0.0, 1.0])
@@ -107,3 +107,43 @@ def test_sagittal_window_drops_surfaces_far_from_the_contact():
     d = np.array([4.0, 5.0, 5.0, 6.0, 6.0])
     keep = sagittal_window(pts, d, ML, np.zeros(3), 45.0)
     assert keep.tolist() == [True, True, True, False, False]
+
+
+def _condyle_with_rim(n=3000, seed=0):
+    """A condyle whose crown is a barrel (radius quadratic in ML) and whose notch-side rim
+    falls away faster (radius cubic beyond z = 6 mm): surface of revolution about the z axis."""
+    rng = np.random.default_rng(seed)
+    phi = np.radians(-180.0 + rng.uniform(-25.0, 25.0, n))
+    z = rng.uniform(-8.0, 12.0, n)
+    rim = np.clip(z - 6.0, 0.0, None)
+    r = 28.0 - z**2 / (2 * 25.0) - rim**3 / 12.0
+    dr = -z / 25.0 - rim**2 / 4.0
+    pts = np.column_stack([r * np.cos(phi), r * np.sin(phi), z])
+    nrm = np.column_stack([np.cos(phi), np.sin(phi), -dr])
+    return pts, nrm / np.linalg.norm(nrm, axis=1)[:, None], z
+
+
+def test_condylar_rim_trim_recovers_the_crown_profile():
+    # the crown's normals tilt up to atan(8 / 25) = 18 deg from the sagittal plane, the rim's
+    # beyond 30 deg: trimmed, the degree-2 profile is exact and the axis (x = y = 0) recovered
+    pts, nrm, z = _condyle_with_rim()
+    trimmed = sagittal_points(pts, nrm, ML, 30.0, 30)
+    assert len(trimmed) < len(pts) and trimmed[:, 2].max() > 6.0  # the rim starts, not cut at 6
+    tilt = np.degrees(np.arcsin(np.abs(nrm[:, 2])))
+    assert np.all(tilt[z < 6.0] < 30.0)  # the whole crown is kept
+    kw = {"ml_constrained": True, "robust": False}
+    full, _ = _fit(pts, nrm, **kw)
+    rim_off, _ = _fit(pts, nrm, constrained_max_normal_tilt_deg=30.0, **kw)
+    off_axis = lambda f: float(np.hypot(*f.cylinder.point[:2]))  # noqa: E731
+    assert off_axis(full) > 0.5  # the rim biases the untrimmed profile
+    assert off_axis(rim_off) < 0.15
+    # the facet centre stays on the axis at the whole patch's centroid
+    assert rim_off.centre[2] == pytest.approx(pts[:, 2].mean(), abs=1e-9)
+    # a trim that would keep too little is not applied
+    assert len(sagittal_points(pts, nrm, ML, 0.5, 30)) == len(pts)
+    assert len(sagittal_points(pts, nrm, ML, None, 30)) == len(pts)
+
+
+def test_condylar_policy_trims_and_trochlear_does_not():
+    assert fit_policy("tf_flexion_lateral")["constrained_max_normal_tilt_deg"] == 30.0
+    assert fit_policy("efc_medial")["constrained_max_normal_tilt_deg"] is None
