@@ -55,7 +55,9 @@ import trimesh  # noqa: E402
 REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "tests" / "registration"))
+sys.path.insert(0, str(REPO / "tests" / "benchmarks"))
 
+from bench_registration import BONES, TARGETS  # noqa: E402  (issue 6 targets, one place)
 from synthetic_bones import mtre_mm, rotation_error_deg  # noqa: E402
 
 from kneepipe.config import load_config  # noqa: E402
@@ -70,9 +72,6 @@ from kneepipe.registration import (  # noqa: E402
 from kneepipe.registration.cost import outline_residuals  # noqa: E402
 from kneepipe.synth.imaging import NoiseModel  # noqa: E402
 
-BONES = ("femur", "tibia", "patella")
-#: issue 6 targets, median mTRE (mm) and rotation error (deg)
-TARGETS = {"femur": (0.2, 0.3), "tibia": (0.2, 0.3), "patella": (0.3, 0.8)}
 DRAWS = 400
 
 
