@@ -59,8 +59,8 @@ Trochlear and condylar axes (``truth/trochlea.json``)
     6. Fit: the stage's own procedure, :func:`kneepipe.trochlea.axes.fit_facet` with the stage
        defaults and policy (:func:`kneepipe.trochlea.axes.fit_policy`: Huber-robust multi-start
        :func:`kneepipe.geometry.fits.cylinder_from_points` from the normals and from the ML
-       direction rotated by -30/0/+30 deg, no ML prior, for hinge / efc / ffc; the
-       ML-constrained circle fit for tf_extension and tf_flexion), ML
+       direction rotated by -30/0/+30 deg, no ML prior, for hinge / efc; the
+       ML-constrained circle fit for ffc, tf_extension and tf_flexion), ML
        direction = lateral minus medial epicondyle (exact landmarks). Facet centre =
        :func:`kneepipe.geometry.fits.facet_centre` (point of the cylinder axis nearest the
        patch centroid); each axis runs from the medial to the lateral facet centre.
@@ -74,7 +74,8 @@ Trochlear and condylar axes (``truth/trochlea.json``)
     odd half of the dense points moves the PF axes by < 0.5 deg and < 0.7 mm). The condyles
     are nearly spherical (sagittal radius r_g + h ~ 22-29 mm, coronal radius of the condylar
     hump (half_width + 2)^2 / (2 h) ~ 25 mm), so a free per-condyle cylinder axis is ill-posed
-    (50-90 deg from ML): both condylar axes use the ML-constrained fit. Its centre still trades
+    (50-90 deg from ML): both condylar axes use the ML-constrained fit (and so does ffc:
+    :mod:`kneepipe.trochlea.axes`, "Flexion facets"). Its centre still trades
     against its radius on the +-27 deg arc of the EOS_90 posterior-condyle contact, where the
     exact surface is not a surface of revolution (0.4 mm RMS misfit): tf_flexion is the least
     well-conditioned axis. Every surface entry carries ``radius``, ``rms_mm``, ``axis_sd_deg``,

@@ -62,7 +62,7 @@ centres is NOT forced to ML: it tilts by the centres' AP/SI offsets, as the pape
 result records ``fit`` (``"free"`` or ``"ml_constrained"``) and ``fit_reason``; a fallback is
 reported as a :class:`FitWarning`. When even the constrained radius is outside the range the
 fit is kept but warned about (the selection is then the likely problem). The condylar (TF)
-facets use all three checks; the trochlear facets (hinge, efc, ffc) only an axis more than
+facets use all three checks; the free trochlear facets (hinge, efc) only an axis more than
 60 deg from ML (:data:`FALLBACK_LIMITS`: their free axes legitimately tilt 10-48 deg, but a
 shallow extension facet can fit a cylinder lying along the groove).
 
@@ -81,6 +81,19 @@ differed by 1.5-2.4 mm (S07, S01 lateral), the stage's patch holding a few more 
 notch-side rim, 0.3-0.5 mm lower; the facet centre moves with the radius. The trochlear facets
 are not trimmed: they are cones whose normals legitimately tilt 15-30 deg from the sagittal
 plane.
+
+Flexion facets (ffc). The patella at EOS_90 faces the distal end of the trochlea, where the
+groove flattens and the facets run into the condyles: the free cylinder's axis tilt, radius
+and centre trade against each other there, and the truth's own free fit on the exact surface
+is unstable in the same way (its radius exceeded 60 mm on 13 % of a 100-subject cohort before
+the trochlea was made convex). The FFC facets therefore use the ML-constrained fit too, like
+the condyles (without the rim trim: trochlear facets are cones). Chosen on subjects S001-S020
+of the 100-subject cohort (seed 11) and then validated on S021-S040, the stage against the
+truth regenerated with each policy, registered poses, median direction deg / centre mm and
+the subjects missing 2 deg or 1 mm: free 1.93 / 1.29, 13 of 20; constrained 1.25 / 0.82, 9 of
+20 (true poses: 9 and 4 of 20; development subjects: 10 and 4 of 20). The same change for the
+extension facets (efc) did not help (development: 11 vs 13 of 20 missing), nor did a degree-1
+radius profile (a cone) for either.
 
 Why not a sphere for the distal condyles (tf_extension)? A sphere centre is also well posed
 on a small patch, and the distal condyle is nearly spherical. But (1) the joint axes are lines
@@ -297,17 +310,20 @@ def _constrained(p: FloatArray, m: FloatArray, robust: bool, min_points: int) ->
 #: condyles facing the plateau at extension and the posterior condyles facing it at flexion are
 #: nearly spherical patches (sagittal and coronal radii alike), on which a free cylinder axis is
 #: ill-posed by geometry even when the fit looks plausible (on the sample cohort the free
-#: tf_flexion axes swung 40-45 deg from ML between true and registered poses).
-ML_CONSTRAINED_AXES: tuple[str, ...] = ("tf_extension", "tf_flexion")
+#: tf_flexion axes swung 40-45 deg from ML between true and registered poses). ffc: the distal
+#: trochlea the patella faces at 90 deg flexion is where the facets widen into the condyles,
+#: and its free cylinder trades axis tilt against radius (module docstring, "Flexion facets").
+ML_CONSTRAINED_AXES: tuple[str, ...] = ("ffc", "tf_extension", "tf_flexion")
 #: Axes whose implausible free fits fall back to the ML-constrained fit: all of them, with
 #: per-axis limits (:data:`FALLBACK_LIMITS`).
 FALLBACK_AXES: tuple[str, ...] = ("hinge", "efc", "ffc", "tf_extension", "tf_flexion")
-#: Trochlear axes (hinge, efc, ffc) fall back on the axis angle only, and at 60 deg: trochlear
-#: facets are inclined surfaces whose free cylinder axis legitimately tilts from ML (10-35 deg on
-#: the synthetic cohort, 45-48 deg on the real Lenhart knee's lateral EFC facet), but a shallow
-#: extension facet also fits a cylinder lying ALONG the groove (70-90 deg from ML on about one
-#: subject in ten: its "centre" is then tens of mm off and flips the PF moving axis); the
-#: condylar (TF) axes use every check of :func:`plausibility` at its defaults.
+#: Free trochlear axes (hinge, efc; ffc is always constrained) fall back on the axis angle
+#: only, and at 60 deg: trochlear facets are inclined surfaces whose free cylinder axis
+#: legitimately tilts from ML (10-35 deg on the synthetic cohort, 45-48 deg on the real Lenhart
+#: knee's lateral EFC facet), but a shallow extension facet also fits a cylinder lying ALONG
+#: the groove (70-90 deg from ML on about one subject in ten: its "centre" is then tens of mm
+#: off and flips the PF moving axis); the condylar (TF) axes use every check of
+#: :func:`plausibility` at its defaults.
 FALLBACK_LIMITS: dict[str, dict[str, object]] = {
     "trochlear": {
         "max_angle_to_ml_deg": 60.0,
