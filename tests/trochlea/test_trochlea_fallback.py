@@ -147,3 +147,18 @@ def test_condylar_rim_trim_recovers_the_crown_profile():
 def test_condylar_policy_trims_and_trochlear_does_not():
     assert fit_policy("tf_flexion_lateral")["constrained_max_normal_tilt_deg"] == 30.0
     assert fit_policy("efc_medial")["constrained_max_normal_tilt_deg"] is None
+    assert fit_policy("ffc_lateral")["constrained_max_normal_tilt_deg"] is None
+
+
+def test_flexion_facets_and_condyles_are_ml_constrained_the_rest_free():
+    constrained = {
+        axis: fit_policy(f"{axis}_medial")["ml_constrained"]
+        for axis in ("hinge", "efc", "ffc", "tf_extension", "tf_flexion")
+    }
+    assert constrained == {
+        "hinge": False,
+        "efc": False,
+        "ffc": True,
+        "tf_extension": True,
+        "tf_flexion": True,
+    }
