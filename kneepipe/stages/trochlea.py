@@ -30,7 +30,8 @@ rejected ``"free_fit"``; a fallback is also listed in ``"warnings"``.
 Margins. Each side (medial, lateral) of each surface is selected within its own smallest gap +
 ``trochlea.gap_margin_mm`` (a patella riding laterally at EOS_0 is farther from the medial facet);
 a side whose dense patch (after the condylar window) covers less than ``MIN_PATCH_AREA_MM2``
-(150 mm^2) is widened through ``MARGIN_STEPS_MM`` (the vertex count plays no part); gaps and
+(150 mm^2) is widened through ``MARGIN_STEPS_MM`` and cut back to the margin at which it just
+covers that area (the vertex count plays no part); gaps and
 margins used are recorded per side in ``selections.json`` (rules 1b-1c and 5-6 of
 :mod:`kneepipe.trochlea.selection`; a side facing nothing at a pose has ``side_gap_mm`` and
 ``threshold_mm`` null).
@@ -110,7 +111,7 @@ HINGE_POSES = "all"
 #: Wider selection margins tried when a single-pose facet has too few vertices (mm).
 MARGIN_STEPS_MM = (4.0, 6.0, 8.0, 10.0)
 #: Bump when the algorithm changes results (part of the cache key).
-ALGORITHM_VERSION = 10
+ALGORITHM_VERSION = 11
 USER_SELECTIONS = "selections.json"
 
 

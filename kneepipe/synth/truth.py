@@ -40,10 +40,12 @@ Trochlear and condylar axes (``truth/trochlea.json``)
        the plateau faces (minus the mean outward tibial normal at the side's selected points);
        only then is the area tested, and the margin is widened for that side alone through 4,
        6, 8, 10 mm (the stage's ``MARGIN_STEPS_MM``) until it covers ``MIN_PATCH_AREA_MM2``
-       (150 mm^2). A side still below ``MIN_DENSE_POINTS`` (200) points at the widest margin
-       takes its 200 facing points closest to the bone instead (``"fallback": true`` in
-       ``selection``; the truth's own safeguard, so that generation never fails for lack of
-       truth points; the stage reports too few points instead).
+       (150 mm^2), then cut back to the margin at which it just covers it (the stage's
+       :func:`kneepipe.trochlea.selection.area_margin`). A side still below
+       ``MIN_DENSE_POINTS`` (200) points at the widest margin takes its 200 facing points
+       closest to the bone instead (``"fallback": true`` in ``selection``; the truth's own
+       safeguard, so that generation never fails for lack of truth points; the stage reports
+       too few points instead).
     4. Medial/lateral split by construction, not estimated: trochlear surfaces at the sulcus of
        the trochlear profile (medial when ``z cos(tilt) + 0.3 y sin(tilt) < groove_z``, unit
        canonical mm, :func:`kneepipe.synth.anatomy.femur_sdf`), condyles at the notch centre
@@ -448,7 +450,7 @@ def select_patch(
         ``gap_margin_mm`` (widest of the sides), per side ``margin_mm`` and ``side_gap_mm``,
         ``gap_mm`` per pose, ``fallback`` (bool), ``area_mm2`` per side.
     """
-    from kneepipe.trochlea.selection import SIDE_GAP_SEARCH_MM, sagittal_window
+    from kneepipe.trochlea.selection import SIDE_GAP_SEARCH_MM, area_margin, sagittal_window
 
     dist, gaps, facing_normals = [], [], []
     for T in T_list:
@@ -473,7 +475,9 @@ def select_patch(
             sg.append(g)
             excess.append(ds - g if np.isfinite(g) else ds)
         best = np.min(excess, axis=0)
-        # the stage's rule 1c: at each margin select, window (rule 5), THEN test the area
+        # the stage's rule 1c: at each margin select, window (rule 5), THEN test the area; a
+        # widened patch is cut back to the margin at which it covers the area
+        previous = GAP_MARGINS_MM[0]
         for margin in GAP_MARGINS_MM:
             sel = best <= margin
             if window is not None and sel.any():
@@ -484,7 +488,13 @@ def select_patch(
                 ok = sagittal_window(points[idx], best[idx], ml, centre, half, facing_normals=fn)
                 sel[idx[~ok]] = False
             if sel.sum() * area_per_point_mm2 >= min_area_mm2:
+                if margin > GAP_MARGINS_MM[0]:
+                    cut = area_margin(best[sel], area_per_point_mm2, min_area_mm2, previous)
+                    if cut < margin:
+                        sel &= best <= cut
+                        margin = cut
                 break
+            previous = margin
         if sel.sum() < MIN_DENSE_POINTS:
             fallback = True
             idx = np.flatnonzero(sm & np.isfinite(best))

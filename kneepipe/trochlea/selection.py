@@ -34,12 +34,22 @@ Rules (the paper selected by hand in 3-Matic; these are kneepipe's automatic equ
        poses), (ii) apply the condylar arc window (rule 5, tf surfaces only; always applied),
        (iii) refine on dense samples (rule 6, when enabled), and only then (iv) measure the
        patch's area; stop at the first margin whose patch covers ``min_area_mm2`` (stage:
-       ``MIN_PATCH_AREA_MM2`` = 150 mm^2), else keep the widest. The area is that of the
-       dense patch (rule 6: samples x area per sample), without the refinement that of the
-       vertices (:func:`vertex_areas`). The criterion is an area, not a vertex count, so that
-       it does not depend on the mesh resolution. Without the dense refinement a side must also
-       have ``min_points`` vertices, so that a fit to the vertices can run; with it (the stage)
-       only the area counts (on sample S03 the vertex count alone widened a registered
+       ``MIN_PATCH_AREA_MM2`` = 150 mm^2), else keep the widest. With the dense refinement a
+       widened patch is then cut back to the margin at which it just covers the area (its
+       samples closest to the facing bone, :func:`area_margin`), between the last margin
+       that fell short and the first that did not: jumping to the next margin step made the
+       patch change discontinuously with the poses (on the 100-subject cohort 18 of 200 truth
+       EFC sides were widened and 26 more lay within 50 mm^2 of the threshold; on S004 the
+       stage widened the lateral EFC side to 4 mm and the truth did not, 1,451 against 796
+       samples and 3.8 mm between their facet centres at the same, true, poses; on 40
+       subjects of that cohort the cut-back changed the number of EFC and FFC axes missing
+       2 deg / 1 mm by at most one: it removes a discontinuity, not the main error). The area
+       is that of the dense patch (rule 6: samples x area per sample), without the
+       refinement that of the vertices (:func:`vertex_areas`; no cut-back there). The
+       criterion is an area, not a vertex count, so that it does not depend on the mesh
+       resolution. Without the dense refinement a side must also have ``min_points``
+       vertices, so that a fit to the vertices can run; with it (the stage) only the area
+       counts (on sample S03 the vertex count alone widened a registered
        tf_extension side from 2.5 to 4 mm and moved its axis by 9 deg).
 2. Medial/lateral split (:func:`groove_position`). Seen along the mean outward normal ``u`` of
    the region (towards the patella), the trochlea is a valley running across ``ml_dir``. Each
@@ -870,7 +880,8 @@ def dense_patch(
     window: tuple[FloatArray, float] | None = None,
     spacing_mm: float = DENSE_SPACING_MM,
     max_distance_mm: list[float | None] | None = None,
-) -> tuple[FloatArray, FloatArray, float]:
+    return_excess: bool = False,
+) -> tuple[FloatArray, ...] | tuple[FloatArray, FloatArray, float]:
     """Rules 1-1b and 5 re-applied to dense samples of the faces around a selection: rule 6.
 
     Parameters
@@ -901,6 +912,9 @@ def dense_patch(
         sample is kept only within the side's smallest sample distance + ``margin_mm``; when
         that exceeds the cut-off (or no facing sample lies within it) the pose is queried
         again without one, so the result never depends on it.
+    return_excess : bool
+        Also return each kept sample's distance above the side's smallest sample distance
+        (mm; the smallest over the poses), from which rule 1c finds its area margin.
 
     Returns
     -------
@@ -909,11 +923,13 @@ def dense_patch(
     area_per_sample_mm2 : float
         Area of the sampled faces over the number of samples (the patch area is
         ``len(points) * area_per_sample_mm2``).
+    excess : (n,) float
+        Only with ``return_excess``.
     """
     m = unit_vector(ml_dir, "ml_dir")
     p, nv, app = face_samples(femur, ids, spacing_mm, rings=1)
     if len(p) == 0:
-        return p, nv, app
+        return (p, nv, app, np.zeros(0)) if return_excess else (p, nv, app)
     if s0 is not None:
         side = (p @ m < s0) if medial else (p @ m >= s0)
         p, nv = p[side], nv[side]
@@ -930,7 +946,8 @@ def dense_patch(
         excess.append(d - g if np.isfinite(g) else d)
         normals_o.append(n_o)
     if not excess:
-        return np.zeros((0, 3)), np.zeros((0, 3)), app
+        empty = (np.zeros((0, 3)), np.zeros((0, 3)), app)
+        return (*empty, np.zeros(0)) if return_excess else empty
     E = np.stack(excess)
     best = E.min(axis=0)
     keep = best <= margin_mm
@@ -940,7 +957,38 @@ def dense_patch(
         fn = np.stack(normals_o)[k, idx]
         ok = sagittal_window(p[idx], best[idx], m, window[0], window[1], facing_normals=fn)
         keep[idx[~ok]] = False
+    if return_excess:
+        return p[keep], nv[keep], app, best[keep]
     return p[keep], nv[keep], app
+
+
+def area_margin(
+    excess_mm: ArrayLike, area_per_point_mm2: float, min_area_mm2: float, floor_mm: float
+) -> float:
+    """Smallest margin (mm), at least ``floor_mm``, whose points cover ``min_area_mm2`` (rule 1c).
+
+    Parameters
+    ----------
+    excess_mm : (n,) float
+        Each point's distance above its side's smallest gap (mm).
+    area_per_point_mm2 : float
+        Surface area one point stands for (mm^2).
+    min_area_mm2 : float
+        Area to cover (mm^2).
+    floor_mm : float
+        The margin is never below this (the previous margin tried).
+
+    Returns
+    -------
+    float
+        The excess of the k-th closest point, ``k = ceil(min_area / area per point)``; the
+        largest excess when there are fewer points (mm).
+    """
+    e = np.sort(np.asarray(excess_mm, dtype=float))
+    if len(e) == 0 or area_per_point_mm2 <= 0:
+        return float(floor_mm)
+    k = int(np.ceil(min_area_mm2 / area_per_point_mm2))
+    return float(max(floor_mm, e[min(k, len(e)) - 1]))
 
 
 def select_surfaces(
@@ -1062,13 +1110,14 @@ def select_surfaces(
         for side in ("medial", "lateral"):
             masks = {p: (med[p] if side == "medial" else lat[p]) for p in poses}
             side_s0 = lo if side == "medial" else hi
-            # Rule 1c: at each margin select (1b, 3), window (5), refine (6), THEN test the
-            # area: with the dense refinement that of the refined patch (as the truth measures
-            # it), without it that of the vertices (and their count, for a fit to them).
-            for margin in margins:
+
+            def vertices_at(
+                margin: float, masks: dict[str, NDArray[np.bool_]]
+            ) -> tuple[IntArray, dict, IntArray, dict]:
+                """The side's vertex ids at ``margin`` (rules 1b, 3, 5), its regions, the
+                unwindowed ids that seed the dense samples (rule 6) and window diagnostics."""
                 ids, regs = _side_union(wides, masks, margin)
-                seed = ids  # the dense samples cover the UNWINDOWED side (rule 6)
-                extra: dict = {}
+                seed, extra = ids, {}
                 if window_point is not None and len(ids):
                     ((_, reg),) = regs.items()
                     ok = sagittal_window(
@@ -1088,13 +1137,22 @@ def select_surfaces(
                         "window_deg": tf_window_deg,
                         "window_dropped": int(len(reg.vertex_ids) - len(ids)),
                     }
+                return ids, regs, seed, extra
+
+            # Rule 1c: at each margin select (1b, 3), window (5), refine (6), THEN test the
+            # area: with the dense refinement that of the refined patch (as the truth measures
+            # it), without it that of the vertices (and their count, for a fit to them). A
+            # widened dense patch is then cut back to the margin at which it covers the area.
+            previous = margins[0]
+            for margin in margins:
+                ids, regs, seed, extra = vertices_at(margin, masks)
                 dp = dn = None
                 if dense_spacing_mm:
                     patch_area = 0.0
                     if len(seed):
                         # speed only: no sample beyond this is kept (see dense_patch)
                         cuts = [regs[p].threshold_mm + DENSE_CUT_SLACK_MM for p in poses]
-                        dp, dn, app = dense_patch(
+                        dp, dn, app, excess = dense_patch(
                             femur,
                             seed,
                             [(other, T_by_pose[p]) for p in poses],
@@ -1106,14 +1164,24 @@ def select_surfaces(
                             window=None if window_point is None else (window_point, tf_window_deg),
                             spacing_mm=dense_spacing_mm,
                             max_distance_mm=cuts,
+                            return_excess=True,
                         )
                         patch_area = len(dp) * app
+                        enough = patch_area >= min_area_mm2
+                        if enough and margin > margins[0]:
+                            cut = area_margin(excess, app, min_area_mm2, previous)
+                            if cut < margin:
+                                margin = cut
+                                dp, dn = dp[excess <= cut], dn[excess <= cut]
+                                patch_area = len(dp) * app
+                                ids, regs, _, extra = vertices_at(margin, masks)
                     extra.update(n_dense=0 if dp is None else len(dp), dense_area_mm2=patch_area)
                     enough = patch_area >= min_area_mm2
                 else:
                     enough = area[ids].sum() >= min_area_mm2 and len(ids) >= min_points
                 if enough:
                     break
+                previous = margin
             if band is not None:
                 extra["notch_band_mm"] = [float(lo), float(hi)]
             for p, r in regs.items():

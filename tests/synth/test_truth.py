@@ -57,7 +57,7 @@ def test_trochlea_truth_patches_are_dense_and_fitted(subject: Path) -> None:
     assert set(doc["axes"]) == set(SURFACES)
     for name in SURFACES:
         sel = doc["selection"][name]
-        assert sel["gap_margin_mm"] in truth.GAP_MARGINS_MM
+        assert truth.GAP_MARGINS_MM[0] <= sel["gap_margin_mm"] <= truth.GAP_MARGINS_MM[-1]
         assert isinstance(sel["fallback"], bool)
         for side in ("medial", "lateral"):
             s = doc["surfaces"][f"{name}_{side}"]
@@ -101,8 +101,19 @@ def test_select_patch_uses_each_sides_own_gap() -> None:
     assert np.all(d[mask & medial] <= g_med + margin + 0.05)
     assert np.all(d[mask & ~medial] <= g_lat + margin + 0.05)
     # the larger area requirement widens the margin
-    _, wide = truth.select_patch(p, n, medial, (q, m, cKDTree(q)), [T], 150.0, area_pp)
+    wmask, wide = truth.select_patch(p, n, medial, (q, m, cKDTree(q)), [T], 150.0, area_pp)
     assert wide["gap_margin_mm"] > margin
+    # ... only as far as the area needs (rule 1c): not to the next margin step
+    cut = 0
+    for side, sm in (("medial", medial), ("lateral", ~medial)):
+        area = (wmask & sm).sum() * area_pp
+        if margin < wide["margin_mm"][side] < truth.GAP_MARGINS_MM[-1]:
+            assert wide["margin_mm"][side] not in truth.GAP_MARGINS_MM
+            assert 150.0 <= area < 150.0 + 2 * area_pp
+            cut += 1
+        else:  # not widened, or short of the area even at the widest margin
+            assert area >= 150.0 or wide["margin_mm"][side] == truth.GAP_MARGINS_MM[-1]
+    assert cut >= 1
 
 
 def test_select_patch_tests_the_area_after_the_window() -> None:

@@ -375,3 +375,31 @@ def test_condyles_exclude_the_notch_band(knee, ml, select_knee):
         assert -7.0 < lo - s_mid < -2.0 and 2.0 < hi - s_mid < 7.0
         assert np.all(sel[f"{key}_medial"].dense_points @ m < lo)
         assert np.all(sel[f"{key}_lateral"].dense_points @ m >= hi)
+
+
+def test_area_widening_stops_at_the_margin_that_covers_the_area(knee, surfaces, ml):
+    # rule 1c with the dense refinement: a side short of the area is not jumped to the next
+    # margin step (4 mm) but cut back to the margin at which it covers the area, so that the
+    # patch changes continuously with the poses and the required area
+    from kneepipe.geometry.mesh import distances_to_posed_surface
+
+    F, P, _ = surfaces
+    poses = {p: knee.T_femur_patella(a) for p, a in knee.patella_angle.items()}
+    kw = dict(extension_pose="EOS_0", flexion_pose="EOS_90", ml_dir=ml, gap_margin_mm=1.0)
+    kw |= dict(dense_spacing_mm=0.5, margin_steps_mm=(4.0, 6.0, 8.0, 10.0))
+    base = select_surfaces(F, P, None, poses, {}, **kw)["efc_medial"].info["EOS_0"]["medial"]
+    per_sample = base["dense_area_mm2"] / base["n_dense"]
+    margins = []
+    for extra in (20.0, 21.0, 40.0):
+        need = base["dense_area_mm2"] + extra
+        s = select_surfaces(F, P, None, poses, {}, **kw, min_area_mm2=need)["efc_medial"]
+        got = s.info["EOS_0"]["medial"]
+        assert 1.0 < got["gap_margin_mm"] < 10.0
+        assert got["gap_margin_mm"] not in (4.0, 6.0, 8.0)
+        assert need <= got["dense_area_mm2"] < need + 2 * per_sample
+        assert got["n_dense"] == len(s.dense_points)
+        d, _, _ = distances_to_posed_surface(s.dense_points, P, poses["EOS_0"])
+        assert d.max() - d.min() <= got["gap_margin_mm"] + 1e-6
+        margins.append(got["gap_margin_mm"])
+    assert margins[0] <= margins[1] < margins[2]
+    assert margins[1] - margins[0] < 0.2  # 1 mm^2 more area: a small step, not a jump
