@@ -83,11 +83,13 @@ from ..geometry.transforms import check_transform, relative_transform
 from ..io.atomic import atomic_path, write_json
 from ..trochlea.axes import (
     AXIS_SURFACES,
+    CENTRE_SENSITIVITY_WARN_MM_PER_MM,
     FALLBACK_AXES,
     ML_CONSTRAINED_AXES,
     SURFACE_NAMES,
     FacetFit,
     axes_from_facets,
+    centre_margin_sensitivity,
     fit_facet,
     fit_policy,
 )
@@ -111,7 +113,7 @@ HINGE_POSES = "all"
 #: Wider selection margins tried when a single-pose facet has too few vertices (mm).
 MARGIN_STEPS_MM = (4.0, 6.0, 8.0, 10.0)
 #: Bump when the algorithm changes results (part of the cache key).
-ALGORITHM_VERSION = 11
+ALGORITHM_VERSION = 12
 USER_SELECTIONS = "selections.json"
 
 
@@ -483,6 +485,24 @@ def select_and_fit(
             except ValueError as exc:
                 raise SurfaceError(name, "fit", str(exc), sel) from exc
         notes += [f"{name}: {w.message}" for w in caught if issubclass(w.category, FitWarning)]
+        if kind == "dense" and sel is not None and sel.dense_excess is not None:
+            sens = centre_margin_sensitivity(
+                pts,
+                nrm,
+                sel.dense_excess,
+                ml_dir,
+                facets[name],
+                robust=st.robust,
+                min_points=st.min_points,
+                axis_sd_warn_deg=st.axis_sd_warn_deg,
+                **fit_policy(name),
+            )
+            facets[name] = dataclasses.replace(facets[name], centre_sensitivity_mm_per_mm=sens)
+            if sens is not None and sens > CENTRE_SENSITIVITY_WARN_MM_PER_MM:
+                notes.append(
+                    f"{name}: the facet centre moves {sens:.1f} mm per mm of selection margin "
+                    f"(> {CENTRE_SENSITIVITY_WARN_MM_PER_MM:g}): the patch extent pins it poorly"
+                )
     axes = axes_from_facets(facets)
     return selections, facets, axes, notes
 

@@ -151,6 +151,10 @@ CONSTRAINED_RADIUS_DEGREE = 2
 CONDYLAR_MAX_NORMAL_TILT_DEG = 30.0
 #: The rim trim is not applied when it would keep fewer than this fraction of the patch.
 SAGITTAL_MIN_KEPT_FRACTION = 0.3
+#: Selection margin removed to measure a facet centre's sensitivity to the patch extent (mm).
+SENSITIVITY_STEP_MM = 0.5
+#: Warn when a facet centre moves more than this per mm of selection margin (mm/mm).
+CENTRE_SENSITIVITY_WARN_MM_PER_MM = 3.0
 
 
 def plausibility(
@@ -212,6 +216,9 @@ class FacetFit:
         Why the free fit was rejected (empty for ``"free"``).
     free : CylinderFit or None
         The rejected free fit when ``fit == "ml_constrained"`` (diagnostics).
+    centre_sensitivity_mm_per_mm : float or None
+        How far the facet centre moves per mm of selection margin
+        (:func:`centre_margin_sensitivity`); None when not measured (user selections).
     """
 
     cylinder: CylinderFit
@@ -221,6 +228,7 @@ class FacetFit:
     fit: str = "free"
     fit_reason: str = ""
     free: CylinderFit | None = None
+    centre_sensitivity_mm_per_mm: float | None = None
 
     def to_dict(self) -> dict:
         """fits.json surface entry: the contract keys first, then diagnostics."""
@@ -230,6 +238,8 @@ class FacetFit:
         d["angle_to_ml_deg"] = float(self.angle_to_ml_deg)
         d["fit"] = self.fit
         d["fit_reason"] = self.fit_reason
+        if self.centre_sensitivity_mm_per_mm is not None:
+            d["centre_sensitivity_mm_per_mm"] = float(self.centre_sensitivity_mm_per_mm)
         if self.free is not None:
             d["free_fit"] = {
                 k: v
@@ -543,6 +553,60 @@ def fit_facet(
     return FacetFit(
         cylinder=fit, centre=facet_centre(fit, p), seed=seed_name, angle_to_ml_deg=angle
     )
+
+
+def centre_margin_sensitivity(
+    points: ArrayLike,
+    normals: ArrayLike,
+    excess_mm: ArrayLike,
+    ml_dir: ArrayLike,
+    facet: FacetFit,
+    *,
+    step_mm: float = SENSITIVITY_STEP_MM,
+    **fit_options: object,
+) -> float | None:
+    """Facet-centre movement (mm per mm of selection margin) when the patch is shrunk.
+
+    The patch is refitted (:func:`fit_facet`, same options) without its points within
+    ``step_mm`` of the margin, i.e. of the patch's largest excess gap. The target of a facet
+    centre is a property of the patch's extent as much as of the surface: on a facet whose
+    sagittal curvature varies along the groove, a small change of the gap field (0.1-0.2 mm of
+    mesh error or pose error) moves the boundary and with it the centre. The axis SD of the
+    fit measures only the scatter about the cylinder, not this.
+
+    Parameters
+    ----------
+    points, normals : (n, 3) float
+        Patch points (femur mesh frame, mm) and outward unit normals, as fitted.
+    excess_mm : (n,) float
+        Each point's distance above its side's smallest gap (mm).
+    ml_dir : (3,) float
+        Medial-to-lateral direction.
+    facet : FacetFit
+        The fit of the whole patch.
+    step_mm : float
+        Margin removed (mm).
+    **fit_options
+        Keyword options of :func:`fit_facet` (those the patch was fitted with).
+
+    Returns
+    -------
+    float or None
+        ``|centre(margin - step) - centre(margin)| / step`` (mm/mm); None when the shrunk
+        patch cannot be fitted (too few points).
+    """
+    p = np.asarray(points, dtype=float)
+    e = np.asarray(excess_mm, dtype=float)
+    if len(e) != len(p) or len(e) == 0:
+        return None
+    keep = e <= e.max() - step_mm
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FitWarning)
+        try:
+            sub = fit_facet(p[keep], np.asarray(normals, float)[keep], ml_dir, **fit_options)
+        except ValueError:
+            return None
+    return float(np.linalg.norm(sub.centre - facet.centre) / step_mm)
 
 
 def axes_from_facets(facets: dict[str, FacetFit]) -> dict[str, dict[str, list[float]]]:

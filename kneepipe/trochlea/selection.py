@@ -445,6 +445,9 @@ class SurfaceSelection:
     dense_points, dense_normals : (n, 3) float, optional
         The same rules applied to dense samples of the mesh faces around the selection
         (:func:`dense_patch`, rule 6): the points the cylinder is fitted to, when present.
+    dense_excess : (n,) float, optional
+        Each dense point's distance above its side's smallest gap (mm; the smallest over the
+        poses): the selection margin at which it joins the patch.
     """
 
     vertex_ids: IntArray
@@ -453,6 +456,7 @@ class SurfaceSelection:
     info: dict
     dense_points: FloatArray | None = None
     dense_normals: FloatArray | None = None
+    dense_excess: FloatArray | None = None
 
 
 def profile_bin_mm(femur: Surface) -> float:
@@ -1146,7 +1150,7 @@ def select_surfaces(
             previous = margins[0]
             for margin in margins:
                 ids, regs, seed, extra = vertices_at(margin, masks)
-                dp = dn = None
+                dp = dn = excess = None
                 if dense_spacing_mm:
                     patch_area = 0.0
                     if len(seed):
@@ -1172,7 +1176,8 @@ def select_surfaces(
                             cut = area_margin(excess, app, min_area_mm2, previous)
                             if cut < margin:
                                 margin = cut
-                                dp, dn = dp[excess <= cut], dn[excess <= cut]
+                                inside = excess <= cut
+                                dp, dn, excess = dp[inside], dn[inside], excess[inside]
                                 patch_area = len(dp) * app
                                 ids, regs, _, extra = vertices_at(margin, masks)
                     extra.update(n_dense=0 if dp is None else len(dp), dense_area_mm2=patch_area)
@@ -1186,7 +1191,7 @@ def select_surfaces(
                 extra["notch_band_mm"] = [float(lo), float(hi)]
             for p, r in regs.items():
                 info[p][side] = {**_info(r, wides[p].min_gap_mm, s0, margin, area), **extra}
-            out[f"{key}_{side}"] = SurfaceSelection(ids, "auto", poses, info, dp, dn)
+            out[f"{key}_{side}"] = SurfaceSelection(ids, "auto", poses, info, dp, dn, excess)
         # back-compatible flat keys: the pose's smallest gap, the split and the widest margin
         for p in poses:
             sides = info[p]

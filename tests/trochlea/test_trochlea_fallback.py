@@ -162,3 +162,43 @@ def test_flexion_facets_and_condyles_are_ml_constrained_the_rest_free():
         "tf_extension": True,
         "tf_flexion": True,
     }
+
+
+def _profile_patch(curvature_change, n=1500, seed=3):
+    """A sagittal strip about the z (ML) axis whose radius is 35 mm at the crown and changes
+    by ``curvature_change`` mm per rad^2 away from it (0: a cylinder); exact normals, and the
+    arc distance from the crown (mm) as the excess gap of each point."""
+    rng = np.random.default_rng(seed)
+    th = rng.uniform(-0.35, 0.35, n)
+    z = rng.uniform(-8.0, 8.0, n) + 20.0
+    r = 35.0 + curvature_change * th**2
+    dr = 2.0 * curvature_change * th
+    pts = np.column_stack([-r * np.cos(th), -r * np.sin(th), z])
+    c, s = np.cos(th), np.sin(th)
+    tangent = np.column_stack([-dr * c + r * s, -dr * s - r * c])  # d(x, y) / d(theta)
+    nrm = np.column_stack([tangent[:, 1], -tangent[:, 0], np.zeros(n)])
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    nrm *= np.sign(np.einsum("ij,ij->i", nrm[:, :2], pts[:, :2]))[:, None]  # outward
+    return pts, nrm, 35.0 * np.abs(th)
+
+
+def test_centre_sensitivity_is_zero_on_a_cylinder_and_measures_a_varying_profile():
+    from kneepipe.trochlea.axes import centre_margin_sensitivity
+
+    opts = dict(robust=True, **fit_policy("efc_medial"))
+    pts, nrm, excess = _profile_patch(0.0)
+    full = fit_facet(pts, nrm, ML, **opts)
+    # on a cylinder only the centroid's shift along the axis (random sampling) moves the centre
+    assert centre_margin_sensitivity(pts, nrm, excess, ML, full, **opts) < 0.05
+    # the radius grows away from the crown: a narrower patch fits a smaller radius, and the
+    # centre (on the axis, nearest the centroid) moves towards the surface with it
+    pts, nrm, excess = _profile_patch(60.0)
+    full = fit_facet(pts, nrm, ML, **opts)
+    got = centre_margin_sensitivity(pts, nrm, excess, ML, full, step_mm=1.0, **opts)
+    keep = excess <= excess.max() - 1.0
+    shrunk = fit_facet(pts[keep], nrm[keep], ML, **opts)
+    assert shrunk.cylinder.radius < full.cylinder.radius - 0.5
+    assert got == pytest.approx(np.linalg.norm(shrunk.centre - full.centre), rel=1e-9)
+    assert got > 0.5
+    # nothing left to fit: not measured
+    assert centre_margin_sensitivity(pts, nrm, excess, ML, full, step_mm=20.0, **opts) is None

@@ -138,6 +138,9 @@ def test_user_selection_overrides(knee, knee_selections, tmp_path):
     assert fits["surfaces"]["efc_medial"]["fit_points"] == "vertices"
     assert fits["surfaces"]["efc_lateral"]["fit_points"] == "vertices"
     assert fits["surfaces"]["ffc_medial"]["fit_points"] == "dense"
+    # the extent sensitivity is measured on automatic dense patches only
+    assert fits["surfaces"]["ffc_medial"]["centre_sensitivity_mm_per_mm"] >= 0.0
+    assert "centre_sensitivity_mm_per_mm" not in fits["surfaces"]["efc_medial"]
 
 
 def test_user_selection_errors(knee, tmp_path):
