@@ -470,32 +470,22 @@ def select_and_fit(
             raise SurfaceError(
                 name, "too_few", f"{len(pts)} {what} selected, need {st.min_points}", sel
             )
+        options = dict(
+            robust=st.robust,
+            min_points=st.min_points,
+            axis_sd_warn_deg=st.axis_sd_warn_deg,
+            **fit_policy(name),
+        )
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", FitWarning)
             try:
-                facets[name] = fit_facet(
-                    pts,
-                    nrm,
-                    ml_dir,
-                    robust=st.robust,
-                    min_points=st.min_points,
-                    axis_sd_warn_deg=st.axis_sd_warn_deg,
-                    **fit_policy(name),
-                )
+                facets[name] = fit_facet(pts, nrm, ml_dir, **options)
             except ValueError as exc:
                 raise SurfaceError(name, "fit", str(exc), sel) from exc
         notes += [f"{name}: {w.message}" for w in caught if issubclass(w.category, FitWarning)]
         if kind == "dense" and sel is not None and sel.dense_excess is not None:
             sens = centre_margin_sensitivity(
-                pts,
-                nrm,
-                sel.dense_excess,
-                ml_dir,
-                facets[name],
-                robust=st.robust,
-                min_points=st.min_points,
-                axis_sd_warn_deg=st.axis_sd_warn_deg,
-                **fit_policy(name),
+                pts, nrm, sel.dense_excess, ml_dir, facets[name], **options
             )
             facets[name] = dataclasses.replace(facets[name], centre_sensitivity_mm_per_mm=sens)
             if sens is not None and sens > CENTRE_SENSITIVITY_WARN_MM_PER_MM:

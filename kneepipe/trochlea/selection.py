@@ -649,7 +649,7 @@ def _notch_band(
         if len(reg.vertex_ids) == 0:
             return (s0, s0)
         if dense_spacing_mm:
-            pts, _, _ = dense_patch(
+            pts, _, _, _ = dense_patch(
                 femur,
                 reg.vertex_ids,
                 [(tibia, T_femur_tibia)],
@@ -884,8 +884,7 @@ def dense_patch(
     window: tuple[FloatArray, float] | None = None,
     spacing_mm: float = DENSE_SPACING_MM,
     max_distance_mm: list[float | None] | None = None,
-    return_excess: bool = False,
-) -> tuple[FloatArray, ...] | tuple[FloatArray, FloatArray, float]:
+) -> tuple[FloatArray, FloatArray, float, FloatArray]:
     """Rules 1-1b and 5 re-applied to dense samples of the faces around a selection: rule 6.
 
     Parameters
@@ -916,9 +915,6 @@ def dense_patch(
         sample is kept only within the side's smallest sample distance + ``margin_mm``; when
         that exceeds the cut-off (or no facing sample lies within it) the pose is queried
         again without one, so the result never depends on it.
-    return_excess : bool
-        Also return each kept sample's distance above the side's smallest sample distance
-        (mm; the smallest over the poses), from which rule 1c finds its area margin.
 
     Returns
     -------
@@ -928,12 +924,13 @@ def dense_patch(
         Area of the sampled faces over the number of samples (the patch area is
         ``len(points) * area_per_sample_mm2``).
     excess : (n,) float
-        Only with ``return_excess``.
+        Each kept sample's distance above the side's smallest sample distance (mm; the
+        smallest over the poses), from which rule 1c finds its area margin.
     """
     m = unit_vector(ml_dir, "ml_dir")
     p, nv, app = face_samples(femur, ids, spacing_mm, rings=1)
     if len(p) == 0:
-        return (p, nv, app, np.zeros(0)) if return_excess else (p, nv, app)
+        return p, nv, app, np.zeros(0)
     if s0 is not None:
         side = (p @ m < s0) if medial else (p @ m >= s0)
         p, nv = p[side], nv[side]
@@ -950,8 +947,7 @@ def dense_patch(
         excess.append(d - g if np.isfinite(g) else d)
         normals_o.append(n_o)
     if not excess:
-        empty = (np.zeros((0, 3)), np.zeros((0, 3)), app)
-        return (*empty, np.zeros(0)) if return_excess else empty
+        return np.zeros((0, 3)), np.zeros((0, 3)), app, np.zeros(0)
     E = np.stack(excess)
     best = E.min(axis=0)
     keep = best <= margin_mm
@@ -961,9 +957,7 @@ def dense_patch(
         fn = np.stack(normals_o)[k, idx]
         ok = sagittal_window(p[idx], best[idx], m, window[0], window[1], facing_normals=fn)
         keep[idx[~ok]] = False
-    if return_excess:
-        return p[keep], nv[keep], app, best[keep]
-    return p[keep], nv[keep], app
+    return p[keep], nv[keep], app, best[keep]
 
 
 def area_margin(
@@ -1168,11 +1162,9 @@ def select_surfaces(
                             window=None if window_point is None else (window_point, tf_window_deg),
                             spacing_mm=dense_spacing_mm,
                             max_distance_mm=cuts,
-                            return_excess=True,
                         )
                         patch_area = len(dp) * app
-                        enough = patch_area >= min_area_mm2
-                        if enough and margin > margins[0]:
+                        if patch_area >= min_area_mm2 and margin > margins[0]:
                             cut = area_margin(excess, app, min_area_mm2, previous)
                             if cut < margin:
                                 margin = cut

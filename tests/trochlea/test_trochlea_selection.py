@@ -348,6 +348,7 @@ def test_dense_query_cutoff_never_changes_the_patch(knee, surfaces, ml):
         np.testing.assert_array_equal(got[0], ref[0])
         np.testing.assert_array_equal(got[1], ref[1])
         assert got[2] == ref[2]
+        np.testing.assert_array_equal(got[3], ref[3])
 
 
 def test_facing_mask():
