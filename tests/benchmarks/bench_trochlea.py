@@ -24,6 +24,11 @@ geometric ``|(p - x0) x a| - r`` over all points (mm). Cases:
 
 ``--cohort-only`` / ``--no-cohort`` select the sections; ``--timing [S01]`` only times the
 stage's selection and fit of one sample subject (true and registered poses, seconds).
+``--study-fits STUDY`` only compares the ``trochlea/<subject>/fits.json`` a finished run of a
+synthetic study wrote (``kneepipe synth`` + ``kneepipe run``; nothing is rerun) with each
+subject's stored ``truth/trochlea.json``, per axis: medians and 90th percentiles of the
+direction error, the worst facet-centre error and the line error (:func:`line_error`), the share
+of subjects within both targets, and how the centre-sensitivity warning relates to the misses.
 
 kneepipe's default ``robust=True`` (Huber) is used for the facet fits; the plain least-squares
 variant is printed as well. Times are the median of several runs (ms) on this machine.
@@ -388,6 +393,76 @@ def sample_cohort(study: Path | None = None) -> None:
         print(f"{'':8s} {'  line mm':10s} " + " ".join(f"{c:>14s}" for c in cells))
 
 
+def study_fits(study: Path) -> None:
+    """Per-axis errors of a finished run's fits.json against the stored truth (module doc)."""
+    import json
+
+    import pandas as pd
+
+    from kneepipe.config import load_config
+    from kneepipe.paths import StudyPaths
+    from kneepipe.trochlea.axes import CENTRE_SENSITIVITY_WARN_MM_PER_MM
+
+    cfg = load_config(study)
+    paths = StudyPaths.from_config(cfg)
+    rows = []
+    for s in cfg.subject_ids():
+        fits_path = paths.trochlea_fits(s)
+        if not fits_path.is_file():
+            print(f"{s}: no {fits_path.name} (the stage failed or did not run): skipped")
+            continue
+        fits = json.loads(fits_path.read_text())
+        truth = json.loads((paths.inputs(s).truth_dir / "trochlea.json").read_text())
+        for name, axis in fits["axes"].items():
+            ang, centre = axis_errors(axis, truth["axes"][name])
+            sens = [
+                fits["surfaces"][f"{name}_{side}"].get("centre_sensitivity_mm_per_mm") or 0.0
+                for side in ("medial", "lateral")
+            ]
+            rows.append(
+                dict(
+                    axis=name,
+                    dir_deg=ang,
+                    centre_mm=centre,
+                    line_mm=line_error(axis, truth["axes"][name]),
+                    flagged=max(sens) > CENTRE_SENSITIVITY_WARN_MM_PER_MM,
+                )
+            )
+    df = pd.DataFrame(rows)
+    df["ok"] = (df.dir_deg <= 2.0) & (df.centre_mm <= 1.0)
+    df["ok_line"] = (df.dir_deg <= 2.0) & (df.line_mm <= 1.0)
+    df["gross"] = (df.dir_deg > 5.0) | (df.centre_mm > 5.0)
+
+    def p90(x: pd.Series) -> float:
+        return float(x.quantile(0.9))
+
+    table = df.groupby("axis", sort=False).agg(
+        n=("ok", "size"),
+        dir_med=("dir_deg", "median"),
+        dir_p90=("dir_deg", p90),
+        centre_med=("centre_mm", "median"),
+        centre_p90=("centre_mm", p90),
+        line_med=("line_mm", "median"),
+        line_p90=("line_mm", p90),
+        within=("ok", "mean"),
+        within_line=("ok_line", "mean"),
+        gross=("gross", "sum"),
+        flagged=("flagged", "sum"),
+    )
+    print(
+        f"== {study}: fits.json vs truth/trochlea.json, {df.groupby('axis').size().max()} "
+        "subjects; deg / mm; within = share within 2 deg and 1 mm (centre), within_line = "
+        "with the line error instead; gross = > 5 deg or > 5 mm"
+    )
+    print(table.round(2).to_string())
+    miss = ~df.ok
+    print(
+        f"centre-sensitivity warning: {int(df.flagged.sum())} of {len(df)} axes flagged; "
+        f"{miss[df.flagged].mean():.0%} of them miss a target, {miss[~df.flagged].mean():.0%} "
+        "of the others"
+    )
+
+
 def stage_timing(subject: str = "S01", study: Path | None = None) -> None:
     """Seconds of the stage's selection (``select_surfaces``) and of the rest (the fits) for
     one sample subject, with its true and its registered poses (run the sample study first)."""
@@ -423,6 +498,9 @@ def stage_timing(subject: str = "S01", study: Path | None = None) -> None:
 
 def main() -> None:
     args = sys.argv[1:]
+    if "--study-fits" in args:
+        study_fits(Path(args[args.index("--study-fits") + 1]))
+        return
     if "--timing" in args:
         i = args.index("--timing")
         stage_timing(args[i + 1] if i + 1 < len(args) else "S01")
