@@ -21,9 +21,9 @@ no evaluation pose informs a model that is later evaluated at it. A study.yaml s
 
 Fits. Each surface gets the free multi-start cylinder of :func:`kneepipe.trochlea.axes.fit_facet`
 unless its free fit is anatomically implausible (radius, angle to the epicondylar axis, axis
-SD; per-axis limits ``FALLBACK_LIMITS``) or its axis is in ``ML_CONSTRAINED_AXES`` (ffc and the
-condylar axes); then the
-axis is fixed to the epicondylar (ML) direction (policy: :func:`kneepipe.trochlea.axes.fit_policy`).
+SD; per-axis limits ``FALLBACK_LIMITS``; or concave, its axis outside the bone) or its axis
+is in ``ML_CONSTRAINED_AXES`` (ffc and the condylar axes); then the axis is fixed to the
+epicondylar (ML) direction (policy: :func:`kneepipe.trochlea.axes.fit_policy`).
 ``fits.json`` records per surface ``"fit": "free" | "ml_constrained"``, ``"fit_reason"`` and the
 rejected ``"free_fit"``; a fallback is also listed in ``"warnings"``.
 
@@ -113,7 +113,7 @@ HINGE_POSES = "all"
 #: Wider selection margins tried when a single-pose facet has too few vertices (mm).
 MARGIN_STEPS_MM = (4.0, 6.0, 8.0, 10.0)
 #: Bump when the algorithm changes results (part of the cache key).
-ALGORITHM_VERSION = 12
+ALGORITHM_VERSION = 13
 USER_SELECTIONS = "selections.json"
 
 

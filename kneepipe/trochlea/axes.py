@@ -44,7 +44,15 @@ plausible (:func:`plausibility`):
 - axis within :data:`MAX_AXIS_ANGLE_TO_ML_DEG` (45 deg) of the epicondylar axis. Facet axes
   tilt from ML by roughly the facet slope (15-25 deg on trochlear facets); an axis nearer to AP
   or SI than to ML is not a flexion axis of that surface;
-- axis SD at most :data:`MAX_AXIS_SD_DEG` (10 deg): the fit itself says the axis is unpinned.
+- axis SD at most :data:`MAX_AXIS_SD_DEG` (10 deg): the fit itself says the axis is unpinned;
+- convex (:func:`convex_fraction`, every fallback axis, trochlear ones included): most of the
+  patch's outward normals point away from the cylinder axis, i.e. the axis lies inside the
+  bone. The articular surface is convex in the sagittal plane; a trochlear facet is concave
+  across the groove, and on a shallow extension facet the free cylinder can fit that
+  curvature instead, with its axis outside the bone: its "centre" is then tens of mm off
+  (on the 100-subject cohort S082 medial EFC 70 mm, S093 49 mm, S079 7.6 mm; with the rule
+  2.4, 15.8 and 7.6 mm against the truth regenerated with it; the 40 subjects S001-S040
+  unchanged but for S004, whose EFC direction error rose from 5.7 to 11.2 deg).
 
 Otherwise the facet is refitted with the axis direction fixed to the ML direction
 (:func:`kneepipe.geometry.fits.cylinder_with_axis`): a robust circle fit of the points projected
@@ -62,9 +70,9 @@ centres is NOT forced to ML: it tilts by the centres' AP/SI offsets, as the pape
 result records ``fit`` (``"free"`` or ``"ml_constrained"``) and ``fit_reason``; a fallback is
 reported as a :class:`FitWarning`. When even the constrained radius is outside the range the
 fit is kept but warned about (the selection is then the likely problem). The condylar (TF)
-facets use all three checks; the free trochlear facets (hinge, efc) only an axis more than
-60 deg from ML (:data:`FALLBACK_LIMITS`: their free axes legitimately tilt 10-48 deg, but a
-shallow extension facet can fit a cylinder lying along the groove).
+facets use all four checks; the free trochlear facets (hinge, efc) only the convexity and an
+axis more than 60 deg from ML (:data:`FALLBACK_LIMITS`: their free axes legitimately tilt
+10-48 deg, but a shallow extension facet can fit a cylinder lying along the groove).
 
 Condylar rims. A surface of revolution about an ML-parallel axis whose radius changes slowly
 along ML has its normals close to the sagittal plane (a cylinder's are in it). Where a condyle
@@ -155,6 +163,28 @@ SAGITTAL_MIN_KEPT_FRACTION = 0.3
 SENSITIVITY_STEP_MM = 0.5
 #: Warn when a facet centre moves more than this per mm of selection margin (mm/mm).
 CENTRE_SENSITIVITY_WARN_MM_PER_MM = 3.0
+
+
+def convex_fraction(fit: CylinderFit, points: ArrayLike, normals: ArrayLike) -> float:
+    """Share of a patch's points whose outward normal points away from the cylinder axis.
+
+    Parameters
+    ----------
+    fit : CylinderFit
+        A cylinder fitted to the patch (femur mesh frame, mm).
+    points, normals : (n, 3) float
+        The patch's points (mm) and their outward unit normals, same frame.
+
+    Returns
+    -------
+    float
+        In [0, 1]: 1 for a convex patch about the axis (the axis inside the bone), 0 for a
+        concave one (the axis outside, on the side the normals face).
+    """
+    p = np.asarray(points, dtype=float)
+    radial = p - fit.point
+    radial = radial - np.outer(radial @ fit.direction, fit.direction)
+    return float(np.mean(np.einsum("ij,ij->i", radial, np.asarray(normals, dtype=float)) > 0))
 
 
 def plausibility(
@@ -399,8 +429,9 @@ def fit_facet(
         Anatomical prior: prefer the best start whose axis is within this angle of ``ml_dir``;
         if none is, the best overall is kept and a warning recorded. None: no preference.
     fallback : bool
-        When the chosen free fit is implausible (:func:`plausibility`), refit with the axis
-        fixed to ``ml_dir`` (module docstring) and warn. False: always keep the free fit.
+        When the chosen free fit is implausible (:func:`plausibility`, or concave:
+        :func:`convex_fraction` below 0.5), refit with the axis fixed to ``ml_dir`` (module
+        docstring) and warn. False: always keep the free fit.
     ml_constrained : bool
         Use the ML-constrained fit whatever the free fit gives (``fit_reason`` says so; no
         warning). The free fit is still computed and reported as ``free_fit``.
@@ -498,6 +529,8 @@ def fit_facet(
     )
     angle = float(np.degrees(np.arccos(np.clip(abs(direction @ m), 0.0, 1.0))))
     reasons = plausibility(fit, angle, **dict(fallback_limits or {})) if fallback else []
+    if fallback and convex_fraction(fit, p, nrm) < 0.5:
+        reasons.append("concave: the cylinder axis lies outside the bone")
     if reasons or ml_constrained:
         reason = "; ".join(reasons)
         if ml_constrained:  # the policy, not a fallback: the free fit is a diagnostic only

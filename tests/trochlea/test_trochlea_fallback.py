@@ -191,7 +191,10 @@ def test_centre_sensitivity_is_zero_on_a_cylinder_and_measures_a_varying_profile
     # on a cylinder only the centroid's shift along the axis (random sampling) moves the centre
     assert centre_margin_sensitivity(pts, nrm, excess, ML, full, **opts) < 0.05
     # the radius grows away from the crown: a narrower patch fits a smaller radius, and the
-    # centre (on the axis, nearest the centroid) moves towards the surface with it
+    # centre (on the axis, nearest the centroid) moves towards the surface with it. (So fast
+    # that the strip bends outwards at the crown: its best cylinder is concave, which the
+    # fallback would reject; the free fit is what is measured here.)
+    opts["fallback"] = False
     pts, nrm, excess = _profile_patch(60.0)
     full = fit_facet(pts, nrm, ML, **opts)
     got = centre_margin_sensitivity(pts, nrm, excess, ML, full, step_mm=1.0, **opts)
@@ -202,3 +205,28 @@ def test_centre_sensitivity_is_zero_on_a_cylinder_and_measures_a_varying_profile
     assert got > 0.5
     # nothing left to fit: not measured
     assert centre_margin_sensitivity(pts, nrm, excess, ML, full, step_mm=20.0, **opts) is None
+
+
+def test_a_concave_free_cylinder_falls_back_and_a_convex_one_does_not():
+    from kneepipe.trochlea.axes import convex_fraction
+
+    # a trochlear-like strip (35 mm radius about an axis 25 deg from ML), seen from outside
+    # (outward normals away from the axis: convex) and from inside (normals towards it)
+    rng = np.random.default_rng(5)
+    a = np.array([np.sin(np.radians(25.0)), 0.0, np.cos(np.radians(25.0))])
+    e1 = np.cross(a, [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(a, e1)
+    phi = np.radians(rng.uniform(-25.0, 25.0, 800))
+    t = rng.uniform(-8.0, 8.0, 800)
+    radial = np.outer(np.cos(phi), e1) + np.outer(np.sin(phi), e2)
+    pts = 35.0 * radial + np.outer(t, a) + 0.05 * rng.standard_normal((800, 3))
+    convex, _ = _fit(pts, radial, **fit_policy("efc"))
+    assert convex.fit == "free" and convex_fraction(convex.cylinder, pts, radial) == 1.0
+    concave, msgs = _fit(pts, -radial, **fit_policy("efc"))
+    free = concave.free
+    assert free is not None and convex_fraction(free, pts, -radial) == 0.0
+    assert concave.fit == "ml_constrained" and "concave" in concave.fit_reason
+    assert any("concave" in m for m in msgs)
+    # without the fallback the concave cylinder is kept: the rule is what rejects it
+    assert _fit(pts, -radial, fallback=False)[0].fit == "free"
