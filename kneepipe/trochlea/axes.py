@@ -163,6 +163,8 @@ SAGITTAL_MIN_KEPT_FRACTION = 0.3
 SENSITIVITY_STEP_MM = 0.5
 #: Warn when a facet centre moves more than this per mm of selection margin (mm/mm).
 CENTRE_SENSITIVITY_WARN_MM_PER_MM = 3.0
+#: A free cylinder is concave (its axis outside the bone) below this :func:`convex_fraction`.
+MIN_CONVEX_FRACTION = 0.5
 
 
 def convex_fraction(fit: CylinderFit, points: ArrayLike, normals: ArrayLike) -> float:
@@ -194,6 +196,7 @@ def plausibility(
     radius_range_mm: tuple[float, float] = RADIUS_RANGE_MM,
     max_angle_to_ml_deg: float = MAX_AXIS_ANGLE_TO_ML_DEG,
     max_axis_sd_deg: float = MAX_AXIS_SD_DEG,
+    convex_share: float | None = None,
 ) -> list[str]:
     """Reasons why a free facet cylinder is anatomically implausible (empty: plausible).
 
@@ -209,6 +212,9 @@ def plausibility(
         Largest plausible axis angle to ML (deg).
     max_axis_sd_deg : float
         Largest plausible axis SD (deg).
+    convex_share : float, optional
+        The fit's :func:`convex_fraction` on its patch; below :data:`MIN_CONVEX_FRACTION` the
+        cylinder is concave. None: not checked.
 
     Returns
     -------
@@ -223,6 +229,8 @@ def plausibility(
         reasons.append(f"axis {angle_to_ml_deg:.1f} deg from ML > {max_angle_to_ml_deg:g} deg")
     if not fit.axis_sd_deg <= max_axis_sd_deg:
         reasons.append(f"axis SD {fit.axis_sd_deg:.1f} deg > {max_axis_sd_deg:g} deg")
+    if convex_share is not None and convex_share < MIN_CONVEX_FRACTION:
+        reasons.append("concave: the cylinder axis lies outside the bone")
     return reasons
 
 
@@ -429,9 +437,9 @@ def fit_facet(
         Anatomical prior: prefer the best start whose axis is within this angle of ``ml_dir``;
         if none is, the best overall is kept and a warning recorded. None: no preference.
     fallback : bool
-        When the chosen free fit is implausible (:func:`plausibility`, or concave:
-        :func:`convex_fraction` below 0.5), refit with the axis fixed to ``ml_dir`` (module
-        docstring) and warn. False: always keep the free fit.
+        When the chosen free fit is implausible (:func:`plausibility`, concavity included),
+        refit with the axis fixed to ``ml_dir`` (module docstring) and warn. False: always
+        keep the free fit.
     ml_constrained : bool
         Use the ML-constrained fit whatever the free fit gives (``fit_reason`` says so; no
         warning). The free fit is still computed and reported as ``free_fit``.
@@ -528,9 +536,13 @@ def fit_facet(
         warnings=fit.warnings,
     )
     angle = float(np.degrees(np.arccos(np.clip(abs(direction @ m), 0.0, 1.0))))
-    reasons = plausibility(fit, angle, **dict(fallback_limits or {})) if fallback else []
-    if fallback and convex_fraction(fit, p, nrm) < 0.5:
-        reasons.append("concave: the cylinder axis lies outside the bone")
+    reasons = (
+        plausibility(
+            fit, angle, convex_share=convex_fraction(fit, p, nrm), **dict(fallback_limits or {})
+        )
+        if fallback
+        else []
+    )
     if reasons or ml_constrained:
         reason = "; ".join(reasons)
         if ml_constrained:  # the policy, not a fallback: the free fit is a diagnostic only

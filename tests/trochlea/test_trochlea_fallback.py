@@ -84,6 +84,8 @@ def test_plausibility_rules():
     assert "from ML" in plausibility(_cyl(20.0, 1.0), 60.0)[0]
     assert "SD" in plausibility(_cyl(20.0, 25.0), 0.0)[0]
     assert len(plausibility(_cyl(120.0, 25.0), 80.0)) == 3
+    assert plausibility(_cyl(20.0, 1.0), 10.0, convex_share=0.9) == []
+    assert "concave" in plausibility(_cyl(20.0, 1.0), 10.0, convex_share=0.1)[0]
 
 
 def test_fallback_can_be_disabled():
