@@ -1,5 +1,7 @@
 # kneepipe developer tasks. Every target sets up .venv itself: on a fresh machine with only
-# Python 3.11+, `make demo` and `make test` are the whole set-up.
+# Python 3.11+, `make demo` and `make test` are the whole set-up. The venv is installed from
+# requirements.lock (every dependency and extra at an exact version, with hashes), so two fresh
+# installs run the same code; `make lock` / `make lock-upgrade` rewrite it (docs/install.md).
 PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
@@ -7,15 +9,33 @@ STAMP  := $(VENV)/.installed
 COHORT := build/cohort10
 PYTEST_ARGS ?=
 
-.PHONY: demo test test-fast tables bench lint golden clean venv
+LOCK   := requirements.lock
+# every optional extra is locked and installed: CI exercises what a user can install
+LOCK_ARGS := pyproject.toml --extra dev --extra dask --extra dicom --extra opensim \
+	--universal --python-version 3.11 --generate-hashes -o $(LOCK)
+
+.PHONY: demo test test-fast tables bench lint golden clean venv lock lock-upgrade
 
 venv: $(STAMP)
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml $(LOCK)
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e ".[dev,dask,dicom]"
+	$(BIN)/python -m pip install --quiet --require-hashes -r $(LOCK)
+	$(BIN)/python -m pip install --quiet --no-deps -e .
 	touch $(STAMP)
+
+## Re-resolve requirements.lock after a change of pyproject.toml, keeping every pin it can.
+lock:
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet "uv>=0.13"
+	$(BIN)/uv pip compile $(LOCK_ARGS)
+
+## Upgrade every locked dependency to its newest release (then `make test` and `make golden`).
+lock-upgrade:
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet "uv>=0.13"
+	$(BIN)/uv pip compile --upgrade $(LOCK_ARGS)
 
 ## Run the whole pipeline on the committed sample study (data-samples/).
 demo: $(STAMP)

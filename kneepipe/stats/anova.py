@@ -1,8 +1,9 @@
 """Normality and one-way repeated-measures ANOVA per measure x evaluation pose (Supp. Table 9).
 
-This is the ONLY module of kneepipe that imports pingouin (pinned to 0.7.0 in pyproject.toml);
-:func:`_pingouin_rm_anova` is the one adapter that reads pingouin's output columns (pingouin 0.6
-renamed ``p-unc`` to ``p_unc``; the adapter accepts both spellings).
+This is the ONLY module of kneepipe that imports pingouin (a 0.7.x range in pyproject.toml, the
+exact release in requirements.lock); :func:`_pingouin_rm_anova` is the one adapter that reads
+pingouin's output columns (pingouin 0.6 renamed ``p-unc`` to ``p_unc``; the adapter accepts both
+spellings).
 
 Missing values: a subject lacking a value of any level (reference or model) in a cell is dropped
 from that cell's ANOVA and post-hoc tests (listwise / complete-case deletion, as SPSS's GLM
