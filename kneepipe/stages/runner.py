@@ -44,6 +44,7 @@ from ..config import StudyConfig, config_hash
 from ..errors import KneepipeError
 from ..io.atomic import write_json
 from ..log import get_logger
+from ..numerics import numerics_report
 from ..paths import StudyPaths
 from . import STAGE_ORDER, SUBJECT_STAGES, load_stage
 
@@ -492,6 +493,7 @@ def write_manifest(cfg: StudyConfig, paths: StudyPaths) -> Path:
             "system": platform.platform(),
             "cpu_count": os.cpu_count(),
         },
+        "numerics": numerics_report(),
         "stages": stages,
     }
     return write_json(paths.manifest, manifest)
