@@ -64,7 +64,7 @@ import numpy as np
 import trimesh
 import yaml
 
-from .. import __version__
+from .. import __version__, sanity
 from ..config import BONES, SIDES, VIEWS, StudyConfig
 from ..errors import InputError
 from ..geometry.transforms import mirror_matrix
@@ -215,6 +215,8 @@ def import_subject(cfg: StudyConfig, paths: StudyPaths, subject: str) -> Importe
         raw_landmarks = {
             b: {n: p @ M[:3, :3].T for n, p in d.items()} for b, d in raw_landmarks.items()
         }
+    _check_file_landmarks(raw_landmarks, meshes, lm_file)
+    outlines = _checked_outlines(outlines, meshes, inp, cfg.import_.outline_spacing_mm)
     landmarks, sources = _complete_landmarks(raw_landmarks, meshes, lm_file, inp)
     return ImportedSubject(
         subject=subject,
@@ -424,6 +426,98 @@ def _dicom_pixel_mm(
     record.setdefault(pose, {})[view] = info.to_dict()
     pixel = info.isocentre_pixel_mm()
     return geo.pixel_mm if pixel is None else pixel
+
+
+# ------------------------------------------------------------------------------------------
+# input sanity (kneepipe.sanity): can these outlines be these bones?
+# ------------------------------------------------------------------------------------------
+def _checked_outlines(
+    outlines: dict[str, dict[str, dict[str, Outline]]],
+    meshes: dict[str, trimesh.Trimesh],
+    inp: SubjectInputs,
+    spacing_mm: float,
+) -> dict[str, dict[str, dict[str, Outline]]]:
+    """Refuse outlines of the wrong size or of another bone; cut out straight cut-end jumps.
+
+    Raises
+    ------
+    InputError
+        An outline whose extent cannot be its bone's
+        (:func:`kneepipe.sanity.outline_extent_problem`) or a bone whose two views disagree in
+        height (:func:`kneepipe.sanity.view_consistency_problem`).
+    """
+    for pose, by_view in outlines.items():
+        for view, by_bone in by_view.items():
+            for bone, ol in by_bone.items():
+                path = inp.outline(pose, view, bone)
+                problem = sanity.outline_extent_problem(
+                    ol.polylines_mm, meshes[bone].vertices, bone
+                )
+                if problem:
+                    raise InputError(
+                        path,
+                        problem,
+                        "pixel coordinates must be marked as such (JSON units 'px' with pixel_mm, "
+                        "or CSV columns u_px, v_px); otherwise check that the file holds this "
+                        "bone's outline",
+                    )
+                if bone != "patella":
+                    by_bone[bone] = _without_cut_end_jump(ol, spacing_mm, path)
+        for bone in BONES:
+            f, lat = by_view["frontal"][bone], by_view["lateral"][bone]
+            problem = sanity.view_consistency_problem(
+                (f.polylines_mm, f.closed), (lat.polylines_mm, lat.closed)
+            )
+            if problem:
+                raise InputError(
+                    inp.eos_dir / pose,
+                    f"the {bone} outlines of the two views cannot be one bone: {problem}",
+                    f"check that frontal_{bone} and lateral_{bone} hold the {bone} of pose "
+                    f"{pose} (outlines of two bones or two poses swapped?)",
+                )
+    return outlines
+
+
+def _without_cut_end_jump(ol: Outline, spacing_mm: float, path: Path | None) -> Outline:
+    """The outline with a straight stretch across its cut end cut out (noted), or as it is."""
+    polys: list[np.ndarray] = []
+    notes = list(ol.notes)
+    closed = ol.closed
+    for k, P in enumerate(ol.polylines_mm):
+        run = sanity.cut_end_jump(P, ol.closed, spacing_mm)
+        if run is None:
+            polys.append(P)
+            continue
+        length = float(np.linalg.norm(P[(run[1] - 1) % len(P)] - P[run[0] % len(P)]))
+        note = (
+            f"polyline {k}: a {length:.0f} mm straight stretch with the outline turning back at "
+            "both ends (traced across the cut end of the MRI field of view) was cut out; the "
+            "outline is open there"
+        )
+        notes.append(note)
+        log.warning("%s: %s", path if path is not None else ol.source, note)
+        polys += sanity.split_at(P, run, ol.closed)
+        closed = False
+    if len(notes) == len(ol.notes):
+        return ol
+    return dataclasses.replace(ol, polylines_mm=polys, closed=closed, notes=notes)
+
+
+def _check_file_landmarks(
+    raw: dict[str, dict[str, np.ndarray]], meshes: dict[str, trimesh.Trimesh], lm_file: Path | None
+) -> None:
+    """Refuse landmarks off their bone or joint centres at an impossible distance (every one)."""
+    problems = sanity.landmark_distance_problems(raw, meshes)
+    problems += sanity.joint_centre_problems(raw, meshes)
+    if not problems:
+        return
+    causes = list(dict.fromkeys(p.cause for p in problems))
+    raise InputError(
+        lm_file,
+        "; ".join(p.problem for p in problems),
+        "; ".join(causes),
+        field=", ".join(f"{p.bone}.{p.name}" for p in problems),
+    )
 
 
 # ------------------------------------------------------------------------------------------

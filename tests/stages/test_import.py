@@ -41,11 +41,24 @@ def bone_mesh(bone: str) -> trimesh.Trimesh:
 
 
 def outline_points(pose: str, view: str, bone: str) -> np.ndarray:
-    """A closed, egg-shaped outline (asymmetric in v), mm."""
-    k = POSES.index(pose) + 2 * VIEWS.index(view) + 3 * BONES.index(bone)
+    """A closed, egg-shaped outline (asymmetric in v), mm: at one height in both views (as the
+    EOS views of one bone are), shifted sideways per view."""
+    k = POSES.index(pose) + 3 * BONES.index(bone)
     t = np.linspace(0, 2 * np.pi, 80, endpoint=False)
     r = 20.0 + 3.0 * np.sin(t)
-    return np.c_[r * np.cos(t) + 10.0 * k, r * np.sin(t) + 30.0 + 5.0 * k]
+    return np.c_[r * np.cos(t) + 10.0 * (k + 2 * VIEWS.index(view)), r * np.sin(t) + 30.0 + 5.0 * k]
+
+
+def surface_landmarks() -> dict[str, dict[str, list[float]]]:
+    """Every landmark on its bone's surface (a vertex), the joint centres a femur and a tibia
+    length away."""
+    lms = {}
+    for b, names in LANDMARKS.items():
+        V = bone_mesh(b).vertices
+        lms[b] = {n: [float(x) for x in V[7 * j + 3]] for j, n in enumerate(names)}
+    lms["femur"]["hip_centre"] = [5.0, 70.0 + 400.0, 12.0]
+    lms["tibia"]["ankle_centre"] = [0.0, -60.0 - 330.0, 8.0]
+    return lms
 
 
 def write_mesh_file(path: Path, mesh: trimesh.Trimesh, file_type: str | None = None) -> None:
@@ -77,10 +90,7 @@ def make_subject(
                     folder / "eos" / pose / f"{view}_{bone}{outline_suffix}",
                     outline_points(pose, view, bone),
                 )
-    lms = {
-        b: {n: [float(i), float(10 * j), float(i + j + 1)] for j, n in enumerate(names)}
-        for i, (b, names) in enumerate(LANDMARKS.items())
-    }
+    lms = surface_landmarks()
     (folder / "landmarks.json").write_text(json.dumps({"units": "mm", "landmarks": lms}))
     (folder / "truth").mkdir()
     (folder / "truth" / "poses.json").write_text("{}")
@@ -168,7 +178,10 @@ def test_import_writes_canonical_outputs(tmp_path: Path) -> None:
     assert seg.mean() == pytest.approx(cfg.import_.outline_spacing_mm, rel=0.02)
     lms = load_json(paths.canonical_landmarks("S01"))
     assert lms["units"] == "mm"
-    assert lms["landmarks"]["femur"]["lateral_epicondyle"] == [0.0, 10.0, 2.0]
+    assert (
+        lms["landmarks"]["femur"]["lateral_epicondyle"]
+        == surface_landmarks()["femur"]["lateral_epicondyle"]
+    )
     assert lms["source"]["femur"]["hip_centre"] == "file"
     assert not list(paths.import_dir("S01").parent.glob(".S01*"))
 
@@ -217,15 +230,39 @@ def test_every_format_in_one_subject(tmp_path: Path) -> None:
     assert d.max() < 1.0
 
 
+#: label value, centre voxel and radius (voxels = mm) of each bone's sphere in _label_volume
+LABEL_SPHERES = {
+    "femur": (1, (20, 20, 20), 14),
+    "tibia": (2, (50, 30, 25), 13),
+    "patella": (3, (25, 45, 30), 9),
+}
+
+
 def _label_volume() -> tuple[np.ndarray, np.ndarray]:
     shape = (70, 60, 50)
     g = np.stack(np.meshgrid(*[np.arange(n) for n in shape], indexing="ij"), axis=-1) * 1.0
     lab = np.zeros(shape, np.uint8)
-    for value, c, r in ((1, (20, 20, 20), 14), (2, (50, 30, 25), 13), (3, (25, 45, 30), 9)):
+    for value, c, r in LABEL_SPHERES.values():
         lab[np.linalg.norm(g - c, axis=-1) <= r] = value
     A = np.diag([1.0, 1.0, 1.0, 1.0])
     A[:3, 3] = [-20.0, 5.0, 40.0]
     return lab, A
+
+
+def _label_sphere_landmarks(A: np.ndarray, lps: bool) -> dict:
+    """Landmarks on the label spheres' surfaces (RAS mm: an LPS file's x, y are negated)."""
+    flip = np.array([-1.0, -1.0, 1.0]) if lps else np.ones(3)
+    dirs = np.eye(3)[[0, 1, 2, 0, 1, 2]] * np.array([[1], [1], [1], [-1], [-1], [-1]])
+    lms = {}
+    for bone, names in LANDMARKS.items():
+        _, c, r = LABEL_SPHERES[bone]
+        centre = (np.asarray(c, float) + A[:3, 3]) * flip
+        lms[bone] = {n: (centre + r * dirs[j % 6]).tolist() for j, n in enumerate(names)}
+    femur_c = (np.asarray(LABEL_SPHERES["femur"][1], float) + A[:3, 3]) * flip
+    tibia_c = (np.asarray(LABEL_SPHERES["tibia"][1], float) + A[:3, 3]) * flip
+    lms["femur"]["hip_centre"] = (femur_c + np.array([0.0, 0.0, 400.0])).tolist()
+    lms["tibia"]["ankle_centre"] = (tibia_c - np.array([0.0, 0.0, 330.0])).tolist()
+    return {"units": "mm", "landmarks": lms}
 
 
 @pytest.mark.parametrize("name", ["labels.nii.gz", "labels.nrrd"])
@@ -233,6 +270,13 @@ def test_label_volume_subject(tmp_path: Path, name: str) -> None:
     cfg, paths = make_cfg(tmp_path, **{"import": {"smoothing_iterations": 3}})
     folder = make_subject(cfg.subjects.root, "S01", meshes=False)
     lab, A = _label_volume()
+    landmarks = _label_sphere_landmarks(A, lps=name.endswith(".nrrd"))
+    (folder / "landmarks.json").write_text(json.dumps(landmarks))
+    for pose in POSES:  # outlines the size of the spheres (half the default)
+        for view in VIEWS:
+            for bone in BONES:
+                pts = outline_points(pose, view, bone)
+                write_outline(folder / "eos" / pose / f"{view}_{bone}.csv", 0.5 * pts)
     if name.endswith(".nii.gz"):
         nib.save(nib.Nifti1Image(lab, A), folder / "mri" / name)
     else:
