@@ -178,6 +178,12 @@ class Whitener:
             out[rows] = solve_triangular(L, x[rows], lower=True, check_finite=False)
         return out
 
+    def quadratic(self, x: ArrayLike) -> float:
+        """``x^T (Sigma / s^2) x = |L^T x|^2`` for ``x`` of shape (n,): the variance (in units
+        of ``s^2``) of ``x . e`` for an outline error ``e`` of the model."""
+        x = np.asarray(x, dtype=float)
+        return float(sum(np.sum((L.T @ x[rows]) ** 2) for rows, L in self.blocks))
+
     @property
     def matrix(self) -> FloatArray:
         """The dense (n, n) matrix ``W`` (tests and diagnostics)."""

@@ -361,6 +361,7 @@ def _polish(
     best: RegistrationResult,
     kw: dict,
     angle_deg: float,
+    minima: list[RegistrationResult] | None = None,
 ) -> tuple[RegistrationResult, int]:
     """Restart from the winner turned by +-angle about each of its principal axes; keep the best.
 
@@ -368,7 +369,8 @@ def _polish(
     outlines have wrong minima whose basins reach to within 20 deg of the truth (measured on a
     synthetic patella 40 deg off about its second axis, cost 4x the truth's, RMS still 0.5 mm:
     restarts at 20 deg fell back into it, at 30 or 40 deg they reached the truth).
-    Repeated while a restart lowers the cost (at most two rounds).
+    Repeated while a restart lowers the cost (at most two rounds). Every restart's result is
+    appended to ``minima`` when given (the competing minima of :mod:`.ambiguity`).
     """
     angles = (angle_deg,) if _elongated(smesh) else (angle_deg, 2.0 * angle_deg)
     n = 0
@@ -384,6 +386,8 @@ def _polish(
             D[:3, 3] = c - R @ c
             res = refine_pose(smesh, views, D @ T, **kw)
             n += 1
+            if minima is not None:
+                minima.append(res)
             if res.cost < best.cost * (1.0 - 1e-3):
                 best, improved = res, True
         if not improved:
@@ -453,8 +457,9 @@ def auto_register(
     Returns
     -------
     RegistrationResult
-        ``init`` is ``"auto"``; ``info`` holds the number of candidates scored and refined and the
-        search time (s).
+        ``init`` is ``"auto"``; ``info`` holds the number of candidates scored and refined, the
+        search time (s) and ``minima``, every refinement's result (the competing minima, for
+        :func:`kneepipe.registration.ambiguity.closest_competitor`).
     """
     if not views or any(len(v.points_uv_mm) == 0 for v in views):
         raise ValueError("views must be non-empty and every view needs traced points")
@@ -472,6 +477,7 @@ def auto_register(
     )
     kw = dict(kw_full, ftol=1e-3)  # candidates and restarts: coarse stop, winner refined after
     best: RegistrationResult | None = None
+    minima: list[RegistrationResult] = []
     n_scored = n_refined = 0
     dirs0 = [outline_direction_world(views)]
     w_open = open_end_direction_world(views)
@@ -498,10 +504,11 @@ def auto_register(
         for T_start in starts:
             res = refine_pose(smesh, views, T_start, **kw)
             n_refined += 1
+            minima.append(res)
             if best is None or res.cost < best.cost:
                 best = res
         if best is not None:
-            best, n_more = _polish(smesh, views, best, kw, polish_deg)
+            best, n_more = _polish(smesh, views, best, kw, polish_deg, minima)
             n_refined += n_more
         if best is not None and best.converged and best.rms_mm <= flag_rms_mm:
             break
@@ -514,6 +521,7 @@ def auto_register(
         "scored": n_scored,
         "refined": n_refined,
         "seconds_search": time.perf_counter() - t0,
+        "minima": minima,
     }
     return best
 
@@ -550,7 +558,7 @@ def register_from(
     Returns
     -------
     RegistrationResult
-        ``info`` holds the number of refinements.
+        ``info`` holds the number of refinements and ``minima`` (as for :func:`auto_register`).
     """
     kw_full = dict(
         max_iterations=max_iterations,
@@ -561,7 +569,8 @@ def register_from(
     )
     kw = dict(kw_full, ftol=1e-3)
     best = refine_pose(smesh, views, T_start, **kw)
-    best, n = _polish(smesh, views, best, kw, polish_deg)
+    minima = [best]
+    best, n = _polish(smesh, views, best, kw, polish_deg, minima)
     best = _finish(smesh, views, best, kw_full)
-    best.info = {"refined": n + 2}
+    best.info = {"refined": n + 2, "minima": minima}
     return best

@@ -1,7 +1,8 @@
 """Stage 2, ``kneepipe register``: 6-DoF pose of every bone in every pose from biplanar outlines.
 
 Reads (per subject)
-    ``import/<s>/<bone>.ply`` (canonical meshes, bone-mesh frame, mm),
+    ``import/<s>/<bone>.ply`` (canonical meshes, bone-mesh frame, mm), ``import/<s>/landmarks.json``
+    (for the TF flexion of the plausibility check),
     ``import/<s>/outlines.json`` (``{"outlines": {pose: {view: {bone: {"closed", "polylines"}}}}}``,
     detector mm at the isocentre plane) and, when present, the user's initial poses
     ``<subjects.root>/<s>/init/<pose>.json``: ``{"bones": {bone: {"T_world_bone": 4x4}}}`` (a
@@ -9,7 +10,8 @@ Reads (per subject)
 Writes (atomically)
     ``register/<s>/<pose>.json`` = ``{"bones": {bone: {"T_world_bone", "views": {view: {"rms_mm",
     "p95_mm", "n_points"}}, "iterations", "converged", "seconds", "flagged", "init",
-    "flag_reasons", "uncertainty"}}, "missing": {bone: reason}}`` and QC overlays
+    "flag_reasons", "uncertainty", "competitor"}}, "checks": {...}, "missing": {bone: reason}}``
+    and QC overlays
     ``register/<s>/qc/<pose>_<view>.png``
     (every bone's traced outline over its projected outline at the found pose; RMS per bone in
     the title). ``register/summary.csv`` is rewritten from every subject's files by
@@ -35,9 +37,23 @@ Uncertainty
 
 Flagging (never passed on silently)
     ``flagged`` is true when the fit did not converge, when any view's RMS exceeds
-    ``registration.flag_rms_mm``, or when a view's outline is missing (the bone is then registered
-    with the other view alone); ``flag_reasons`` says which. A bone with no outline in either view
-    is listed under ``missing`` instead of ``bones``.
+    ``registration.flag_rms_mm``, when a view's outline is missing (the bone is then registered
+    with the other view alone), when the registration is ``ambiguous``, or when the pose's
+    bones are not placed as a knee's; ``flag_reasons`` says which. A bone with no outline in
+    either view is listed under ``missing`` instead of ``bones``. A flagged bone is never the
+    next pose's neighbour candidate.
+
+    Ambiguity (:mod:`kneepipe.registration.ambiguity`): ``competitor`` is the closest distinct
+    competing minimum of the search (its ``T_world_bone``, ``cost``, ``cost_best``, ``z``,
+    ``rotation_deg``, ``mtre_mm``, ``rms_mm``, ``ambiguous``) or null; ``z`` is the cost
+    difference in SDs of its noise under the outline error model estimated from the fit, and
+    ``z < 2`` flags the bone ``ambiguous``.
+
+    Plausibility (:mod:`kneepipe.registration.plausibility`): the pose's ``checks`` entry holds
+    each bone's ``contacts`` with the femur (``gap_mm``, ``penetration_mm``), the measured
+    ``tf_flexion_deg`` (from the canonical landmarks' ACS; a ``note`` when they cannot give it)
+    and the pose's ``nominal_flexion_deg``. Interpenetration, a bone gap out of the
+    physiological range, or a TF flexion far from the nominal one flags the bone concerned.
 
 Outline points: traced polylines are resampled every ``registration.point_spacing_mm`` (1.0 mm)
 along their arc (:func:`kneepipe.registration.view_from_polylines`, which keeps the arc order for
@@ -66,6 +82,7 @@ import trimesh
 
 from ..config import BONES, VIEWS, StudyConfig
 from ..errors import InputError
+from ..geometry.mesh import Surface
 from ..geometry.projection import Projection, projection_from_geometry
 from ..geometry.silhouette import SilhouetteMesh, outline_from_mesh
 from ..geometry.transforms import check_transform
@@ -81,10 +98,12 @@ from ..registration import (
     register_from,
     view_from_polylines,
 )
+from ..registration.ambiguity import Z_AMBIGUOUS, closest_competitor
+from ..registration.plausibility import contact, plausibility_flags
 
 STAGE = "register"
 PER_SUBJECT = True
-ALGORITHM_VERSION = "6"
+ALGORITHM_VERSION = "7"
 log = get_logger("register")
 
 
@@ -99,9 +118,10 @@ def settings(cfg: StudyConfig) -> dict:
 
 
 def inputs(cfg: StudyConfig, paths: StudyPaths, subject: str) -> list[Path]:
-    """Canonical meshes, canonical outlines and any initial-pose files of the subject."""
+    """Canonical meshes, outlines and landmarks, and any initial-pose files of the subject."""
     files = [paths.canonical_mesh(subject, b) for b in BONES]
     files.append(paths.canonical_outlines(subject))
+    files.append(paths.canonical_landmarks(subject))
     files += [
         p
         for p in (paths.inputs(subject).init_pose(pose) for pose in cfg.active_poses)
@@ -204,6 +224,13 @@ def _entry(
         if not fit.rms_mm <= flag_rms:
             reasons.append(f"{v} rms {fit.rms_mm:.2f} mm > {flag_rms:g} mm")
     reasons += [f"{v} outline missing" for v in missing_views]
+    competitor = res.info.get("competitor")
+    if competitor is not None and competitor.ambiguous:
+        reasons.append(
+            f"ambiguous: another minimum {competitor.rotation_deg:.0f} deg / "
+            f"{competitor.mtre_mm:.1f} mm away costs {competitor.z:.1f} SD more "
+            f"(< {Z_AMBIGUOUS:g}: the outlines cannot tell them apart)"
+        )
     return {
         "T_world_bone": np.round(res.T_world_bone, 10).tolist(),
         "views": {
@@ -217,6 +244,7 @@ def _entry(
         "init": res.init,
         "flag_reasons": reasons,
         "uncertainty": _uncertainty(res, smesh),
+        "competitor": None if competitor is None else competitor.to_dict(),
     }
 
 
@@ -244,8 +272,20 @@ def register_bone(
     With ``registration.estimate_outline_error`` (and no fixed model) the pose found is then
     re-fitted with the outline error model estimated from its residuals
     (:func:`kneepipe.registration.refine_correlated`); iterations and evaluations add up.
+    ``info["competitor"]`` is the closest competing minimum of the search
+    (:func:`kneepipe.registration.ambiguity.closest_competitor`) or None.
     """
     res = _register_independent(smesh, views, reg, T_file=T_file, T_neighbour=T_neighbour)
+    competitor = closest_competitor(
+        smesh,
+        views,
+        res,
+        res.info.get("minima", []),
+        robust_scale_mm=reg.robust_scale_mm,
+        refine_kw={"max_iterations": reg.max_iterations, "tolerance_mm": reg.tolerance_mm},
+    )
+    res.info.pop("minima", None)  # large; the competitor is what is kept
+    res.info["competitor"] = competitor
     if not reg.estimate_outline_error or reg.outline_error_correlation_mm > 0:
         return res
     fine = refine_correlated(
@@ -258,6 +298,7 @@ def register_bone(
         residuals=res.residuals,
     )
     fine.init = res.init
+    fine.info["competitor"] = competitor
     fine.iterations += res.iterations
     fine.evaluations += res.evaluations
     fine.converged = fine.converged and res.converged
@@ -294,9 +335,11 @@ def _register_independent(
             flag_rms_mm=reg.flag_rms_mm,
             **kw,
         )
+        alt.info["minima"] = alt.info.get("minima", []) + res.info.get("minima", [])
         if alt.cost < res.cost:
             alt.init = "file+auto"
             return alt
+        res.info["minima"] = alt.info["minima"]
         return res
     extra = [] if T_neighbour is None else [T_neighbour[:3, :3]]
     return auto_register(
@@ -317,9 +360,12 @@ def run(cfg: StudyConfig, paths: StudyPaths, subject: str) -> dict:
     outlines_path = paths.canonical_outlines(subject)
     outlines = _load_outlines(outlines_path)
     projections = {v: projection_from_geometry(v, getattr(cfg.imaging, v)) for v in VIEWS}
+    surfaces = {b: Surface(m.vertices, m.faces) for b, m in meshes.items()}
+    acs = _tf_frames(paths, subject)
     previous: dict[str, np.ndarray] = {}
     flagged, n_done = [], 0
     for pose in cfg.active_poses:
+        previous_before = dict(previous)
         init_path = paths.inputs(subject).init_pose(pose)
         init = _load_init(init_path)
         bones_out: dict[str, dict] = {}
@@ -360,7 +406,19 @@ def run(cfg: StudyConfig, paths: StudyPaths, subject: str) -> dict:
                 )
             else:
                 previous[bone] = res.T_world_bone
-        doc: dict[str, Any] = {"bones": bones_out}
+        checks = _plausibility(pose, cfg.poses[pose].nominal_flexion_deg, bones_out, surfaces, acs)
+        for bone, reasons in checks.pop("flags").items():
+            entry = bones_out[bone]
+            entry["flag_reasons"] += reasons
+            if not entry["flagged"]:
+                entry["flagged"] = True
+                flagged.append(f"{pose}/{bone}")
+                if bone in previous_before:  # not a neighbour candidate for the next pose
+                    previous[bone] = previous_before[bone]
+                else:
+                    previous.pop(bone, None)
+            log.warning("%s %s %s FLAGGED: %s", subject, pose, bone, "; ".join(reasons))
+        doc: dict[str, Any] = {"bones": bones_out, "checks": checks}
         if missing:
             doc["missing"] = missing
         write_json(paths.registered_pose(subject, pose), doc)
@@ -381,6 +439,56 @@ def run(cfg: StudyConfig, paths: StudyPaths, subject: str) -> dict:
         "flagged": flagged,
         "seconds": round(time.perf_counter() - t_start, 2),
     }
+
+
+def _tf_frames(paths: StudyPaths, subject: str) -> tuple[np.ndarray, np.ndarray] | str:
+    """(T_femur_acs, T_tibia_acs) from the canonical landmarks, or why they cannot be built."""
+    from .calibrate import acs_frames, read_landmarks
+
+    try:
+        T_facs, T_tacs, _ = acs_frames(
+            read_landmarks(paths, subject), paths.canonical_landmarks(subject)
+        )
+    except InputError as exc:
+        return str(exc)
+    return T_facs, T_tacs
+
+
+def _plausibility(
+    pose: str,
+    nominal_flexion_deg: float,
+    bones_out: dict[str, dict],
+    surfaces: dict[str, Surface],
+    acs: tuple[np.ndarray, np.ndarray] | str,
+) -> dict[str, Any]:
+    """The pose's ``checks`` entry (bone contacts, TF flexion) and its ``flags`` per bone."""
+    from .calibrate import tf_flexion_deg
+
+    if "femur" not in bones_out:
+        return {"flags": {}, "note": "femur not registered: no plausibility check"}
+    T_f = np.asarray(bones_out["femur"]["T_world_bone"])
+    contacts = {
+        b: contact(surfaces["femur"], surfaces[b], T_f, np.asarray(bones_out[b]["T_world_bone"]))
+        for b in ("patella", "tibia")
+        if b in bones_out
+    }
+    tf_flex = None
+    out: dict[str, Any] = {}
+    if "tibia" in bones_out and not isinstance(acs, str):
+        T_ft = np.linalg.inv(T_f) @ np.asarray(bones_out["tibia"]["T_world_bone"])
+        tf_flex = float(tf_flexion_deg(T_ft[None], *acs)[0])
+    elif isinstance(acs, str):
+        out["note"] = f"TF flexion not checked: {acs}"
+    out.update(
+        contacts={
+            b: {"gap_mm": round(c.gap_mm, 3), "penetration_mm": round(c.penetration_mm, 3)}
+            for b, c in contacts.items()
+        },
+        tf_flexion_deg=None if tf_flex is None else round(tf_flex, 3),
+        nominal_flexion_deg=nominal_flexion_deg,
+    )
+    out["flags"] = plausibility_flags(contacts, tf_flex, nominal_flexion_deg)
+    return out
 
 
 _COLOURS = {"femur": "tab:blue", "tibia": "tab:green", "patella": "tab:red"}
@@ -450,6 +558,9 @@ SUMMARY_COLUMNS = (
     "predicted_vertex_rms_mm",
     "predicted_rotation_sd_deg",
     "flag_reasons",
+    "competitor_z",
+    "competitor_rotation_deg",
+    "competitor_mtre_mm",
 )
 
 
@@ -484,9 +595,11 @@ def write_summary(cfg: StudyConfig, paths: StudyPaths, subjects: list[str] | Non
                 u = e.get("uncertainty") or {}
                 row += [u.get("vertex_rms_mm", ""), u.get("rotation_sd_deg", "")]
                 row.append("; ".join(e.get("flag_reasons", [])))
+                c = e.get("competitor") or {}
+                row += [c.get("z", ""), c.get("rotation_deg", ""), c.get("mtre_mm", "")]
                 w.writerow(row)
             for bone, reason in doc.get("missing", {}).items():
-                w.writerow(
-                    [s, pose, bone, True, False, 0, 0, "", "", "", 0, "", "", 0, "", "", reason]
-                )
+                blank = [""] * (len(SUMMARY_COLUMNS) - 6)
+                blank[SUMMARY_COLUMNS.index("flag_reasons") - 6] = reason
+                w.writerow([s, pose, bone, True, False, 0, *blank])
     return write_text(paths.register_summary, buf.getvalue())

@@ -13,8 +13,10 @@ import pytest
 
 from kneepipe.config import config_from_dict
 from kneepipe.errors import InputError
+from kneepipe.geometry.mesh import Surface
 from kneepipe.geometry.projection import Projection
 from kneepipe.paths import StudyPaths
+from kneepipe.registration.plausibility import contact, plausibility_flags
 from kneepipe.stages import register
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -88,7 +90,19 @@ def test_register_stage_end_to_end(tmp_path: Path, subject_data: dict) -> None:
     assert register.STAGE == "register" and register.PER_SUBJECT
     assert paths.canonical_outlines("S01") in register.inputs(cfg, paths, "S01")
     summary = register.run(cfg, paths, "S01")
-    assert summary["registered"] == 6 and summary["flagged"] == []
+    # the test bones are posed one by one, not as a knee: exactly the implausible ones are flagged
+    surf = {b: Surface(m.vertices, m.faces) for b, m in subject_data["meshes"].items()}
+    truth = subject_data["truth"]
+    implausible = {
+        f"{pose}/{b}"
+        for pose in POSES
+        for b in ("patella", "tibia")
+        if plausibility_flags(
+            {b: contact(surf["femur"], surf[b], truth[pose]["femur"], truth[pose][b])}, None, None
+        )
+    }
+    assert implausible  # the case exercises the check
+    assert summary["registered"] == 6 and set(summary["flagged"]) == implausible
     for pose in POSES:
         doc = json.loads(paths.registered_pose("S01", pose).read_text())
         for bone, e in doc["bones"].items():
@@ -103,7 +117,7 @@ def test_register_stage_end_to_end(tmp_path: Path, subject_data: dict) -> None:
             }
             assert set(e["views"]) == {"frontal", "lateral"}
             assert set(e["views"]["frontal"]) == {"rms_mm", "p95_mm", "n_points"}
-            assert e["converged"] and not e["flagged"]
+            assert e["converged"] and e["flagged"] == (f"{pose}/{bone}" in implausible)
             V = np.asarray(subject_data["meshes"][bone].vertices)
             assert (
                 mtre_mm(V, subject_data["truth"][pose][bone], np.asarray(e["T_world_bone"])) < 0.1
@@ -112,7 +126,8 @@ def test_register_stage_end_to_end(tmp_path: Path, subject_data: dict) -> None:
         assert out.is_file(), out
     register.write_summary(cfg, paths, ["S01"])  # kneepipe run does this after every subject
     rows = list(csv.DictReader(paths.register_summary.open()))
-    assert len(rows) == 6 and {r["flagged"] for r in rows} == {"False"}
+    flagged_rows = {f"{r['pose']}/{r['bone']}" for r in rows if r["flagged"] == "True"}
+    assert len(rows) == 6 and flagged_rows == implausible
 
 
 def test_one_view_missing_is_flagged(tmp_path: Path, subject_data: dict) -> None:

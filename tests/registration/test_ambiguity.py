@@ -1,0 +1,125 @@
+"""Registration QC: competing minima the outlines cannot separate; implausible bone placement."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from kneepipe.config import RegistrationSettings
+from kneepipe.geometry.mesh import Surface
+from kneepipe.geometry.projection import Projection
+from kneepipe.geometry.silhouette import SilhouetteMesh
+from kneepipe.registration import view_from_polylines
+from kneepipe.registration.ambiguity import Z_AMBIGUOUS, separation
+from kneepipe.registration.plausibility import (
+    PENETRATION_MAX_MM,
+    Contact,
+    contact,
+    plausibility_flags,
+)
+from kneepipe.stages import register
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from synthetic_bones import patella_mesh, raster_outline, resample_closed, true_pose
+
+PROJ = {
+    "frontal": Projection("frontal", "eos", 987.0, 1300.0),
+    "lateral": Projection("lateral", "eos", 918.0, 1300.0),
+}
+
+
+def _views(mesh: trimesh.Trimesh, T: np.ndarray) -> list:
+    """Noise-free traced outlines (0.1 mm rasterisation, an independent code path)."""
+    return [
+        view_from_polylines(v, p, [resample_closed(raster_outline(mesh, T, p, 0.1), 1.0)], True)
+        for v, p in PROJ.items()
+    ]
+
+
+def _ellipsoid_patella() -> trimesh.Trimesh:
+    """A patella-sized ellipsoid (44 x 22 x 46 mm): a half turn about any of its axes gives the
+    same outlines, so the outlines cannot determine its pose."""
+    m = trimesh.creation.icosphere(subdivisions=4)
+    m.apply_scale((22.0, 11.0, 23.0))
+    return m
+
+
+def test_a_symmetric_patella_is_flagged_ambiguous_with_its_alternative() -> None:
+    mesh = _ellipsoid_patella()
+    views = _views(mesh, true_pose("patella"))
+    res = register.register_bone(SilhouetteMesh.from_trimesh(mesh), views, RegistrationSettings())
+    comp = res.info["competitor"]
+    assert comp is not None and comp.ambiguous and comp.z < Z_AMBIGUOUS
+    assert comp.rotation_deg > 90.0  # the half-turned pose
+    entry = register._entry(res, 1.0, [], 1.0, SilhouetteMesh.from_trimesh(mesh))
+    assert entry["flagged"] and any("ambiguous" in r for r in entry["flag_reasons"])
+    assert entry["competitor"]["ambiguous"] is True
+    assert np.asarray(entry["competitor"]["T_world_bone"]).shape == (4, 4)
+
+
+def test_an_asymmetric_patella_is_not_flagged() -> None:
+    mesh = patella_mesh()
+    T = true_pose("patella")
+    res = register.register_bone(
+        SilhouetteMesh.from_trimesh(mesh), _views(mesh, T), RegistrationSettings()
+    )
+    comp = res.info["competitor"]
+    assert comp is None or not comp.ambiguous
+    entry = register._entry(res, 1.0, [], 1.0, SilhouetteMesh.from_trimesh(mesh))
+    assert not entry["flagged"], entry["flag_reasons"]
+
+
+def test_the_separation_is_the_cost_difference_in_sds_of_its_noise() -> None:
+    """Two minima 1 mm apart everywhere with residual SD 0.5 mm, independent errors: the cost
+    difference of n points has SD 0.5 * sqrt(n) * 1 mm."""
+
+    class _Res:
+        def __init__(self, r: np.ndarray, cost: float) -> None:
+            self.r, self.view_slices, self.cost = r, [slice(0, len(r))], cost
+            self.residuals = self
+
+    class _View:
+        def whitener(self, *_):  # independent errors
+            return None
+
+    n = 400
+    a = _Res(np.zeros(n), cost=10.0)
+    b = _Res(np.full(n, 0.5), cost=10.0 + 3.0)
+    model = {"correlated_fraction": 0.0, "correlation_mm": 0.0, "sd_mm": 0.5}
+    z = separation(a, b, [_View()], 1.0, model)
+    assert z == pytest.approx(3.0 / (0.5 * np.sqrt(n) * 0.5))
+
+
+# ---- plausibility -------------------------------------------------------------------------------
+def _sphere(radius: float) -> Surface:
+    m = trimesh.creation.icosphere(subdivisions=3, radius=radius)
+    return Surface(m.vertices, m.faces)
+
+
+def _at(x: float) -> np.ndarray:
+    T = np.eye(4)
+    T[0, 3] = x
+    return T
+
+
+def test_contact_measures_gap_and_interpenetration_of_two_spheres() -> None:
+    a, b = _sphere(10.0), _sphere(10.0)
+    apart = contact(a, b, np.eye(4), _at(25.0))
+    assert apart.gap_mm == pytest.approx(5.0, abs=0.1) and apart.penetration_mm == 0.0
+    # centres 15 mm apart: the deepest point of each lies 10 - 5 = 5 mm inside the other
+    overlap = contact(a, b, np.eye(4), _at(15.0))
+    assert overlap.gap_mm == 0.0 and overlap.penetration_mm == pytest.approx(5.0, abs=0.1)
+
+
+def test_implausible_placements_flag_the_bone_they_concern() -> None:
+    ok = {"patella": Contact(5.5, 0.0), "tibia": Contact(3.5, 0.2)}
+    assert plausibility_flags(ok, 44.0, 45.0) == {}
+    bad = {"patella": Contact(0.0, PENETRATION_MAX_MM + 2.0), "tibia": Contact(14.0, 0.0)}
+    flags = plausibility_flags(bad, 80.0, 45.0)
+    assert "interpenetrates the femur by 3.0 mm" in flags["patella"][0]
+    assert any("14.0 mm from the femur" in r for r in flags["tibia"])
+    assert any("35 deg from the pose's nominal 45 deg" in r for r in flags["tibia"])
