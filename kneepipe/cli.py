@@ -219,6 +219,15 @@ def _print_summary(results: list, summary: dict, seconds: float, dry_run: bool) 
         per = ", ".join(f"{k} {v:.1f} s" for k, v in summary["seconds_per_stage"].items())
         click.echo(f"time per stage: {per}", err=True)
     for r in results:
+        qc = r.summary.get("qc") if r.stage == "evaluate" else None
+        if qc and r.status in ("ok", "skipped"):
+            click.echo(
+                f"QC: {qc['flags']} flag(s), {qc['warnings']} warning(s); left out of the "
+                f"statistics: {qc['excluded_subjects']} subject(s), {qc['excluded_poses']} "
+                "subject-pose(s) (report/qc.md)",
+                err=True,
+            )
+    for r in results:
         if r.status == "failed":
             where = f" ({r.error_file})" if r.error_file else ""
             click.echo(

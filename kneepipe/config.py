@@ -189,6 +189,16 @@ class StatsSettings:
 
 
 @dataclass(frozen=True)
+class QCSettings:
+    exclude_flagged: bool = _f(
+        True,
+        "flagged registrations leave the statistics: at an evaluation pose that subject's pose, "
+        "at a calibration pose the whole subject (kneepipe.qc); false keeps them (the QC table "
+        "says so)",
+    )
+
+
+@dataclass(frozen=True)
 class ExecutorSettings:
     kind: str = _f("local", "local (process pool) | dask (dask.distributed cluster)")
     workers: int | None = _f(None, "worker processes (default: number of cores)")
@@ -218,6 +228,7 @@ class StudyConfig:
     )
     models: ModelSettings = _f(default_factory=ModelSettings, doc="calibrate and predict stages")
     stats: StatsSettings = _f(default_factory=StatsSettings, doc="evaluate stage")
+    qc: QCSettings = _f(default_factory=QCSettings, doc="what flagged results do (evaluate stage)")
     executor: ExecutorSettings = _f(
         default_factory=ExecutorSettings, doc="how kneepipe run executes units"
     )
@@ -460,6 +471,7 @@ def config_from_dict(
         )
     models = _build_simple(ModelSettings, raw.get("models"), "models", probs)
     stats = _build_simple(StatsSettings, raw.get("stats"), "stats", probs)
+    qc = _build_simple(QCSettings, raw.get("qc"), "qc", probs)
     executor = _build_simple(ExecutorSettings, raw.get("executor"), "executor", probs)
 
     _check_values(probs, registration, trochlea, models, stats, executor, import_)
@@ -475,6 +487,7 @@ def config_from_dict(
         kinematics=kinematics,
         models=models,
         stats=stats,
+        qc=qc,
         executor=executor,
         config_path=path if path.name != "<study.yaml>" else None,
         raw=raw,

@@ -7,8 +7,10 @@ writes, under ``evaluate/``:
 - ``rmse.csv`` (Table 1), ``mean_diff.csv`` (Table 2, model - reference), ``predictive.csv``
   (Table 3), ``descriptives.csv`` (Supplementary Tables 2-8), ``normality.csv`` (Shapiro-Wilk),
   ``anova.csv`` (RM-ANOVA, Mauchly, GG / HF), ``posthoc.csv`` (SPSS Bonferroni, Supp. Table 9);
-- ``meta.json``: reference, poses, alpha, family, n per cell, excluded subjects and reasons,
-  kneepipe version.
+- ``meta.json``: reference, poses, alpha, family, n per cell, excluded subjects and subject-poses
+  with their reasons, kneepipe version;
+- ``qc.csv`` (the stage; :mod:`kneepipe.qc`): every register flag and trochlea warning of the
+  study with what it does to the statistics (``qc.exclude_flagged``).
 
 Scope: measures default to the six PF measures present (TF ``tf_*`` rows are ignored); sources
 to the reference plus every other source except ``truth``. Definitions: kneepipe.stats and
@@ -26,6 +28,7 @@ import numpy as np
 import pandas as pd
 
 import kneepipe
+from kneepipe import qc
 from kneepipe.errors import InputError
 from kneepipe.io.atomic import write_csv, write_json
 from kneepipe.paths import evaluation_file
@@ -177,6 +180,7 @@ def evaluate_file(
     models: list[str] | None = None,
     excluded: dict[str, str] | None = None,
     subjects: list[str] | None = None,
+    excluded_poses: dict[tuple[str, str], str] | None = None,
 ) -> dict[str, Path]:
     """Evaluate one tidy kinematics CSV and write the evaluation tables into ``out_dir``.
 
@@ -198,6 +202,9 @@ def evaluate_file(
         ``{subject: reason}``: subjects left out (recorded in meta.json).
     subjects : list of str, optional
         Keep only these subjects; listed subjects absent from the table are recorded as excluded.
+    excluded_poses : dict, optional
+        ``{(subject, pose): reason}``: subject-poses left out (every source; recorded in
+        meta.json as ``excluded_poses``).
 
     Returns
     -------
@@ -214,8 +221,8 @@ def evaluate_file(
             if s not in present:
                 excluded.setdefault(s, "no rows in the kinematics table")
         data = data[data["subject"].isin(wanted)]
-    if excluded:
-        data = data[~data["subject"].isin(list(excluded))]
+    excluded_poses = dict(excluded_poses or {})
+    data = qc.drop_excluded(data, qc.Exclusions(excluded, excluded_poses, pd.DataFrame()))
     if reference not in set(data["source"]):
         raise InputError(
             kinematics_csv,
@@ -261,6 +268,7 @@ def evaluate_file(
     for name in TABLES:
         files[name] = write_csv(evaluation_file(out_dir, name), tables[name])
     meta = _meta(tables, kinematics_csv, reference, evaluation_poses, alpha, family, excluded, data)
+    meta["excluded_poses"] = {f"{s}/{p}": r for (s, p), r in sorted(excluded_poses.items())}
     files["meta"] = write_json(out_dir / "meta.json", meta)
     return files
 
@@ -307,20 +315,45 @@ def settings(cfg) -> dict:
         "family": cfg.stats.family,
         "evaluation_poses": list(cfg.evaluation_poses),
         "models": list(cfg.models.ids),
+        "qc": {"exclude_flagged": cfg.qc.exclude_flagged},
+        "poses": {p: spec.role for p, spec in cfg.poses.items()},
     }
 
 
+def _qc_sources(cfg, paths, subjects: list[str]) -> list[Path]:
+    """The files the QC table is built from: every register pose file and trochlea fit."""
+    files = [paths.registered_pose(s, p) for s in subjects for p in cfg.active_poses]
+    files += [paths.trochlea_fits(s) for s in subjects]
+    return [f for f in files if f.is_file()]
+
+
 def inputs(cfg, paths, subjects: list[str]) -> list[Path]:
-    """The study's tidy kinematics table."""
+    """The study's tidy kinematics table and the flags of every subject (register, trochlea)."""
     extra = [paths.excluded_subjects] if paths.excluded_subjects.is_file() else []
-    return [paths.kinematics, *extra]
+    return [paths.kinematics, *extra, *_qc_sources(cfg, paths, subjects)]
 
 
 def outputs(cfg, paths, subjects: list[str]) -> list[Path]:
-    """The evaluation tables and meta.json."""
+    """The evaluation tables, meta.json and the QC table."""
     return [evaluation_file(paths.evaluate_dir, n) for n in TABLES] + [
-        paths.evaluate_dir / "meta.json"
+        paths.evaluate_dir / "meta.json",
+        paths.evaluate_dir / "qc.csv",
     ]
+
+
+def study_qc(cfg, paths, subjects: list[str]) -> qc.Exclusions:
+    """The study's findings (register flags, trochlea warnings) and what leaves the statistics."""
+    findings: list[qc.Finding] = []
+    for s in subjects:
+        for pose in cfg.active_poses:
+            f = paths.registered_pose(s, pose)
+            if f.is_file():
+                findings += qc.register_findings(s, pose, json.loads(f.read_text()))
+        f = paths.trochlea_fits(s)
+        if f.is_file():
+            findings += qc.trochlea_findings(s, json.loads(f.read_text()))
+    roles = {p: spec.role for p, spec in cfg.poses.items()}
+    return qc.decide(findings, roles, cfg.qc.exclude_flagged)
 
 
 def run(cfg, paths, subjects: list[str]) -> dict:
@@ -332,6 +365,10 @@ def run(cfg, paths, subjects: list[str]) -> dict:
     excluded = {}
     if paths.excluded_subjects.is_file():
         excluded = json.loads(paths.excluded_subjects.read_text()).get("excluded", {})
+    decided = study_qc(cfg, paths, list(subjects))
+    for s, reason in decided.subjects.items():
+        excluded.setdefault(s, f"QC: {reason}")
+    write_csv(paths.evaluate_dir / "qc.csv", decided.table)
     files = evaluate_file(
         paths.kinematics,
         paths.evaluate_dir,
@@ -342,5 +379,17 @@ def run(cfg, paths, subjects: list[str]) -> dict:
         models=list(cfg.models.ids),
         subjects=list(subjects),
         excluded=excluded,
+        excluded_poses=decided.poses,
     )
-    return {"stage": STAGE, "files": [str(p) for p in files.values()], "n_subjects": len(subjects)}
+    flags = decided.table[decided.table["kind"] == "flag"]
+    return {
+        "stage": STAGE,
+        "files": [str(p) for p in files.values()],
+        "n_subjects": len(subjects),
+        "qc": {
+            "flags": len(flags),
+            "warnings": int((decided.table["kind"] == "warning").sum()),
+            "excluded_subjects": len(decided.subjects),
+            "excluded_poses": len(decided.poses),
+        },
+    }

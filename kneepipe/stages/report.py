@@ -28,6 +28,7 @@ import pandas as pd
 from kneepipe.errors import InputError
 from kneepipe.io.atomic import atomic_path, write_csv, write_text
 from kneepipe.paths import evaluation_file, report_file
+from kneepipe.qc import QC_COLUMNS
 from kneepipe.stats import tables as tb
 
 STAGE = "report"
@@ -202,9 +203,39 @@ def _n_sentence(meta: dict) -> str:
     text = f"n = {n_text} subjects (column n per row)."
     if meta.get("excluded"):
         text += " Excluded: " + "; ".join(f"{s} ({r})" for s, r in meta["excluded"].items()) + "."
+    if meta.get("excluded_poses"):
+        text += (
+            " Flagged registrations left out (qc.md): "
+            + "; ".join(f"{k.replace('/', ' ')} ({r})" for k, r in meta["excluded_poses"].items())
+            + "."
+        )
     if meta.get("dropped_listwise"):
         text += " Listwise deletion in " + ", ".join(meta["dropped_listwise"]) + "."
     return text
+
+
+def write_qc(qc_csv: Path, out_dir: Path) -> dict[str, Path]:
+    """``qc.csv`` / ``qc.md``: every flag and warning of the study and what it did (kneepipe.qc)."""
+    if Path(qc_csv).is_file():
+        table = pd.read_csv(qc_csv, dtype=str, keep_default_na=False)
+    else:  # an evaluation folder from elsewhere: no QC was recorded
+        table = pd.DataFrame(columns=list(QC_COLUMNS))
+    n_flag = int((table["kind"] == "flag").sum()) if len(table) else 0
+    n_warn = int((table["kind"] == "warning").sum()) if len(table) else 0
+    notes = [
+        f"{n_flag} flag(s), {n_warn} warning(s). A flag says the result may be wrong (register: "
+        "not converged, outline RMS too high, a view missing, an ambiguous minimum, bones not "
+        "placed as a knee's); a warning says it is worth a look (trochlea axes).",
+        "Rule (study.yaml qc.exclude_flagged, default true): a flag at an evaluation pose leaves "
+        "that subject's pose out of every statistic; at a calibration pose, the subject.",
+    ]
+    shown = table
+    return {
+        "qc.csv": write_csv(report_file(out_dir, "qc", "csv"), table),
+        "qc.md": write_text(
+            report_file(out_dir, "qc", "md"), tb.to_markdown(shown, "Quality control", notes)
+        ),
+    }
 
 
 def write_tables(tables: dict, out_dir: Path) -> dict[str, Path]:
@@ -410,6 +441,7 @@ def report_from_dir(
     out_dir = Path(out_dir)
     tables = build_tables(frames, meta)
     files = write_tables(tables, out_dir)
+    files.update(write_qc(Path(evaluation_dir) / "qc.csv", out_dir))
     ref = meta.get("reference", "EOS")
     desc = frames["descriptives"]
     measures = [m for m in tb.MEASURE_LABELS if m in set(desc["measure"])] if len(desc) else []
@@ -456,6 +488,8 @@ def inputs(cfg, paths, subjects: list[str]) -> list[Path]:
     """The evaluation tables, meta.json, and predict/curves.csv when it exists."""
     files = [evaluation_file(paths.evaluate_dir, n) for n in EVALUATION_TABLES]
     files.append(paths.evaluate_dir / "meta.json")
+    if (paths.evaluate_dir / "qc.csv").is_file():
+        files.append(paths.evaluate_dir / "qc.csv")
     if paths.curves.is_file():
         files.append(paths.curves)
     return files
@@ -464,6 +498,7 @@ def inputs(cfg, paths, subjects: list[str]) -> list[Path]:
 def outputs(cfg, paths, subjects: list[str]) -> list[Path]:
     """Every table in three formats and figure3.png / .svg."""
     out = [report_file(paths.report_dir, n, f) for n in TABLE_NAMES for f in FORMATS]
+    out += [report_file(paths.report_dir, "qc", f) for f in ("csv", "md")]
     return out + [report_file(paths.report_dir, "figure3", f) for f in ("png", "svg")]
 
 
