@@ -17,7 +17,7 @@ from typing import Any
 import click
 
 from . import __version__
-from .errors import KneepipeError
+from .errors import EXIT_INTERRUPTED, KneepipeError, StageNotBuilt
 from .log import get_logger, progress_enabled, setup_logging
 
 log = get_logger("cli")
@@ -95,7 +95,35 @@ def _common(func: Callable) -> Callable:
     return wrapper
 
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
+class _Group(click.Group):
+    """The ``kneepipe`` group: one table of exit codes (:data:`kneepipe.errors.EXIT_CODES`).
+
+    Usage errors exit 2 (click), Ctrl-C exits 130 (not click's 1) with a note that finished
+    units are kept; every other code comes from the command.
+    """
+
+    def main(  # type: ignore[override]
+        self, args=None, prog_name=None, complete_var=None, standalone_mode=True, **extra
+    ):
+        if not standalone_mode:
+            return super().main(args, prog_name, complete_var, standalone_mode, **extra)
+        try:
+            rv = super().main(args, prog_name or "kneepipe", complete_var, False, **extra)
+        except click.exceptions.Abort:
+            click.echo(
+                "interrupted: finished units are kept; run the command again to resume", err=True
+            )
+            sys.exit(EXIT_INTERRUPTED)
+        except click.ClickException as exc:
+            exc.show()
+            sys.exit(exc.exit_code)
+        sys.exit(rv if isinstance(rv, int) else 0)
+
+
+@click.group(
+    cls=_Group,
+    context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100},
+)
 @click.version_option(__version__, prog_name="kneepipe")
 def main() -> None:
     """kneepipe: MRI bone meshes + biplanar EOS outlines of a lunge -> knee-model evaluation tables.
@@ -157,10 +185,23 @@ def _execute(
             "nothing was written for them",
             err=True,
         )
-        sys.exit(2)
+        sys.exit(StageNotBuilt.exit_code)
     if summary["failed"] or summary["counts"]["failed"]:
-        if not keep_going:
-            sys.exit(1)
+        n = summary["counts"]["failed"]
+        click.echo(
+            f"error: {n} unit(s) failed"
+            + (" (every other unit ran: --keep-going)" if keep_going else "")
+            + "; see the lines above",
+            err=True,
+        )
+        sys.exit(1)
+    if summary["subjects"] and not dry_run and not summary["ran"] + _up_to_date(results):
+        click.echo("error: no subject could be processed", err=True)
+        sys.exit(1)
+
+
+def _up_to_date(results: list) -> list[str]:
+    return sorted({r.subject for r in results if r.status == "skipped"})
 
 
 def _run_with_progress(cfg: Any, opts: Any, quiet: bool) -> list:
@@ -236,7 +277,7 @@ def _print_summary(results: list, summary: dict, seconds: float, dry_run: bool) 
 
 
 @main.command()
-@click.argument("study", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.argument("study", type=click.Path(dir_okay=False, path_type=Path))
 @click.option(
     "--from",
     "from_stage",
@@ -248,7 +289,9 @@ def _print_summary(results: list, summary: dict, seconds: float, dry_run: bool) 
 )
 @click.option("--dry-run", is_flag=True, help="List what would run and why; run nothing.")
 @click.option(
-    "--keep-going", is_flag=True, help="Exit 0 even if some units failed (they are reported)."
+    "--keep-going",
+    is_flag=True,
+    help="Run every unit that does not depend on a failed one; still exit 1 if any failed.",
 )
 @click.option(
     "--executor",
@@ -300,7 +343,7 @@ def run(
 def _make_stage_command(stage: str) -> None:
     reads, writes = STAGE_HELP[stage]
 
-    @click.argument("study", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+    @click.argument("study", type=click.Path(dir_okay=False, path_type=Path))
     @_common
     def command(
         study: Path, subjects: tuple[str, ...], force: bool, workers: int | None, quiet: bool
@@ -322,7 +365,7 @@ for _stage in ("import", "register", "trochlea", "calibrate", "predict"):
 # ------------------------------------------------------------------------------------------
 @main.command()
 @click.argument(
-    "study", required=False, type=click.Path(exists=True, dir_okay=False, path_type=Path)
+    "study", required=False, type=click.Path(dir_okay=False, path_type=Path)
 )
 @click.option(
     "--kinematics",
@@ -383,7 +426,7 @@ def evaluate(
 
 @main.command()
 @click.argument(
-    "study", required=False, type=click.Path(exists=True, dir_okay=False, path_type=Path)
+    "study", required=False, type=click.Path(dir_okay=False, path_type=Path)
 )
 @click.option(
     "--evaluation",
@@ -491,7 +534,7 @@ def synth(
         from .synth import generate_cohort
     except ImportError:
         click.echo("error: the synth command is not built yet; nothing was written", err=True)
-        sys.exit(2)
+        sys.exit(StageNotBuilt.exit_code)
     try:
         folders = generate_cohort(out, n_subjects, seed, projection=projection, write_masks=masks)
     except KneepipeError as exc:

@@ -18,6 +18,7 @@ import dataclasses
 import difflib
 import hashlib
 import json
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -499,6 +500,16 @@ def config_from_dict(
     return cfg
 
 
+#: Longest subject id (characters): ids are folder names (a file system allows 255 bytes).
+MAX_ID_LENGTH = 64
+_PLAIN_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*")
+
+
+def is_plain_id(name: str) -> bool:
+    """A subject id that is safe as one path component (see ``subjects.ids``)."""
+    return bool(_PLAIN_ID.fullmatch(name)) and len(name) <= MAX_ID_LENGTH and ".." not in name
+
+
 def _parse_subjects(raw: Any, base: Path, probs: _Problems) -> SubjectsConfig:
     if raw is None:
         probs.add(
@@ -531,6 +542,14 @@ def _parse_subjects(raw: Any, base: Path, probs: _Problems) -> SubjectsConfig:
             if s in seen:
                 probs.add("subjects.ids", f"duplicate subject id '{s}': list each subject once")
             seen.add(s)
+            if not is_plain_id(s):
+                probs.add(
+                    "subjects.ids",
+                    f"subject id {s!r} is not a plain folder name: an id names a folder under "
+                    "subjects.root and under the output folder, so it may hold letters, digits, "
+                    f"'.', '_' and '-', start with a letter or digit, and be at most "
+                    f"{MAX_ID_LENGTH} characters (no '/', '..' or spaces)",
+                )
     else:
         probs.add("subjects.ids", f"expected 'all' or a list of subject ids, got {ids_raw!r}")
         ids = None
@@ -733,7 +752,7 @@ def load_config(path: str | Path, check_files: bool = True) -> StudyConfig:
     if not path.is_file():
         raise ConfigError(path, [f"{path}: file not found"])
     try:
-        raw = yaml.safe_load(path.read_text(encoding="utf-8"))
+        raw, duplicates = _load_yaml_checking_duplicates(path.read_text(encoding="utf-8"))
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
@@ -742,7 +761,41 @@ def load_config(path: str | Path, check_files: bool = True) -> StudyConfig:
         ) from None
     except UnicodeDecodeError:
         raise ConfigError(path, [f"{path}: not a UTF-8 text file"]) from None
+    if duplicates:
+        raise ConfigError(
+            path,
+            [
+                f"{path}: '{key}' is given twice in one mapping (lines {a} and {b}); YAML would "
+                "silently keep the later one: keep one"
+                for key, a, b in duplicates
+            ],
+        )
     return config_from_dict(raw, path.resolve(), check_files=check_files)
+
+
+def _load_yaml_checking_duplicates(text: str) -> tuple[Any, list[tuple[str, int, int]]]:
+    """``yaml.safe_load`` that also returns every duplicate mapping key (key, line, line)."""
+    duplicates: list[tuple[str, int, int]] = []
+
+    class Loader(yaml.SafeLoader):
+        pass
+
+    def construct_mapping(loader: yaml.SafeLoader, node: yaml.MappingNode, deep: bool = False):
+        first: dict[Any, int] = {}
+        for key_node, _ in node.value:
+            key = loader.construct_object(key_node, deep=deep)
+            line = key_node.start_mark.line + 1
+            try:
+                if key in first:
+                    duplicates.append((str(key), first[key], line))
+                else:
+                    first[key] = line
+            except TypeError:  # an unhashable key: the normal constructor reports it
+                pass
+        return loader.construct_mapping(node, deep=deep)
+
+    Loader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, construct_mapping)
+    return yaml.load(text, Loader=Loader), duplicates
 
 
 def config_hash(cfg: StudyConfig) -> str:

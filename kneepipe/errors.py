@@ -9,6 +9,18 @@ from __future__ import annotations
 
 from pathlib import Path
 
+#: Exit codes of the ``kneepipe`` command (one table; docs/cli.md).
+EXIT_CODES = {
+    0: "success (every unit ok or up to date)",
+    1: "failure: an input or config problem, or a unit failed (also with --keep-going, after "
+    "every other unit ran), or no usable subject",
+    2: "usage: a bad command line (unknown option, missing argument)",
+    3: "a requested stage is not built yet (nothing written for it)",
+    4: "the study is locked by another kneepipe run (its pid and start time are named)",
+    130: "interrupted (Ctrl-C): finished units are kept, the next run resumes",
+}
+EXIT_INTERRUPTED = 130
+
 
 class KneepipeError(Exception):
     """Base class for errors a user can act on."""
@@ -58,10 +70,40 @@ class ConfigError(KneepipeError):
 
 
 class StageNotBuilt(KneepipeError):
-    """A pipeline stage that is not implemented yet (exit code 2, writes nothing)."""
+    """A pipeline stage that is not implemented yet (exit code 3, writes nothing)."""
 
-    exit_code = 2
+    exit_code = 3
 
 
 class StageFailed(KneepipeError):
     """One or more units of work failed; the summary says which."""
+
+
+class OutputError(KneepipeError):
+    """An output file or folder cannot be written (a file in the way, permissions, a full disk,
+    a name too long); the message names the path and the fix."""
+
+
+#: errno -> what it means for an output path, and the fix.
+_OUTPUT_ERRNO = {
+    "ENOTDIR": ("a parent of it is a file, not a folder", "choose another output folder"),
+    "EEXIST": ("a file of that name is in the way", "remove it or choose another output folder"),
+    "EACCES": ("permission denied", "make the folder writable or choose another output folder"),
+    "EPERM": ("permission denied", "make the folder writable or choose another output folder"),
+    "EROFS": ("the file system is read-only", "choose an output folder on a writable disk"),
+    "ENAMETOOLONG": (
+        "a path component is longer than the file system allows (usually 255 bytes)",
+        "use shorter folder names (study.yaml output, subject ids)",
+    ),
+    "ENOSPC": ("no space left on the disk", "free space or choose another output folder"),
+    "EDQUOT": ("disk quota exceeded", "free space or choose another output folder"),
+}
+
+
+def output_error(path: str | Path, exc: OSError) -> OutputError:
+    """An :class:`OutputError` for an ``OSError`` raised while writing ``path``."""
+    import errno
+
+    name = errno.errorcode.get(exc.errno or 0, "")
+    what, fix = _OUTPUT_ERRNO.get(name, (exc.strerror or str(exc), "check the output folder"))
+    return OutputError(f"{path}: cannot write ({what}) -> {fix}")

@@ -9,6 +9,7 @@ destination is left intact.
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import os
 import tempfile
@@ -18,8 +19,36 @@ from typing import IO, Any
 
 import numpy as np
 
+from ..errors import output_error
+
 _UMASK = os.umask(0)
 os.umask(_UMASK)
+#: errnos of a write that the user can fix (reported as OutputError, not a traceback)
+_OUTPUT_ERRNOS = {
+    errno.ENOTDIR, errno.EACCES, errno.EPERM, errno.EROFS, errno.ENAMETOOLONG, errno.ENOSPC,
+    errno.EDQUOT,
+}  # fmt: skip
+
+
+def make_output_folder(folder: str | Path) -> Path:
+    """Create a study's output folder (and parents) and check that files can be written in it.
+
+    Raises
+    ------
+    OutputError
+        A file in the way, permissions, a read-only disk, a name too long: with the fix.
+    """
+    folder = Path(folder)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(prefix=".kneepipe-write-test-", dir=folder)
+        os.close(fd)
+        os.unlink(probe)
+    except FileExistsError as exc:  # the folder's name is taken by a file
+        raise output_error(folder, exc) from None
+    except OSError as exc:
+        raise output_error(folder, exc) from None
+    return folder
 
 
 @contextlib.contextmanager
@@ -30,19 +59,27 @@ def atomic_path(dest: str | Path, suffix: str | None = None) -> Iterator[Path]:
     temporary name keeps ``dest``'s suffix (or ``suffix``) so format detection by extension works.
     """
     dest = Path(dest)
-    dest.parent.mkdir(parents=True, exist_ok=True)
     sfx = dest.suffix if suffix is None else suffix
-    fd, tmp = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=f".tmp{sfx}", dir=dest.parent)
+    try:
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=f".tmp{sfx}", dir=dest.parent)
+    except OSError as exc:
+        raise output_error(dest, exc) from None
     os.close(fd)
     tmp_path = Path(tmp)
     os.chmod(tmp_path, 0o666 & ~_UMASK)  # mkstemp makes 0600; outputs get the usual mode
     try:
-        yield tmp_path
-        with open(tmp_path, "rb+") as fh:
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp_path, dest)
-        _fsync_dir(dest.parent)
+        try:
+            yield tmp_path
+            with open(tmp_path, "rb+") as fh:
+                fh.flush()
+                os.fsync(fh.fileno())
+            os.replace(tmp_path, dest)
+            _fsync_dir(dest.parent)
+        except OSError as exc:
+            if exc.errno in _OUTPUT_ERRNOS:
+                raise output_error(dest, exc) from None
+            raise
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             tmp_path.unlink()
@@ -113,3 +150,38 @@ def _fsync_dir(folder: Path) -> None:
             os.fsync(fd)
         finally:
             os.close(fd)
+
+
+#: Metadata that would make two saves of one figure differ (a date) or tie it to the machine.
+_FIGURE_METADATA = {
+    "svg": {"Date": None, "Creator": None},
+    "pdf": {"CreationDate": None, "ModDate": None, "Creator": None, "Producer": None},
+    "png": {"Software": None},
+}
+
+
+def write_figure(
+    dest: str | Path, fig: object, fmt: str | None = None, **savefig_kw: object
+) -> Path:
+    """Save a matplotlib figure atomically and byte-reproducibly.
+
+    The same figure gives the same bytes on every save: no date or software metadata, and the
+    SVG element ids come from a fixed salt (``svg.hashsalt``) instead of a random one.
+
+    Parameters
+    ----------
+    dest : path
+        Destination; its suffix gives the format unless ``fmt`` does.
+    fig : matplotlib.figure.Figure
+    fmt : str, optional
+        ``"png"``, ``"svg"`` or ``"pdf"``.
+    **savefig_kw
+        Passed to ``Figure.savefig`` (e.g. ``dpi``).
+    """
+    import matplotlib as mpl
+
+    dest = Path(dest)
+    fmt = (fmt or dest.suffix.lstrip(".")).lower()
+    with mpl.rc_context({"svg.hashsalt": "kneepipe"}), atomic_path(dest) as tmp:
+        fig.savefig(tmp, format=fmt, metadata=_FIGURE_METADATA.get(fmt), **savefig_kw)
+    return dest

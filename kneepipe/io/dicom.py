@@ -159,6 +159,20 @@ def read_eos_dicom(path: str | Path, *, with_image: bool = False
         source_detector_mm=_positive(path, values["DistanceSourceToDetector"],
                                      "DistanceSourceToDetector"),
     )
+    if info.rows is None or info.columns is None or (
+        info.pixel_spacing_mm is None and info.imager_pixel_spacing_mm is None
+    ):
+        absent = [k for k, v in (("Rows", info.rows), ("Columns", info.columns)) if v is None]
+        if info.pixel_spacing_mm is None and info.imager_pixel_spacing_mm is None:
+            absent.append("PixelSpacing or ImagerPixelSpacing")
+        raise InputError(
+            path,
+            f"not an image: no {', '.join(absent)} (a DICOM marker alone does not make an EOS "
+            "radiograph)",
+            "export the EOS image as DICOM from the workstation, or remove the file (the study's "
+            "imaging.<view>.pixel_mm is then used)",
+            field=absent[0].split()[0],
+        )
     image = None
     if with_image:
         try:

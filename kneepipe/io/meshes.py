@@ -101,6 +101,11 @@ class MeshReport:
 # ------------------------------------------------------------------------------------------
 # public API
 # ------------------------------------------------------------------------------------------
+#: A face whose doubled area is below this fraction of the squared bounding-box diagonal has zero
+#: area (collinear corners; 1e-12 of a 100 mm bone is 1e-8 mm^2).
+ZERO_AREA_REL = 1e-12
+
+
 def read_mesh(path: str | Path, *, bone: str | None = None) -> tuple[trimesh.Trimesh, MeshReport]:
     """Read a bone surface mesh, apply the safe repairs and check its units.
 
@@ -217,6 +222,19 @@ def mesh_from_arrays(
     if len(mesh.faces) == 0:
         raise InputError(source, "empty mesh: no face with three distinct corners",
                          "re-export the bone surface")
+
+    # -- zero-area faces with three distinct but collinear corners (slivers) -------------------
+    tri = mesh.vertices[mesh.faces]
+    area2 = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    scale = float(np.linalg.norm(np.ptp(mesh.vertices, axis=0)))
+    flat = area2 <= ZERO_AREA_REL * scale**2
+    if np.all(flat):
+        raise InputError(source, f"degenerate mesh: all {len(flat)} faces have zero area "
+                         "(collinear corners)", "re-export the bone surface")
+    if np.any(flat):
+        mesh = trimesh.Trimesh(mesh.vertices, mesh.faces[~flat], process=False, validate=False)
+        mesh.remove_unreferenced_vertices()
+        repairs.append(f"dropped {int(flat.sum())} zero-area faces (collinear corners)")
 
     # -- manifold edges ------------------------------------------------------------------------
     edges = np.sort(mesh.edges, axis=1)

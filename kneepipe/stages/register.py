@@ -86,7 +86,7 @@ from ..geometry.mesh import Surface
 from ..geometry.projection import Projection, projection_from_geometry
 from ..geometry.silhouette import SilhouetteMesh, outline_from_mesh
 from ..geometry.transforms import check_transform
-from ..io.atomic import atomic_path, write_json, write_text
+from ..io.atomic import write_figure, write_json, write_text
 from ..log import get_logger
 from ..paths import StudyPaths
 from ..registration import (
@@ -535,8 +535,7 @@ def _qc_figure(
     ax.set_title(f"{subject} {pose} {view}\nRMS mm: " + ", ".join(parts), fontsize=8)
     if fitted:
         ax.legend(fontsize=7, loc="best", markerscale=6)
-    with atomic_path(dest) as tmp:
-        fig.savefig(tmp)
+    write_figure(dest, fig)
     plt.close(fig)
 
 

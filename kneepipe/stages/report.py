@@ -26,7 +26,7 @@ import numpy as np
 import pandas as pd
 
 from kneepipe.errors import InputError
-from kneepipe.io.atomic import atomic_path, write_csv, write_text
+from kneepipe.io.atomic import write_csv, write_figure, write_text
 from kneepipe.paths import evaluation_file, report_file
 from kneepipe.qc import QC_COLUMNS
 from kneepipe.stats import tables as tb
@@ -370,9 +370,7 @@ def write_figure3(fig, out_dir: Path) -> dict[str, Path]:
     files = {}
     for fmt in ("png", "svg"):
         dest = report_file(out_dir, "figure3", fmt)
-        with atomic_path(dest) as tmp:
-            fig.savefig(tmp, format=fmt, dpi=120)
-        files[f"figure3.{fmt}"] = dest
+        files[f"figure3.{fmt}"] = write_figure(dest, fig, fmt, dpi=120)
     plt.close(fig)
     return files
 

@@ -42,7 +42,8 @@ from threadpoolctl import threadpool_limits
 from .. import __version__
 from ..config import StudyConfig, config_hash
 from ..errors import KneepipeError
-from ..io.atomic import write_json
+from ..io.atomic import make_output_folder, write_json
+from ..io.lock import die_with_parent, study_lock
 from ..log import get_logger
 from ..numerics import numerics_report
 from ..paths import StudyPaths
@@ -302,10 +303,25 @@ def _forced(opts: RunOptions) -> tuple[str, ...]:
 def run_study(
     cfg: StudyConfig, opts: RunOptions, on_result: Callable[[UnitResult], None] | None = None
 ) -> list[UnitResult]:
-    """Run the requested stages for the study; returns every unit result in order."""
+    """Run the requested stages for the study; returns every unit result in order.
+
+    A run that writes holds the study lock (:func:`kneepipe.io.lock.study_lock`) throughout: a
+    second run on the same output folder raises :class:`kneepipe.io.lock.StudyLocked`.
+    """
     paths = StudyPaths.from_config(cfg)
-    if not opts.dry_run:
-        paths.output.mkdir(parents=True, exist_ok=True)
+    if opts.dry_run:
+        return _run_study_locked(cfg, opts, paths, on_result)
+    make_output_folder(paths.output)
+    with study_lock(paths.output):
+        return _run_study_locked(cfg, opts, paths, on_result)
+
+
+def _run_study_locked(
+    cfg: StudyConfig,
+    opts: RunOptions,
+    paths: StudyPaths,
+    on_result: Callable[[UnitResult], None] | None,
+) -> list[UnitResult]:
     subjects = list(opts.subjects) if opts.subjects else cfg.subject_ids()
     forced = _forced(opts)
     subject_stages = tuple(s for s in opts.stages if s in SUBJECT_STAGES)
@@ -417,7 +433,9 @@ def _map_subjects(
             cfg, stages, subjects, forced, opts.scheduler or cfg.executor.scheduler
         )
         return
-    with ProcessPoolExecutor(max_workers=min(workers, len(subjects))) as pool:
+    with ProcessPoolExecutor(
+        max_workers=min(workers, len(subjects)), initializer=die_with_parent
+    ) as pool:
         futures = {pool.submit(run_subject_chain, cfg, stages, s, forced): s for s in subjects}
         done: dict[str, list[UnitResult]] = {}
         for fut in as_completed(futures):

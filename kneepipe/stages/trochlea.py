@@ -80,7 +80,7 @@ from ..errors import InputError
 from ..geometry.fits import FitWarning
 from ..geometry.mesh import Surface
 from ..geometry.transforms import check_transform, relative_transform
-from ..io.atomic import atomic_path, write_json
+from ..io.atomic import write_figure, write_json
 from ..trochlea.axes import (
     AXIS_SURFACES,
     CENTRE_SENSITIVITY_WARN_MM_PER_MM,
@@ -721,9 +721,7 @@ def qc_figure(
         )
     fig.suptitle(title + "  (femur ACS from the landmarks; grey: distal femur)")
     fig.subplots_adjust(left=0.05, right=0.98, bottom=0.12, top=0.93, wspace=0.25, hspace=0.72)
-    with atomic_path(dest) as tmp:
-        fig.savefig(tmp, format="png")
-    return Path(dest)
+    return write_figure(dest, fig, "png")
 
 
 __all__ = [

@@ -30,7 +30,8 @@ import yaml
 def kneepipe(*args: str) -> tuple[float, str]:
     t0 = time.perf_counter()
     res = subprocess.run([sys.executable, "-m", "kneepipe", *args], capture_output=True, text=True)
-    if res.returncode != 0:
+    kept_going = "--keep-going" in args and res.returncode == 1 and "unit(s) failed" in res.stderr
+    if res.returncode != 0 and not kept_going:
         raise SystemExit(f"kneepipe {' '.join(args)} exited {res.returncode}:\n{res.stderr}")
     return time.perf_counter() - t0, res.stderr
 

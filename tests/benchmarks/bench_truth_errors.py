@@ -29,7 +29,8 @@ def run_study(argv: list[str]) -> tuple[StudyConfig, StudyPaths]:
     run --keep-going`` (cached) and return its config and paths."""
     study = Path(argv[1]) if len(argv) > 1 else REPO / "configs" / "sample-study.yaml"
     subprocess.run(
-        [sys.executable, "-m", "kneepipe", "run", str(study), "--keep-going", "--quiet"], check=True
+        [sys.executable, "-m", "kneepipe", "run", str(study), "--keep-going", "--quiet"],
+        check=False,  # exit 1 when a unit failed: the benchmark reports the subjects that ran
     )
     cfg = load_config(study)
     return cfg, StudyPaths.from_config(cfg)

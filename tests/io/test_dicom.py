@@ -122,3 +122,12 @@ def test_garbage_raises_input_error(tmp_path: Path, body: bytes, preamble: bool)
         read_eos_dicom(path, with_image=True)
     except InputError:
         pass
+
+
+def test_a_dicom_marker_with_junk_is_refused(tmp_path: Path) -> None:
+    path = tmp_path / "frontal.dcm"
+    path.write_bytes(b"\0" * 128 + b"DICM" + b"junk" * 50)
+    with pytest.raises(InputError) as info:
+        read_eos_dicom(path)
+    assert info.value.path == path
+    assert "not an image" in info.value.problem or "cannot read as DICOM" in info.value.problem

@@ -233,3 +233,30 @@ def test_garbage_raises_input_error(tmp_path: Path, suffix: str, head: bytes, bo
         read_mesh(path)
     except InputError:
         pass
+
+
+def _collinear_strip(n: int, offset: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """``n`` zero-area faces whose three distinct corners lie on one line."""
+    V = np.c_[np.arange(n + 2.0), np.zeros(n + 2), np.zeros(n + 2)]
+    F = np.c_[np.arange(n), np.arange(n) + 1, np.arange(n) + 2] + offset
+    return V, F
+
+
+def test_a_mesh_of_zero_area_faces_is_refused(tmp_path: Path) -> None:
+    V, F = _collinear_strip(2000)
+    path = tmp_path / "femur.ply"
+    trimesh.Trimesh(V, F, process=False).export(path)
+    with pytest.raises(InputError, match="all 2000 faces have zero area"):
+        read_mesh(path, bone="femur")
+
+
+def test_zero_area_faces_beside_a_surface_are_dropped_with_a_report(tmp_path: Path) -> None:
+    ball = trimesh.creation.icosphere(subdivisions=3, radius=20.0)
+    V, F = _collinear_strip(2000, offset=len(ball.vertices))
+    path = tmp_path / "femur.ply"
+    trimesh.Trimesh(
+        np.vstack([ball.vertices, V]), np.vstack([ball.faces, F]), process=False
+    ).export(path)
+    mesh, rep = read_mesh(path, bone="femur")
+    assert len(mesh.faces) == len(ball.faces) and rep.watertight
+    assert "dropped 2000 zero-area faces (collinear corners)" in rep.repairs

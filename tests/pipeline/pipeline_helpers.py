@@ -47,7 +47,8 @@ def kneepipe(*args: str, check: bool = True) -> subprocess.CompletedProcess:
 
 
 def comparable_outputs(output: Path) -> dict[str, object]:
-    """Every deterministic output file of a run: CSV as DataFrames, JSON without timings."""
+    """Every output file of a run: CSV as DataFrames, JSON without timings, the rest as bytes
+    (figures included: they are byte-reproducible)."""
     files: dict[str, object] = {}
     for p in sorted(output.rglob("*")):
         rel = p.relative_to(output).as_posix()
@@ -59,7 +60,7 @@ def comparable_outputs(output: Path) -> dict[str, object]:
         elif p.suffix == ".json":
             text = p.read_text().replace(str(output), "<output>")
             files[rel] = _drop_timings(json.loads(text))
-        elif p.suffix in (".md", ".tex", ".ply"):
+        elif p.suffix in (".md", ".tex", ".ply", ".png", ".svg"):
             files[rel] = p.read_bytes()
     return files
 

@@ -178,4 +178,6 @@ def test_a_bad_subject_is_isolated_and_reported(reference_run: dict, tmp_path: P
     ref = ref[ref["subject"] != "S02"].reset_index(drop=True)
     pd.testing.assert_frame_equal(kin, ref, check_exact=True)
     assert "S02" in (out / "report" / "table1.md").read_text()
-    assert kneepipe("run", str(study), "--keep-going", check=False).returncode == 0
+    again = kneepipe("run", str(study), "--keep-going", check=False)
+    assert again.returncode == 1  # a failed unit is never an exit 0, --keep-going or not
+    assert "1 unit(s) failed (every other unit ran: --keep-going)" in again.stderr
