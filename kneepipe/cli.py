@@ -543,12 +543,48 @@ def synth(
     click.echo(f"wrote {len(folders)} subject(s) and {out / 'study.yaml'}", err=True)
 
 
+def missing_inputs(cfg: Any, subjects: list[str]) -> list[str]:
+    """Every required input file that a subject lacks, with its folder and the fix."""
+    from .config import BONES, VIEWS
+    from .errors import InputError
+    from .paths import OUTLINE_SUFFIXES, StudyPaths
+
+    paths = StudyPaths.from_config(cfg)
+    out: list[str] = []
+    for s in subjects:
+        inp = paths.inputs(s)
+        try:
+            has_volume = inp.label_volume() is not None
+            for bone in BONES:
+                if inp.mesh(bone) is None and not has_volume:
+                    close = inp.mesh_suggestions(bone)
+                    out.append(
+                        f"{inp.mri_dir}: no {bone} mesh ({bone}.stl|.ply|.obj|.off) and no label "
+                        "volume" + (f"; did you mean {' or '.join(close)}?" if close else "")
+                    )
+            for pose in cfg.active_poses:
+                for view in VIEWS:
+                    for bone in BONES:
+                        if inp.outline(pose, view, bone) is None:
+                            close = inp.outline_suggestions(pose, view, bone)
+                            out.append(
+                                f"{inp.eos_dir / pose}: no {view}_{bone} outline "
+                                f"({'/'.join(OUTLINE_SUFFIXES)})"
+                                + (f"; did you mean {' or '.join(close)}?" if close else "")
+                                + f" (or set pose {pose}'s role to ignore)"
+                            )
+        except InputError as exc:
+            out.append(str(exc))
+    return out
+
+
 @main.command()
 @click.argument("study", type=click.Path(dir_okay=False, path_type=Path))
 def validate(study: Path) -> None:
     """Check STUDY (study.yaml) and list EVERY problem with the file and key; exit 1 if any.
 
-    Reads STUDY and looks at the subject folders it names; writes nothing.
+    Reads STUDY and looks at the subject folders it names (every subject needs a mesh or a
+    label volume per bone and an outline per active pose, view and bone); writes nothing.
     """
     from .config import load_config
     from .errors import ConfigError
@@ -560,6 +596,12 @@ def validate(study: Path) -> None:
         click.echo(str(exc), err=True)
         sys.exit(1)
     subjects = cfg.subject_ids()
+    missing = missing_inputs(cfg, subjects)
+    if missing:
+        click.echo(f"{study}: {len(missing)} problem(s) with the subjects' inputs", err=True)
+        for line in missing:
+            click.echo(f"  - {line}", err=True)
+        sys.exit(1)
     click.echo(f"{study}: valid")
     click.echo(f"  study      {cfg.study}")
     click.echo(

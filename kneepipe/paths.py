@@ -26,6 +26,7 @@ Output layout (under ``output``)::
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -36,6 +37,80 @@ VOLUME_NAMES = ("labels.nii.gz", "labels.nii", "labels.nrrd")
 LANDMARK_NAMES = ("landmarks.json", "landmarks.mrk.json", "landmarks.fcsv", "landmarks.csv")
 OUTLINE_SUFFIXES = (".json", ".csv", ".png", ".tif", ".tiff")
 STAGE_NAMES = ("import", "register", "trochlea", "calibrate", "predict", "evaluate", "report")
+
+
+#: Words that mark a mesh as something other than the bone (cartilage, a subchondral patch).
+NOT_BONE_WORDS = ("cartilage", "cart", "subchondral", "menisc", "ligament", "tendon")
+
+
+def _split_suffix(name: str, suffixes: tuple[str, ...]) -> tuple[str, str] | None:
+    low = name.lower()
+    for sfx in sorted(suffixes, key=len, reverse=True):
+        if low.endswith(sfx):
+            return low[: -len(sfx)], sfx
+    return None
+
+
+def find_named_file(
+    folder: Path, stem: str, suffixes: tuple[str, ...], *, what: str, prefixed: bool = True
+) -> Path | None:
+    """The one file in ``folder`` named ``<stem><suffix>``, matched without regard to case.
+
+    With ``prefixed`` a name may also continue after the stem with ``_``, ``-``, ``.``, a space
+    or a digit (``femur_bone.stl``, ``Tibia_001.ply``, ``femur-left.obj``), unless it names
+    something that is not the bone (:data:`NOT_BONE_WORDS`, e.g. ``femur_cartilage.stl``). An
+    exact name wins over prefixed ones; between the suffixes, the order of ``suffixes``.
+
+    Raises
+    ------
+    InputError
+        Two or more files match equally well (name both and ask to keep one).
+    """
+    if not folder.is_dir():
+        return None
+    exact, loose = [], []
+    for p in sorted(folder.iterdir()):
+        parts = _split_suffix(p.name, suffixes) if p.is_file() else None
+        if parts is None:
+            continue
+        name, sfx = parts
+        if name == stem.lower():
+            exact.append((suffixes.index(sfx), p))
+        elif (
+            prefixed
+            and name.startswith(stem.lower())
+            and (name[len(stem)] in "_-. " or name[len(stem)].isdigit())
+            and not any(w in name for w in NOT_BONE_WORDS)
+        ):
+            loose.append(p)
+    if exact:
+        return min(exact)[1]
+    if len(loose) > 1:
+        from .errors import InputError
+
+        raise InputError(
+            folder,
+            f"{len(loose)} files could be the {what}: {', '.join(p.name for p in loose)}",
+            f"keep one, or rename it {stem}{suffixes[0]}",
+        )
+    return loose[0] if loose else None
+
+
+def close_names(
+    folder: Path, stem: str, suffixes: tuple[str, ...], taken: Iterable[str] = ()
+) -> list[str]:
+    """Names of files in ``folder`` with one of ``suffixes`` whose stem is close to ``stem``
+    (leaving out stems in ``taken``: files that are already something else's)."""
+    import difflib
+
+    if not folder.is_dir():
+        return []
+    names = {}
+    for p in sorted(folder.iterdir()):
+        parts = _split_suffix(p.name, suffixes) if p.is_file() else None
+        if parts is not None and parts[0] not in set(taken):
+            names.setdefault(parts[0], p.name)
+    return [names[n] for n in difflib.get_close_matches(stem.lower(), list(names), n=3, cutoff=0.6)]
 
 
 @dataclass(frozen=True)
@@ -61,11 +136,23 @@ class SubjectInputs:
         return self.folder / "truth"
 
     def mesh_candidates(self, bone: str) -> list[Path]:
+        """The canonical names of a bone's mesh file (``mri/<bone>.stl`` ...)."""
         return [self.mri_dir / f"{bone}{sfx}" for sfx in MESH_SUFFIXES]
 
     def mesh(self, bone: str) -> Path | None:
-        """The first existing mesh file of ``bone``, or None."""
-        return next((p for p in self.mesh_candidates(bone) if p.is_file()), None)
+        """The bone's mesh file, or None: see :func:`find_named_file` (``Femur.STL``,
+        ``femur_bone.stl`` and ``Tibia_001.ply`` are found; cartilage meshes are not bones).
+
+        Raises
+        ------
+        InputError
+            Two files could be the bone's mesh.
+        """
+        return find_named_file(self.mri_dir, bone, MESH_SUFFIXES, what=f"{bone} mesh")
+
+    def mesh_suggestions(self, bone: str) -> list[str]:
+        """Mesh files in ``mri/`` whose names are close to the bone's (for did-you-mean)."""
+        return close_names(self.mri_dir, bone, MESH_SUFFIXES, taken=BONES)
 
     def label_volume(self) -> Path | None:
         return next((self.mri_dir / n for n in VOLUME_NAMES if (self.mri_dir / n).is_file()), None)
@@ -74,10 +161,24 @@ class SubjectInputs:
         return next((self.folder / n for n in LANDMARK_NAMES if (self.folder / n).is_file()), None)
 
     def outline_candidates(self, pose: str, view: str, bone: str) -> list[Path]:
+        """The canonical names of one outline file (``eos/<pose>/<view>_<bone>.json`` ...)."""
         return [self.eos_dir / pose / f"{view}_{bone}{sfx}" for sfx in OUTLINE_SUFFIXES]
 
     def outline(self, pose: str, view: str, bone: str) -> Path | None:
-        return next((p for p in self.outline_candidates(pose, view, bone) if p.is_file()), None)
+        """The outline file of one pose, view and bone, or None (case-insensitive names;
+        :func:`find_named_file`)."""
+        return find_named_file(
+            self.eos_dir / pose,
+            f"{view}_{bone}",
+            OUTLINE_SUFFIXES,
+            what=f"{view} {bone} outline",
+            prefixed=False,
+        )
+
+    def outline_suggestions(self, pose: str, view: str, bone: str) -> list[str]:
+        """Outline files of the pose whose names are close to ``<view>_<bone>``."""
+        taken = [f"{v}_{b}" for v in VIEWS for b in BONES]
+        return close_names(self.eos_dir / pose, f"{view}_{bone}", OUTLINE_SUFFIXES, taken=taken)
 
     def eos_dicom(self, pose: str, view: str) -> Path:
         """Optional EOS DICOM image of one view: ``eos/<pose>/<view>.dcm`` (geometry only)."""

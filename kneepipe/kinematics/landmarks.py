@@ -140,13 +140,24 @@ def _orth(v: FloatArray, against: FloatArray) -> FloatArray:
     return w / np.linalg.norm(w)
 
 
+#: The landmarks that define each bone's frame (for the messages of :func:`_need_orientation`).
+_FRAME_LANDMARKS = {
+    "femur": "(medial_epicondyle, lateral_epicondyle, hip_centre)",
+    "tibia": "(medial_condyle, lateral_condyle, and ankle_centre or both malleoli)",
+    "patella": "(superior, inferior, medial, lateral)",
+}
+
+
 def _need_orientation(bone: str, names: list[str]) -> InputError:
     return InputError(
         None,
         f"cannot estimate {bone} landmarks {names} automatically: a mesh in an arbitrary MRI frame "
         "does not define anterior/lateral/superior",
-        "give these landmarks in the landmark file, or pass hint_T_mesh_acs (an approximate "
-        f"{bone} frame: y superior, z lateral) or enough known landmarks to build the frame",
+        f"add {', '.join(f'{bone}.{n}' for n in names)} to the subject's landmark file "
+        "(landmarks.json, .csv or a 3D Slicer .fcsv / .mrk.json; picked on the mesh, in its "
+        f"frame, mm), or give the landmarks that define the {bone} frame "
+        + _FRAME_LANDMARKS.get(bone, "")
+        + " so the others can be estimated",
         field=f"landmarks.{bone}",
     )
 

@@ -312,11 +312,13 @@ def _read_meshes(
         if volume is None:
             volume_path = inp.label_volume()
             if volume_path is None:
-                names = ", ".join(p.name for p in inp.mesh_candidates(bone))
+                close = inp.mesh_suggestions(bone)
+                hint = f" (did you mean {' or '.join(close)}?)" if close else ""
                 raise InputError(
                     inp.mri_dir,
-                    f"no surface for the {bone}: none of {names} and no "
-                    "label volume (labels.nii.gz, labels.nii, labels.nrrd)",
+                    f"no surface for the {bone}: no {bone}.stl|.ply|.obj|.off (any case; "
+                    f"{bone}_<anything> too) and no label volume (labels.nii.gz, labels.nii, "
+                    f"labels.nrrd){hint}",
                     f"add the {bone} mesh or a label volume",
                 )
             volume = read_label_volume(volume_path)
@@ -354,11 +356,16 @@ def _read_outlines(
                 f"add eos/{pose}/ with <view>_<bone>{suffixes} for every view "
                 "and bone, or set the pose's role to 'ignore' in study.yaml",
             )
-        missing = [f"{v}_{b}" for v in VIEWS for b in BONES if inp.outline(pose, v, b) is None]
+        missing = [(v, b) for v in VIEWS for b in BONES if inp.outline(pose, v, b) is None]
         if missing:
+            hints = [
+                f"{v}_{b} (did you mean {' or '.join(close)}?)" if close else f"{v}_{b}"
+                for v, b in missing
+                for close in [inp.outline_suggestions(pose, v, b)]
+            ]
             raise InputError(
                 pose_dir,
-                f"missing outline(s) {', '.join(missing)} (looked for {suffixes})",
+                f"missing outline(s) {', '.join(hints)} (looked for {suffixes}, any case)",
                 "add the outline of every bone in both views, or set the pose's "
                 "role to 'ignore' in study.yaml",
             )

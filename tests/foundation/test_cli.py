@@ -37,9 +37,16 @@ def test_every_command_has_help_saying_what_it_reads_and_writes(command: str) ->
 
 
 def test_validate_good_and_bad(study_dir: Path) -> None:
-    res = CliRunner().invoke(main, ["validate", str(study_dir / "study.yaml")])
+    sample = Path(__file__).resolve().parents[2] / "configs" / "sample-study.yaml"
+    res = CliRunner().invoke(main, ["validate", str(sample)])
     assert res.exit_code == 0, res.output
-    assert "valid" in res.output and "S01, S02" in res.output
+    assert "valid" in res.output and "S01, S02, S03" in res.output
+    # subject folders without their inputs: every missing file is listed
+    res = CliRunner().invoke(main, ["validate", str(study_dir / "study.yaml")])
+    assert res.exit_code == 1
+    assert "S01/mri: no femur mesh" in res.output and "S02/eos/EOS_90: no lateral_patella" in (
+        res.output
+    )
     bad = study_dir / "bad.yaml"
     bad.write_text(
         yaml.safe_dump(

@@ -42,3 +42,35 @@ def test_input_layout_finds_files_and_ignores_truth(study_dir: Path) -> None:
     assert inp.outline("EOS_0", "frontal", "femur") == inp.eos_dir / "EOS_0/frontal_femur.csv"
     assert all("truth" not in f.parts for f in inp.all_files())
     assert len(inp.all_files()) == 2
+
+
+def _mri(tmp_path: Path, *names: str):
+    from kneepipe.paths import SubjectInputs
+
+    inp = SubjectInputs(tmp_path / "S01")
+    inp.mri_dir.mkdir(parents=True)
+    for n in names:
+        (inp.mri_dir / n).write_text("")
+    return inp
+
+
+def test_mesh_names_are_matched_as_labs_write_them(tmp_path: Path) -> None:
+    inp = _mri(tmp_path, "Femur.STL", "Tibia_001.stl", "patella_bone.ply", "patella_cartilage.ply")
+    assert inp.mesh("femur").name == "Femur.STL"
+    assert inp.mesh("tibia").name == "Tibia_001.stl"
+    assert inp.mesh("patella").name == "patella_bone.ply"  # the cartilage is not the bone
+
+
+def test_two_possible_meshes_are_an_error_naming_both(tmp_path: Path) -> None:
+    from kneepipe.errors import InputError
+
+    inp = _mri(tmp_path, "femur_left.stl", "femur_right.stl")
+    with pytest.raises(InputError, match=r"femur_left\.stl, femur_right\.stl"):
+        inp.mesh("femur")
+    assert _mri(tmp_path / "b", "femur.stl", "femur_old.stl").mesh("femur").name == "femur.stl"
+
+
+def test_a_misspelt_mesh_gets_a_did_you_mean(tmp_path: Path) -> None:
+    inp = _mri(tmp_path, "Femr.stl", "tibia.stl")
+    assert inp.mesh("femur") is None
+    assert inp.mesh_suggestions("femur") == ["Femr.stl"]

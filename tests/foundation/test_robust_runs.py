@@ -177,7 +177,8 @@ def test_exit_code_table_is_complete() -> None:
 
 
 def test_exit_0_and_1_and_2(study_dir: Path) -> None:
-    assert CliRunner().invoke(main, ["validate", str(study_dir / "study.yaml")]).exit_code == 0
+    sample = REPO / "configs" / "sample-study.yaml"
+    assert CliRunner().invoke(main, ["validate", str(sample)]).exit_code == 0
     missing = _cli("run", str(study_dir / "nowhere.yaml"))
     assert missing.returncode == 1 and "file not found" in missing.stderr
     assert _cli("run", "--no-such-option", "x.yaml").returncode == 2

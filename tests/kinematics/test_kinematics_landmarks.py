@@ -109,8 +109,10 @@ def test_femur_hip_from_known_epicondyles_without_hint() -> None:
 def test_femur_without_head_or_orientation_raises_input_error() -> None:
     with pytest.raises(InputError, match="hip_centre is required from file"):
         estimate_landmarks("femur", FEMUR_DISTAL, FACES, hint_T_mesh_acs=np.eye(4))
-    with pytest.raises(InputError, match="hint_T_mesh_acs"):
+    with pytest.raises(InputError, match="add femur.medial_epicondyle") as err:
         estimate_landmarks("femur", FEMUR_FULL, FACES)
+    assert "hint_T_mesh_acs" not in str(err.value)  # no internal parameter in a user's message
+    assert "medial_epicondyle, lateral_epicondyle, hip_centre" in err.value.fix
     # with the hip known, the distal femur's epicondyles are found from the hint
     lm, src = estimate_landmarks(
         "femur", FEMUR_DISTAL, FACES, {"hip_centre": HEAD}, hint_T_mesh_acs=np.eye(4)
