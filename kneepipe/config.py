@@ -113,6 +113,12 @@ class ImportSettings:
     mask_pixel_mm: float | None = _f(
         None, "pixel size of outline mask images (mm); default imaging pixel_mm"
     )
+    max_faces: int = _f(
+        50_000,
+        "bone surfaces (mesh files and label-volume surfaces) with more triangles are decimated "
+        "to this many (quadric error metric; registration time grows with the face count); "
+        "0 keeps every face",
+    )
 
 
 @dataclass(frozen=True)

@@ -155,7 +155,20 @@ class SubjectInputs:
         return close_names(self.mri_dir, bone, MESH_SUFFIXES, taken=BONES)
 
     def label_volume(self) -> Path | None:
-        return next((self.mri_dir / n for n in VOLUME_NAMES if (self.mri_dir / n).is_file()), None)
+        """``mri/labels.nii.gz|.nii|.nrrd``, else the one 3D Slicer ``mri/*.seg.nrrd``, or None."""
+        named = next((self.mri_dir / n for n in VOLUME_NAMES if (self.mri_dir / n).is_file()), None)
+        if named is not None or not self.mri_dir.is_dir():
+            return named
+        slicer = sorted(p for p in self.mri_dir.iterdir() if p.name.lower().endswith(".seg.nrrd"))
+        if len(slicer) > 1:
+            from .errors import InputError
+
+            raise InputError(
+                self.mri_dir,
+                f"{len(slicer)} 3D Slicer segmentations: {', '.join(p.name for p in slicer)}",
+                "keep one, or name the one to use labels.nrrd",
+            )
+        return slicer[0] if slicer else None
 
     def landmarks(self) -> Path | None:
         return next((self.folder / n for n in LANDMARK_NAMES if (self.folder / n).is_file()), None)

@@ -416,3 +416,25 @@ def _check_text(path: Path, data: bytes, what: str) -> None:
     except UnicodeDecodeError:
         raise InputError(path, f"not a {what} file: the content is not text",
                          f"re-export the bone surface as {what}") from None
+
+
+def decimated(mesh: trimesh.Trimesh, max_faces: int) -> tuple[trimesh.Trimesh, str | None]:
+    """The mesh reduced to at most ``max_faces`` triangles, and a note saying so (or None).
+
+    Quadric-error decimation (``trimesh.Trimesh.simplify_quadric_decimation``, the
+    fast-simplification library). A result that is no longer watertight when the input was, or
+    that lost more than 0.5 % of the volume, is not used (the note says so).
+    """
+    n = len(mesh.faces)
+    if max_faces <= 0 or n <= max_faces:
+        return mesh, None
+    out = mesh.simplify_quadric_decimation(face_count=int(max_faces))
+    out = trimesh.Trimesh(np.asarray(out.vertices), np.asarray(out.faces), process=False)
+    if mesh.is_watertight and (
+        not out.is_watertight or abs(out.volume - mesh.volume) > 0.005 * abs(mesh.volume)
+    ):
+        return mesh, (
+            f"kept all {n} faces: decimating to {max_faces} would open the surface or change "
+            "its volume by more than 0.5 % (import.max_faces)"
+        )
+    return out, f"decimated {n} -> {len(out.faces)} faces (quadric error; import.max_faces)"

@@ -33,6 +33,7 @@ validation and safe repairs as mesh files (:func:`kneepipe.io.meshes.mesh_from_a
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -68,6 +69,9 @@ class LabelVolume:
         File name.
     notes : list of str
         Unit conversions and other remarks for the report.
+    segments : dict of str to int
+        Segment name -> label value, from a 3D Slicer segmentation (``.seg.nrrd``: the header's
+        ``SegmentN_Name`` and ``SegmentN_LabelValue``); empty for other files.
     """
 
     labels: NDArray[np.integer]
@@ -75,6 +79,26 @@ class LabelVolume:
     frame: str
     source: str
     notes: list[str] = field(default_factory=list)
+    segments: dict[str, int] = field(default_factory=dict)
+
+    def label_of(self, bone: str) -> tuple[int, str] | None:
+        """(label value, segment name) of the one segment named for ``bone``, or None.
+
+        A segment is the bone's when its name, lower-cased, contains the bone's name as a word
+        (``Femur``, ``femur_bone``, ``Right Patella``) and no word of
+        :data:`kneepipe.paths.NOT_BONE_WORDS` (``femur cartilage`` is not the femur).
+        """
+        import re
+
+        from ..paths import NOT_BONE_WORDS
+
+        hits = [
+            (value, name)
+            for name, value in self.segments.items()
+            if re.search(rf"(^|[^a-z]){bone}([^a-z]|$)", name.lower())
+            and not any(w in name.lower() for w in NOT_BONE_WORDS)
+        ]
+        return hits[0] if len(hits) == 1 else None
 
     @property
     def voxel_size_mm(self) -> NDArray[np.float64]:
@@ -107,10 +131,11 @@ def read_label_volume(path: str | Path) -> LabelVolume:
     name = path.name.lower()
     if not path.is_file():
         raise InputError(path, "file not found", "check the subject's mri/ folder")
+    segments: dict[str, int] = {}
     if name.endswith((".nii", ".nii.gz")):
         data, affine, frame, notes = _read_nifti(path)
     elif name.endswith(".nrrd"):
-        data, affine, frame, notes = _read_nrrd(path)
+        data, affine, frame, notes, segments = _read_nrrd(path)
     else:
         raise InputError(path, "unsupported label volume format",
                          "save the label map as NIfTI (.nii/.nii.gz) or NRRD (.nrrd)")
@@ -130,7 +155,7 @@ def read_label_volume(path: str | Path) -> LabelVolume:
         raise InputError(path, "the voxel-to-mm mapping (affine / space directions) is missing, "
                          "singular or not finite", "save the label map with its voxel spacing")
     return LabelVolume(labels=data, T_mm_index=np.asarray(affine, dtype=float), frame=frame,
-                       source=path.name, notes=notes)
+                       source=path.name, notes=notes, segments=segments)
 
 
 def surface_from_labels(
@@ -206,7 +231,7 @@ def volume_info(volume: LabelVolume) -> dict[str, Any]:
     return {"source": volume.source, "frame": volume.frame, "shape": list(volume.labels.shape),
             "voxel_size_mm": [float(x) for x in volume.voxel_size_mm],
             "T_mm_index": volume.T_mm_index.tolist(), "labels_present": volume.present_labels(),
-            "notes": list(volume.notes)}
+            "segments": dict(volume.segments), "notes": list(volume.notes)}
 
 
 # ------------------------------------------------------------------------------------------
@@ -230,7 +255,22 @@ def _read_nifti(path: Path) -> tuple[NDArray, NDArray, str, list[str]]:
     return data, affine, "RAS", notes
 
 
-def _read_nrrd(path: Path) -> tuple[NDArray, NDArray, str, list[str]]:
+def _slicer_segments(header: dict) -> dict[str, int]:
+    """Segment name -> label value of a 3D Slicer ``.seg.nrrd`` header (empty when none)."""
+    out: dict[str, int] = {}
+    for key, value in header.items():
+        m = re.fullmatch(r"Segment(\d+)_Name", str(key))
+        if not m:
+            continue
+        label = header.get(f"Segment{m.group(1)}_LabelValue", int(m.group(1)) + 1)
+        try:
+            out[str(value)] = int(label)
+        except (TypeError, ValueError):
+            continue
+    return out
+
+
+def _read_nrrd(path: Path) -> tuple[NDArray, NDArray, str, list[str], dict[str, int]]:
     import nrrd
 
     try:
@@ -256,7 +296,11 @@ def _read_nrrd(path: Path) -> tuple[NDArray, NDArray, str, list[str]]:
                 raise ValueError("need three spatial axes")
             other = [a for a in range(data.ndim) if a not in spatial]
             if any(data.shape[a] != 1 for a in other):
-                raise ValueError("non-spatial axis with more than one sample")
+                raise ValueError(
+                    "non-spatial axis with more than one sample (a 3D Slicer segmentation with "
+                    "overlapping segments is stored in several layers: export it as a labelmap, "
+                    "Segmentations module > Export to labelmap node)"
+                )
             data = data.transpose(spatial + other).reshape(tuple(data.shape[a] for a in spatial))
             M = np.stack([rows[a] for a in spatial], axis=1)  # column a = mm step of axis a
             origin = np.asarray(header.get("space origin", np.zeros(3)), dtype=float)
@@ -295,4 +339,4 @@ def _read_nrrd(path: Path) -> tuple[NDArray, NDArray, str, list[str]]:
         notes.append("NRRD space LPS converted to RAS (x and y negated)")
     elif space in ("right-anterior-superior", "ras"):
         frame = "RAS"
-    return data, T, frame, notes
+    return data, T, frame, notes, _slicer_segments(header)

@@ -70,7 +70,7 @@ from ..errors import InputError
 from ..geometry.transforms import mirror_matrix
 from ..io.atomic import write_json
 from ..io.landmarks import read_landmarks
-from ..io.meshes import MeshReport, read_mesh, write_mesh
+from ..io.meshes import MeshReport, decimated, read_mesh, write_mesh
 from ..io.outlines import Outline, read_outline
 from ..kinematics.landmarks import LANDMARKS, estimate_landmarks
 from ..log import get_logger
@@ -308,6 +308,7 @@ def _read_meshes(
         if path is not None:
             meshes[bone], reports[bone] = read_mesh(path, bone=bone)
             mesh_inputs[bone] = {"kind": "mesh", "file": path.name}
+            _decimate(meshes, reports, bone, cfg.import_.max_faces)
             continue
         if volume is None:
             volume_path = inp.label_volume()
@@ -322,7 +323,7 @@ def _read_meshes(
                     f"add the {bone} mesh or a label volume",
                 )
             volume = read_label_volume(volume_path)
-        label = cfg.import_.label_map.get(bone)
+        label, segment = _label_for(cfg, volume, bone, volume_path)
         if label is None:
             raise InputError(
                 volume_path,
@@ -338,8 +339,47 @@ def _read_meshes(
             path=volume_path,
         )
         mesh_inputs[bone] = {"kind": "label_volume", "file": volume_path.name, "label": label}
+        if segment is not None:
+            mesh_inputs[bone]["segment"] = segment
+        _decimate(meshes, reports, bone, cfg.import_.max_faces)
     info = volume_info(volume) if volume is not None else None
     return meshes, reports, mesh_inputs, info
+
+
+def _label_for(
+    cfg: StudyConfig, volume: Any, bone: str, path: Path
+) -> tuple[int | None, str | None]:
+    """The bone's label value (and segment name): by segment name in a 3D Slicer segmentation
+    unless study.yaml sets ``import.label_map`` itself, else from ``import.label_map``."""
+    explicit = "label_map" in ((cfg.raw or {}).get("import") or {})
+    if volume.segments and not explicit:
+        hit = volume.label_of(bone)
+        if hit is None:
+            names = ", ".join(f"{n!r} ({v})" for n, v in volume.segments.items())
+            raise InputError(
+                path,
+                f"no segment (or more than one) is named for the {bone}: segments {names}",
+                f"name the {bone}'s segment '{bone.capitalize()}' in 3D Slicer, or set "
+                f"import.label_map.{bone} to its label value in study.yaml",
+                field=f"import.label_map.{bone}",
+            )
+        return hit
+    return cfg.import_.label_map.get(bone), None
+
+
+def _decimate(
+    meshes: dict[str, trimesh.Trimesh], reports: dict[str, MeshReport], bone: str, max_faces: int
+) -> None:
+    """Decimate the bone's surface above ``import.max_faces`` (recorded as a repair)."""
+    mesh, note = decimated(meshes[bone], max_faces)
+    if note is None:
+        return
+    meshes[bone] = mesh
+    rep = reports[bone]
+    rep.repairs.append(note)
+    rep.n_vertices, rep.n_faces = len(mesh.vertices), len(mesh.faces)
+    rep.volume_mm3 = float(mesh.volume) if mesh.is_watertight else None
+    _update_bbox(rep, mesh)
 
 
 def _read_outlines(

@@ -260,3 +260,15 @@ def test_zero_area_faces_beside_a_surface_are_dropped_with_a_report(tmp_path: Pa
     mesh, rep = read_mesh(path, bone="femur")
     assert len(mesh.faces) == len(ball.faces) and rep.watertight
     assert "dropped 2000 zero-area faces (collinear corners)" in rep.repairs
+
+
+def test_a_dense_surface_is_decimated_to_max_faces_keeping_its_shape() -> None:
+    from kneepipe.io.meshes import decimated
+
+    ball = trimesh.creation.icosphere(subdivisions=6, radius=25.0)  # 81920 faces
+    out, note = decimated(ball, 20_000)
+    assert len(out.faces) <= 20_000 and out.is_watertight
+    assert out.volume == pytest.approx(ball.volume, rel=0.005)
+    assert f"decimated {len(ball.faces)} -> {len(out.faces)} faces" in note
+    same, none = decimated(ball, 0)
+    assert same is ball and none is None

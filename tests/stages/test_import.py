@@ -631,3 +631,39 @@ def test_dicom_geometry_that_disagrees_with_study_yaml_is_refused(tmp_path: Path
     assert info.value.path.name == "lateral.dcm" and info.value.field == "DistanceSourceToIsocenter"
     assert "imaging.lateral.source_isocentre_mm: 987" in str(info.value)
     assert not paths.import_dir("S01").exists()
+
+
+def test_a_slicer_segmentation_is_found_and_read_by_segment_name(tmp_path: Path) -> None:
+    """3D Slicer's Segmentation.seg.nrrd: labels matched by segment NAME (here in another order
+    than import.label_map's numbers)."""
+    cfg, paths = make_cfg(tmp_path)
+    folder = make_subject(cfg.subjects.root, "S01", meshes=False)
+    lab, A = _label_volume()
+    renumber = {1: 2, 2: 3, 3: 1}  # femur 2, tibia 3, patella 1
+    lab = np.vectorize(lambda v: renumber.get(int(v), 0))(lab).astype(np.uint8)
+    (folder / "landmarks.json").write_text(json.dumps(_label_sphere_landmarks(A, lps=True)))
+    for pose in POSES:
+        for view in VIEWS:
+            for bone in BONES:
+                pts = outline_points(pose, view, bone)
+                write_outline(folder / "eos" / pose / f"{view}_{bone}.csv", 0.5 * pts)
+    header = {
+        "space": "left-posterior-superior",
+        "space directions": A[:3, :3],
+        "space origin": A[:3, 3],
+        "Segment0_Name": "Patella",
+        "Segment0_LabelValue": "1",
+        "Segment1_Name": "Femur bone",
+        "Segment1_LabelValue": "2",
+        "Segment2_Name": "tibia",
+        "Segment2_LabelValue": "3",
+        "Segment3_Name": "Femur cartilage",
+        "Segment3_LabelValue": "9",
+    }
+    nrrd.write(str(folder / "mri" / "Segmentation.seg.nrrd"), lab, header)
+    stage.run(cfg, paths, "S01")
+    report = load_json(paths.import_report("S01"))
+    assert report["meshes"]["femur"]["segment"] == "Femur bone"
+    assert report["meshes"]["femur"]["label"] == 2 and report["meshes"]["patella"]["label"] == 1
+    mesh, _ = read_mesh(paths.canonical_mesh("S01", "femur"), bone="femur")
+    np.testing.assert_allclose(mesh.vertices.mean(axis=0), [0.0, -25.0, 60.0], atol=0.5)
