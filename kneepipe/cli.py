@@ -198,6 +198,10 @@ def _execute(
     if summary["subjects"] and not dry_run and not summary["ran"] + _up_to_date(results):
         click.echo("error: no subject could be processed", err=True)
         sys.exit(1)
+    if any(
+        r.stage == "evaluate" and r.summary.get("n_subjects_in_statistics") == 0 for r in results
+    ):
+        sys.exit(1)
 
 
 def _up_to_date(results: list) -> list[str]:
@@ -268,6 +272,13 @@ def _print_summary(results: list, summary: dict, seconds: float, dry_run: bool) 
                 "subject-pose(s) (report/qc.md)",
                 err=True,
             )
+            if r.summary.get("n_subjects_in_statistics") == 0:
+                click.echo(
+                    "error: no subject is left in the statistics (the tables are empty): see "
+                    "report/qc.md; fix those inputs, or set qc.exclude_flagged: false to keep "
+                    "flagged results",
+                    err=True,
+                )
     for r in results:
         if r.status == "failed":
             where = f" ({r.error_file})" if r.error_file else ""

@@ -222,7 +222,15 @@ def evaluate_file(
                 excluded.setdefault(s, "no rows in the kinematics table")
         data = data[data["subject"].isin(wanted)]
     excluded_poses = dict(excluded_poses or {})
+    before_qc = data
     data = qc.drop_excluded(data, qc.Exclusions(excluded, excluded_poses, pd.DataFrame()))
+    # every subject excluded (e.g. by QC): evaluate the table before the exclusions for its
+    # columns only, and write the tables empty with a note, instead of failing
+    nothing_left = reference in set(before_qc["source"]) and reference not in set(data["source"])
+    if nothing_left:
+        data, empty = before_qc, True
+    else:
+        empty = False
     if reference not in set(data["source"]):
         raise InputError(
             kinematics_csv,
@@ -263,12 +271,20 @@ def evaluate_file(
         raise InputError(
             kinematics_csv, str(exc), "check the table against kneepipe/CONTRACTS.md"
         ) from None
+    if empty:
+        tables = {name: frame.iloc[0:0] for name, frame in tables.items()}
+        data = data.iloc[0:0]
     out_dir = Path(out_dir)
     files: dict[str, Path] = {}
     for name in TABLES:
         files[name] = write_csv(evaluation_file(out_dir, name), tables[name])
     meta = _meta(tables, kinematics_csv, reference, evaluation_poses, alpha, family, excluded, data)
     meta["excluded_poses"] = {f"{s}/{p}": r for (s, p), r in sorted(excluded_poses.items())}
+    if empty:
+        meta["note"] = (
+            "no subject is left in the statistics: every one was excluded (meta.json excluded "
+            "and excluded_poses; the study's report/qc.md says why)"
+        )
     files["meta"] = write_json(out_dir / "meta.json", meta)
     return files
 
@@ -277,10 +293,11 @@ def _meta(tables, kinematics_csv, reference, poses, alpha, family, excluded, dat
     aov = tables["anova"]
     n_cells = {f"{r.measure}/{r.pose}": int(r.n) for r in aov.itertuples(index=False)}
     dropped = {}
-    for mea, pose, _, drop in anova.wide_cells(
+    cells = anova.wide_cells(
         data, reference, list(poses), list(aov["measure"].unique()) or None,
         [s for s in tables["predictive"]["source"].unique()] or None,
-    ):  # fmt: skip
+    ) if len(data) else []  # fmt: skip
+    for mea, pose, _, drop in cells:
         if drop:
             dropped[f"{mea}/{pose}"] = drop
     sources = list(dict.fromkeys(tables["predictive"]["source"]))
@@ -382,10 +399,12 @@ def run(cfg, paths, subjects: list[str]) -> dict:
         excluded_poses=decided.poses,
     )
     flags = decided.table[decided.table["kind"] == "flag"]
+    meta = json.loads(files["meta"].read_text())
     return {
         "stage": STAGE,
         "files": [str(p) for p in files.values()],
         "n_subjects": len(subjects),
+        "n_subjects_in_statistics": int(meta["n_subjects"]),
         "qc": {
             "flags": len(flags),
             "warnings": int((decided.table["kind"] == "warning").sum()),

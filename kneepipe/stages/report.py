@@ -161,15 +161,22 @@ def build_tables(
         )
     ci = 100 * (1 - level)
     k = int(frames["posthoc"]["k"].iloc[0]) if len(frames["posthoc"]) else 0
+    posthoc_notes = [n_text]
+    if k:
+        posthoc_notes += [
+            f"p = min(1, {k} p_t); {ci:.3f}% interval: MD ± t(1 - {level:.6f}/{k}/2, n - 1) SE.",
+            f"* p < {level:.6f}. Mean difference = I - J ({ref} - model).",
+        ]
+    else:
+        posthoc_notes.append(
+            "No comparison was made: paired post-hoc tests need at least 2 subjects per cell."
+        )
     out["supp_table9"] = (
         tb.supp_table9(frames["posthoc"], ref),
         f"Supplementary Table 9: post-hoc pairwise comparisons ({ref} vs models) after the "
-        f"one-way repeated-measures ANOVAs; Bonferroni adjustment for {k} comparisons.",
-        [
-            n_text,
-            f"p = min(1, {k} p_t); {ci:.3f}% interval: MD ± t(1 - {level:.6f}/{k}/2, n - 1) SE.",
-            f"* p < {level:.6f}. Mean difference = I - J ({ref} - model).",
-        ],
+        "one-way repeated-measures ANOVAs"
+        + (f"; Bonferroni adjustment for {k} comparisons." if k else "."),
+        posthoc_notes,
     )
     out["anova_table"] = (
         tb.anova_table(frames["anova"], frames["normality"]),

@@ -68,6 +68,13 @@ def fmt_number(value: float, decimals: int = 2) -> str:
     return text[1:] if re.fullmatch(r"-0\.?0*", text) else text
 
 
+def fmt_p(value: float) -> str:
+    """A p-value as reported: three decimals, ``"< 0.001"`` below that (``''`` for NaN)."""
+    if value is None or not np.isfinite(value):
+        return ""
+    return "< 0.001" if value < 0.001 else f"{value:.3f}"
+
+
 def fmt_mean_spread(mean: float, spread: float, decimals: int = 2, star: bool = False) -> str:
     """``"mean ± spread"`` with an optional trailing ``*``."""
     if mean is None or not np.isfinite(mean):
@@ -295,7 +302,7 @@ def supp_table9(
                 "Mean Difference (I-J)": fmt_number(r.mean_diff, decimals)
                 + ("*" if bool(r.significant) else ""),
                 "Std. Error": fmt_number(r.se, decimals),
-                "P-value": fmt_number(r.p_bonf, decimals),
+                "P-value": fmt_p(r.p_bonf),
                 lo: fmt_number(r.ci_low, decimals),
                 hi: fmt_number(r.ci_high, decimals),
             }
@@ -315,25 +322,35 @@ def anova_table(anova: pd.DataFrame, normality: pd.DataFrame | None = None) -> p
     """
     out = []
     for r in anova.itertuples(index=False):
+        testable = int(r.n) >= 2 and np.isfinite(r.F)
+        chi2 = (
+            f"{fmt_number(r.mauchly_chi2, 3)} ({fmt_number(r.mauchly_df, 0)})"
+            if np.isfinite(r.mauchly_chi2)
+            else ""
+        )
         rec = {
             "Clinical measure": SPSS_MEASURE_NAMES.get(r.measure, r.measure),
             "Pose": r.pose,
             "n": int(r.n),
-            "F (df1, df2)": f"{fmt_number(r.F, 3)} ({int(r.ddof1)}, {int(r.ddof2)})",
-            "p": fmt_number(r.p_unc, 3),
+            "F (df1, df2)": (
+                f"{fmt_number(r.F, 3)} ({int(r.ddof1)}, {int(r.ddof2)})"
+                if testable
+                else f"not tested (n = {int(r.n)} < 2)"
+            ),
+            "p": fmt_p(r.p_unc),
             "Mauchly W": fmt_number(r.mauchly_W, 3),
-            "chi2 (df)": f"{fmt_number(r.mauchly_chi2, 3)} ({fmt_number(r.mauchly_df, 0)})",
-            "p Mauchly": fmt_number(r.mauchly_p, 3),
+            "chi2 (df)": chi2,
+            "p Mauchly": fmt_p(r.mauchly_p),
             "eps GG": fmt_number(r.eps_gg, 3),
-            "p GG": fmt_number(r.p_gg, 3),
+            "p GG": fmt_p(r.p_gg),
             "eps HF": fmt_number(r.eps_hf, 3),
-            "p HF": fmt_number(r.p_hf, 3),
+            "p HF": fmt_p(r.p_hf),
         }
         if normality is not None and len(normality):
             cell = normality[(normality["measure"] == r.measure) & (normality["pose"] == r.pose)]
             tested = cell["W"].notna()
             bad = int((~cell.loc[tested, "normal"].astype(bool)).sum())
-            rec["non-normal"] = f"{bad}/{int(tested.sum())}"
+            rec["non-normal"] = f"{bad}/{int(tested.sum())}" if tested.any() else "not tested"
         out.append(rec)
     return pd.DataFrame(out)
 

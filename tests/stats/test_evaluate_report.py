@@ -285,3 +285,24 @@ def test_bad_study_content(tmp_path):
     assert info.value.field == "measure"
     with pytest.raises(InputError, match="evaluation table not found"):
         report.report_from_dir(tmp_path / "empty", tmp_path / "rep")
+
+
+def test_one_subject_gives_notes_instead_of_empty_statistics(tmp_path):
+    kin = tmp_path / "kin.csv"
+    synthetic_table(n=1).to_csv(kin, index=False)
+    evaluate.evaluate_file(kin, tmp_path / "ev")
+    report.report_from_dir(tmp_path / "ev", tmp_path / "rep")
+    aov = (tmp_path / "rep" / "anova_table.md").read_text()
+    assert "not tested (n = 1 < 2)" in aov and "(6, 0)" not in aov and " () " not in aov
+    s9 = (tmp_path / "rep" / "supp_table9.md").read_text()
+    assert "No comparison was made" in s9 and "0 comparisons" not in s9
+
+
+def test_p_values_below_a_thousandth_read_as_such(evaluated):
+    from kneepipe.stats.tables import fmt_p
+
+    root, _, _ = evaluated
+    assert fmt_p(1e-9) == "< 0.001" and fmt_p(0.0123) == "0.012" and fmt_p(float("nan")) == ""
+    for name in ("anova_table", "supp_table9"):
+        text = (root / "report" / f"{name}.md").read_text()
+        assert "| 0.000 |" not in text and "< 0.001" in text, name

@@ -115,3 +115,19 @@ def test_exclude_flagged_false_keeps_the_planted_failure_in(tmp_path) -> None:
     assert set(meta["n_per_cell"].values()) == {5}
     table = pd.read_csv(paths.evaluate_dir / "qc.csv")
     assert table.loc[0, "action"] == "kept (qc.exclude_flagged is false)"
+
+
+def test_every_subject_excluded_gives_empty_tables_and_a_note_not_a_crash(tmp_path) -> None:
+    cfg, paths = _study(tmp_path)
+    for s in ("S01", "S02", "S03", "S04", "S05"):
+        f = paths.registered_pose(s, "EOS_0")
+        f.parent.mkdir(parents=True, exist_ok=True)
+        f.write_text(json.dumps({"bones": {"tibia": {"flagged": True, "flag_reasons": ["x"]}}}))
+    summary = evaluate.run(cfg, paths, ["S01", "S02", "S03", "S04", "S05"])
+    assert summary["n_subjects_in_statistics"] == 0
+    meta = json.loads((paths.evaluate_dir / "meta.json").read_text())
+    assert "no subject is left in the statistics" in meta["note"]
+    assert pd.read_csv(paths.evaluate_dir / "rmse.csv").empty
+    report.run(cfg, paths, ["S01", "S02", "S03", "S04", "S05"])
+    assert "(no rows)" in (paths.report_dir / "table1.md").read_text()
+    assert "subject excluded" in (paths.report_dir / "qc.md").read_text()
