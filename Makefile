@@ -11,10 +11,10 @@ PYTEST_ARGS ?=
 
 LOCK   := requirements.lock
 # every optional extra is locked and installed: CI exercises what a user can install
-LOCK_ARGS := pyproject.toml --extra dev --extra dask --extra dicom --extra opensim \
+LOCK_ARGS := pyproject.toml --extra dev --extra dask --extra dicom --extra opensim --extra docs \
 	--universal --python-version 3.11 --generate-hashes -o $(LOCK)
 
-.PHONY: demo test test-fast tables bench lint golden clean venv lock lock-upgrade
+.PHONY: demo test test-fast tables bench docs lint golden clean venv lock lock-upgrade
 
 venv: $(STAMP)
 
@@ -60,9 +60,15 @@ $(COHORT)/study.yaml: $(STAMP) $(wildcard kneepipe/synth/*.py) $(wildcard kneepi
 	rm -rf $(COHORT)
 	$(BIN)/kneepipe synth --subjects 10 --seed 2019 $(COHORT)
 
-## Benchmarks: speed and accuracy figures, printed (not timed tests).
+## Benchmarks: speed and accuracy figures, printed (not timed tests) and written to
+## docs/results/benchmarks.md and the README's figures block.
 bench: $(STAMP)
-	@for b in tests/benchmarks/bench_*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done
+	$(BIN)/python tests/benchmarks/run_all.py
+
+## The documentation: docs/config.md from the code, then mkdocs build --strict (warnings fail).
+docs: $(STAMP)
+	$(BIN)/python -c "from kneepipe.config import reference_markdown as r; open('docs/config.md', 'w').write(r())"
+	$(BIN)/mkdocs build --strict --site-dir build/site
 
 lint: $(STAMP)
 	$(BIN)/ruff check kneepipe tests

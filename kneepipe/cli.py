@@ -190,7 +190,7 @@ def _execute(
         n = summary["counts"]["failed"]
         click.echo(
             f"error: {n} unit(s) failed"
-            + (" (every other unit ran: --keep-going)" if keep_going else "")
+            + " (every unit that did not depend on it ran)"
             + "; see the lines above",
             err=True,
         )
@@ -302,7 +302,8 @@ def _print_summary(results: list, summary: dict, seconds: float, dry_run: bool) 
 @click.option(
     "--keep-going",
     is_flag=True,
-    help="Run every unit that does not depend on a failed one; still exit 1 if any failed.",
+    help="Accepted for scripts; changes nothing: every unit that does not depend on a failed "
+    "one always runs, and the exit code is 1 whenever a unit failed.",
 )
 @click.option(
     "--executor",

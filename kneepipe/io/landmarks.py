@@ -7,7 +7,7 @@ bytes, raises :class:`kneepipe.errors.InputError` naming the file, the field and
 
 Formats (chosen by the file name)
 
-``*.json`` (kneepipe/CONTRACTS.md)
+``*.json`` (docs/formats.md)
     ``{"units": "mm", "landmarks": {"femur": {"medial_epicondyle": [x, y, z] or [[x, y, z], ...]},
     ...}, "source": {...}}``. ``units`` may be omitted (mm assumed) but if present must be ``"mm"``.
     ``source`` (canonical import output) is optional; :func:`read_landmark_file` returns it.
@@ -205,7 +205,9 @@ def _read_json(path: Path) -> tuple[Landmarks, dict[str, dict[str, str]] | None]
     lms = doc.get("landmarks")
     if not isinstance(lms, dict):
         raise InputError(
-            path, "missing or invalid 'landmarks' object", "see kneepipe/CONTRACTS.md", "landmarks"
+            path, "missing or invalid 'landmarks' object",
+            'write {"units": "mm", "landmarks": {"femur": {"medial_epicondyle": [x, y, z]}}}',
+            "landmarks"
         )
     out: Landmarks = {}
     for bone, pts in lms.items():
@@ -213,7 +215,8 @@ def _read_json(path: Path) -> tuple[Landmarks, dict[str, dict[str, str]] | None]
             _check_name(path, bone, "", f"landmarks.{bone}")
         if not isinstance(pts, dict):
             raise InputError(
-                path, "expected {name: point}", "see kneepipe/CONTRACTS.md", f"landmarks.{bone}"
+                path, "expected {name: point}", 'write {"medial_epicondyle": [x, y, z], ...}',
+                f"landmarks.{bone}"
             )
         for name, value in pts.items():
             field = f"landmarks.{bone}.{name}"
@@ -227,12 +230,15 @@ def _read_json(path: Path) -> tuple[Landmarks, dict[str, dict[str, str]] | None]
 
 def _sources(path: Path, src: Any, landmarks: Landmarks) -> dict[str, dict[str, str]]:
     if not isinstance(src, dict):
-        raise InputError(path, "'source' must be an object", "see kneepipe/CONTRACTS.md", "source")
+        raise InputError(
+            path, "'source' must be an object", 'write {"femur": {"hip_centre": "file"}}', "source"
+        )
     out: dict[str, dict[str, str]] = {}
     for bone, d in src.items():
         if not isinstance(d, dict):
             raise InputError(
-                path, "expected {name: source}", "see kneepipe/CONTRACTS.md", f"source.{bone}"
+                path, "expected {name: source}", 'write {"hip_centre": "file" | "auto"}',
+                f"source.{bone}"
             )
         for name, s in d.items():
             field = f"source.{bone}.{name}"

@@ -19,7 +19,7 @@ lines starting with ``#`` are comments):
 * optional ``closed``: ``true``/``false`` (or ``1``/``0``, ``yes``/``no``), the same on every row.
   Default: open.
 
-JSON (``<view>_<bone>.json``, kneepipe/CONTRACTS.md)::
+JSON (``<view>_<bone>.json``, docs/formats.md)::
 
     {"view": "frontal", "bone": "femur", "pose": "EOS_0", "units": "mm",
      "frame": "detector_isocentre", "closed": false, "polylines": [[[u, v], ...], ...]}

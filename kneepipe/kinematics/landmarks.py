@@ -1,7 +1,7 @@
 """Bony landmarks: canonical names, patches, and automatic estimates from a bone mesh.
 
 A landmark is a point or a patch of points in its bone's mesh (MRI) frame, mm; a patch stands for
-its mean (the paper averaged a selected STL patch). Canonical names (kneepipe/CONTRACTS.md) are in
+its mean (the paper averaged a selected STL patch). Canonical names (docs/formats.md) are in
 :data:`LANDMARKS`.
 
 Automatic estimation (:func:`estimate_landmarks`) is a fallback for landmarks missing from file.
@@ -36,7 +36,7 @@ LANDMARKS: dict[str, tuple[str, ...]] = {
         "tuberosity",
     ),
 }
-"""Canonical landmark names per bone (kneepipe/CONTRACTS.md)."""
+"""Canonical landmark names per bone (docs/formats.md)."""
 
 FULL_LENGTH_MIN_MM: float = 250.0
 """A femur/tibia mesh at least this long along its long axis is treated as full length."""

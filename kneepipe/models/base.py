@@ -104,7 +104,7 @@ class CalibrationData:
     T_femur_acs, T_tibia_acs, T_patella_acs : (4, 4) float
         Anatomical frames in their bone's mesh frame (DESIGN.md Conventions).
     landmarks : mapping bone -> name -> (3,) float
-        Canonical landmarks, bone mesh frame, mm (kneepipe/CONTRACTS.md names).
+        Canonical landmarks, bone mesh frame, mm (docs/formats.md names).
     axes : mapping name -> (medial_centre (3,), lateral_centre (3,))
         Fitted axes from trochlea/fits.json, femur mesh frame, mm: 'hinge', 'efc', 'ffc',
         'tf_extension', 'tf_flexion' (any may be missing).
@@ -164,7 +164,7 @@ class CalibrationData:
                 "subject's landmarks file",
                 self.subject,
             ) from None
-        if p.ndim == 2:  # a patch: its mean is the landmark (kneepipe/CONTRACTS.md)
+        if p.ndim == 2:  # a patch: its mean is the landmark (docs/formats.md)
             p = p.mean(axis=0)
         return p.reshape(3)
 

@@ -1,6 +1,6 @@
 """Model predictions as tidy kinematics tables (pure: arrays in, DataFrames out).
 
-Table layout (kneepipe/CONTRACTS.md, DESIGN.md "Files"): one row per value, columns
+Table layout (docs/formats.md, DESIGN.md "Files"): one row per value, columns
 ``subject, source, pose, tf_flexion_deg, measure, value``.
 
 - ``source = 'EOS'``: the measured poses (registered femur, tibia and patella), one block per pose,

@@ -1,7 +1,7 @@
 """Pipeline stages, one module each, in the order of :data:`STAGE_ORDER`.
 
 Every stage module exposes ``STAGE``, ``PER_SUBJECT``, ``settings(cfg)``, ``inputs(...)``,
-``outputs(...)`` and ``run(...)`` (kneepipe/CONTRACTS.md). :func:`load_stage` returns None for a
+``outputs(...)`` and ``run(...)`` (docs/formats.md). :func:`load_stage` returns None for a
 stage that is not built yet, so the CLI and the runner can say so instead of faking output.
 """
 

@@ -64,7 +64,7 @@ def read_kinematics(path: Path) -> pd.DataFrame:
     path = Path(path)
     fix_schema = (
         "give a CSV with header subject,source,pose,tf_flexion_deg,measure,value "
-        "(kneepipe/CONTRACTS.md 'Kinematics measures')"
+        "(documentation: File formats, 'Kinematics table')"
     )
     if not path.is_file():
         raise InputError(
@@ -269,7 +269,9 @@ def evaluate_file(
         )  # fmt: skip
     except ValueError as exc:
         raise InputError(
-            kinematics_csv, str(exc), "check the table against kneepipe/CONTRACTS.md"
+            kinematics_csv,
+            str(exc),
+            "check the table against the documentation (File formats, 'Kinematics table')",
         ) from None
     if empty:
         tables = {name: frame.iloc[0:0] for name, frame in tables.items()}

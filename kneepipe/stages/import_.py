@@ -86,7 +86,7 @@ WORLD_MIRROR_AXIS = 2  # z (vertical) of the EOS world
 
 
 # ------------------------------------------------------------------------------------------
-# stage API (kneepipe/CONTRACTS.md)
+# stage API (docs/formats.md)
 # ------------------------------------------------------------------------------------------
 def settings(cfg: StudyConfig) -> dict[str, Any]:
     """Settings the import depends on (cache key)."""

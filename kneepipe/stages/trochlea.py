@@ -228,7 +228,7 @@ def _read_json(path: Path, what: str, fix: str) -> Any:
 def _landmark(value: Any, path: Path, field: str) -> np.ndarray:
     arr = np.asarray(value, dtype=float)
     if arr.ndim == 2 and arr.shape[1] == 3 and len(arr):
-        arr = arr.mean(axis=0)  # a patch: its mean is the landmark (CONTRACTS.md)
+        arr = arr.mean(axis=0)  # a patch: its mean is the landmark (docs/formats.md)
     if arr.shape != (3,) or not np.all(np.isfinite(arr)):
         raise InputError(path, f"expected [x, y, z] or a list of them, got {value!r}", "", field)
     return arr

@@ -1,7 +1,7 @@
 """Agreement of model predictions with a reference: RMSE, mean difference, Pearson R, descriptives.
 
 All functions take a tidy kinematics table (columns ``subject, source, pose, tf_flexion_deg,
-measure, value``; kneepipe/CONTRACTS.md "Kinematics measures") and return a long DataFrame. Nothing
+measure, value``; docs/formats.md "Kinematics measures") and return a long DataFrame. Nothing
 is rounded here; the report rounds.
 
 Definitions (DESIGN.md "Statistics", checked against the paper's own tables, Dzialo et al. 2019,

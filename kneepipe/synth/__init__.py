@@ -12,13 +12,13 @@
                                          three bones in their supine MRI pose, knee near full
                                          extension); the femur is a DISTAL segment (~155 mm)
                                          and the tibia a PROXIMAL one (~150 mm)
-        landmarks.json                   CONTRACTS.md schema, MRI frame: femur medial/lateral
+        landmarks.json                   docs/formats.md schema, MRI frame: femur medial/lateral
                                          epicondyle + hip_centre (the mesh is distal only, so
                                          the hip centre is given as a landmark, as the issue
                                          allows), patella superior/inferior/medial/lateral/
                                          tendon_origin, tibia medial/lateral condyle,
                                          ankle_centre (distal shaft-axis point), tuberosity
-        eos/<pose>/<view>_<bone>.json    traced outlines (CONTRACTS.md outline JSON), detector
+        eos/<pose>/<view>_<bone>.json    traced outlines (docs/formats.md outline JSON), detector
                                          mm at the isocentre plane; optional .png masks
         truth/                           NEVER read by a stage: poses.json, landmarks.json,
                                          kinematics.csv, trochlea.json, noise.json,

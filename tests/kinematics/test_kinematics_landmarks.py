@@ -109,7 +109,7 @@ def test_femur_hip_from_known_epicondyles_without_hint() -> None:
 def test_femur_without_head_or_orientation_raises_input_error() -> None:
     with pytest.raises(InputError, match="hip_centre is required from file"):
         estimate_landmarks("femur", FEMUR_DISTAL, FACES, hint_T_mesh_acs=np.eye(4))
-    with pytest.raises(InputError, match="add femur.medial_epicondyle") as err:
+    with pytest.raises(InputError, match=r"add femur\.medial_epicondyle") as err:
         estimate_landmarks("femur", FEMUR_FULL, FACES)
     assert "hint_T_mesh_acs" not in str(err.value)  # no internal parameter in a user's message
     assert "medial_epicondyle, lateral_epicondyle, hip_centre" in err.value.fix

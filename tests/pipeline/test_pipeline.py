@@ -180,4 +180,4 @@ def test_a_bad_subject_is_isolated_and_reported(reference_run: dict, tmp_path: P
     assert "S02" in (out / "report" / "table1.md").read_text()
     again = kneepipe("run", str(study), "--keep-going", check=False)
     assert again.returncode == 1  # a failed unit is never an exit 0, --keep-going or not
-    assert "1 unit(s) failed (every other unit ran: --keep-going)" in again.stderr
+    assert "1 unit(s) failed (every unit that did not depend on it ran)" in again.stderr
