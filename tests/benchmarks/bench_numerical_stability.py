@@ -147,6 +147,13 @@ def main() -> None:
                 f"{p90[0]:7.3f} / {p90[1]:5.2f} {mx[0]:7.3f} / {mx[1]:5.2f}  "
                 f"{n_moved} > {MOVED_MM} mm"
             )
+    x = np.asarray(moved["patella"]["stage"])
+    if len(x):
+        print(
+            f"FIGURE: registration path dependence, patella, largest movement by a "
+            f"{args.eps_mm:g} mm input change ({cfg.study}) | {x[:, 0].max():.2f} mm mTRE / "
+            f"{x[:, 1].max():.2f} deg"
+        )
     print(f"CPU {cpu:.0f} s (one core)")
 
 

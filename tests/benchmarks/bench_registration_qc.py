@@ -149,7 +149,17 @@ def main() -> None:
         ", ".join(f"{k} {v}" for k, v in cats.value_counts().items()) or "none",
     )
     gross = df[df.gross]
+    good = df[~df.gross]
     print(f"gross failures flagged: {int(gross.flagged.sum())} of {len(gross)}")
+    print(
+        f"FIGURE: registration gross failures (> {GROSS_MM:g} mm or > {GROSS_DEG:g} deg) "
+        f"unflagged, {cfg.study} | {int((~gross.flagged).sum())} of {len(gross)} "
+        f"({len(df)} bone-poses)"
+    )
+    print(
+        f"FIGURE: flags on bone-poses that are not gross failures, {cfg.study} | "
+        f"{int(good.flagged.sum())} of {len(good)} ({100 * good.flagged.mean():.1f} %)"
+    )
     if args.list and len(gross):
         print(gross.to_string(index=False))
     if paths.kinematics.is_file():

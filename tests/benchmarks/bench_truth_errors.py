@@ -55,6 +55,13 @@ def main() -> None:
         f"(mm, deg; pooled over subjects and poses; {cfg.study}):"
     )
     print(table.round(2).to_string())
+    if "EOS" in table.index:
+        e = table.loc["EOS"]
+        print(
+            f"FIGURE: EOS-measured PF kinematics vs truth, RMSE ({cfg.study}) | ML {e.ml:.2f}, "
+            f"AP {e.ap:.2f}, SI {e.si:.2f} mm; flexion {e.flexion:.2f}, rotation {e.rotation:.2f}, "
+            f"tilt {e.tilt:.2f} deg"
+        )
 
 
 if __name__ == "__main__":
