@@ -8,6 +8,7 @@ and sets the exit code: 0 success, 1 a user-fixable failure (bad input, bad conf
 from __future__ import annotations
 
 import functools
+import os
 import sys
 import time
 from collections.abc import Callable
@@ -95,6 +96,23 @@ def _common(func: Callable) -> Callable:
     return wrapper
 
 
+def _on_sigint(signum: int, frame: Any) -> None:
+    """Ctrl-C: remember it (the runner stops at the next unit even if a library swallows the
+    exception) and raise KeyboardInterrupt as Python's default handler does."""
+    from .interrupt import INTERRUPTED
+
+    INTERRUPTED.set()
+    raise KeyboardInterrupt
+
+
+def _quiet_interrupt(unraisable: Any) -> None:
+    """A Ctrl-C that landed in a ``__del__``: Python drops it; say nothing (the flag it set stops
+    the run at the next checkpoint, :mod:`kneepipe.interrupt`). Anything else as usual."""
+    if isinstance(unraisable.exc_value, KeyboardInterrupt):
+        return
+    sys.__unraisablehook__(unraisable)
+
+
 class _Group(click.Group):
     """The ``kneepipe`` group: one table of exit codes (:data:`kneepipe.errors.EXIT_CODES`).
 
@@ -107,16 +125,27 @@ class _Group(click.Group):
     ):
         if not standalone_mode:
             return super().main(args, prog_name, complete_var, standalone_mode, **extra)
+        import signal
+
+        previous = signal.signal(signal.SIGINT, _on_sigint)
+        previous_hook, sys.unraisablehook = sys.unraisablehook, _quiet_interrupt
         try:
             rv = super().main(args, prog_name or "kneepipe", complete_var, False, **extra)
         except click.exceptions.Abort:
             click.echo(
                 "interrupted: finished units are kept; run the command again to resume", err=True
             )
-            sys.exit(EXIT_INTERRUPTED)
+            # leave at once: a second KeyboardInterrupt in an exit handler would otherwise turn
+            # the exit status into "killed by SIGINT" (every finally block has already run)
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(EXIT_INTERRUPTED)
         except click.ClickException as exc:
             exc.show()
             sys.exit(exc.exit_code)
+        finally:
+            signal.signal(signal.SIGINT, previous)
+            sys.unraisablehook = previous_hook
         sys.exit(rv if isinstance(rv, int) else 0)
 
 

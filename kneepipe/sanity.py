@@ -28,10 +28,13 @@ Outline extent (:func:`outline_extent_problem`)
 Views of one pose (:func:`view_consistency_problem`)
     Both EOS views image the same world height ``z`` at the same ``v``, so a bone's two
     outlines cover about the same height range (the shorter within the longer: at least
-    :data:`VIEW_MIN_OVERLAP` of it shared), and its traced joint end (the end away from the
-    open ends of a long bone's outline; both ends of a closed outline) has the same ``v`` in
-    both views: a disagreement larger than :data:`VIEW_V_TOLERANCE_MM` means the outline of
-    another bone (or of another pose) was filed under this one.
+    :data:`VIEW_MIN_OVERLAP` of it shared), and a closed outline (the patella, traced whole)
+    has its lowest and highest points at the same ``v`` in both views: a disagreement larger
+    than :data:`VIEW_V_TOLERANCE_MM` means the outline of another bone (or of another pose) was
+    filed under this one. The ends of an open outline (a long bone traced near the knee) are
+    not compared: where the tracing stopped differs between the views, and at deep flexion the
+    femur's highest traced point lies on its shaft (measured: 8 mm apart on one subject of a
+    100-subject cohort at EOS_90).
 Cut-end jump (:func:`cut_end_jump`)
     A long bone traced round its whole projection, the straight stretch across the shaft at the
     end of the MRI field of view included, has a straight run of 10-60 mm between two sides that
@@ -307,6 +310,10 @@ def view_consistency_problem(
             f"(at least {100 * VIEW_MIN_OVERLAP:.0f} % expected: both views image one height at "
             "one v)"
         )
+    if not (frontal[1] and lateral[1]):
+        # an open outline's traced extent depends on where the tracing stopped, and at deep
+        # flexion its joint end is not its lowest or highest point: compare closed outlines only
+        return None
     for k, end in enumerate(("lowest", "highest")):
         if a[k] is None or b[k] is None:
             continue

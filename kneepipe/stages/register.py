@@ -86,6 +86,7 @@ from ..geometry.mesh import Surface
 from ..geometry.projection import Projection, projection_from_geometry
 from ..geometry.silhouette import SilhouetteMesh, outline_from_mesh
 from ..geometry.transforms import check_transform
+from ..interrupt import checkpoint
 from ..io.atomic import write_figure, write_json, write_text
 from ..log import get_logger
 from ..paths import StudyPaths
@@ -389,6 +390,7 @@ def run(cfg: StudyConfig, paths: StudyPaths, subject: str) -> dict:
                     "add the bone to the file or set registration.init: auto",
                     f"bones.{bone}",
                 )
+            checkpoint()
             t0 = time.perf_counter()
             res = register_bone(
                 meshes[bone], views, reg, T_file=init.get(bone), T_neighbour=previous.get(bone)
@@ -504,37 +506,41 @@ def _qc_figure(
     projection: Projection,
     entries: dict[str, dict],
 ) -> None:
-    """Traced outline (coloured) over the projected outer outline (grey) of every bone."""
+    """Per bone: the projected outer outline at the found pose (light, solid) under the traced
+    points (dark, dots), and the outline RMS; flagged bones are named with their reasons."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(5, 7), dpi=110)
-    parts = []
+    fig, ax = plt.subplots(figsize=(6.5, 9), dpi=100)
+    lines = []
     for bone, (res, views) in fitted.items():
+        colour = _COLOURS[bone]
         ol = outline_from_mesh(meshes[bone], res.T_world_bone, projection)
-        ax.plot(ol.uv_mm[:, 0], ol.uv_mm[:, 1], ".", ms=0.8, color="0.55")
+        ax.plot(ol.uv_mm[:, 0], ol.uv_mm[:, 1], ".", ms=1.2, color=colour, alpha=0.25,
+                label=f"{bone}: projected at the registered pose")  # fmt: skip
         vd = next((v for v in views if v.name == view), None)
+        flag = entries[bone]["flagged"]
         if vd is not None:
-            ax.plot(
-                vd.points_uv_mm[:, 0],
-                vd.points_uv_mm[:, 1],
-                ".",
-                ms=1.6,
-                color=_COLOURS[bone],
-                label=bone,
-            )
+            ax.plot(vd.points_uv_mm[:, 0], vd.points_uv_mm[:, 1], "o", ms=1.4, mfc="none",
+                    mec=colour, mew=0.6, label=f"{bone}: traced")  # fmt: skip
             fit = res.views[view]
-            parts.append(f"{bone} {fit.rms_mm:.2f}{'!' if entries[bone]['flagged'] else ''}")
+            lines.append(
+                f"{bone}: RMS {fit.rms_mm:.2f} mm, p95 {fit.p95_mm:.2f} mm"
+                + ("  FLAGGED" if flag else "")
+            )
         else:
-            parts.append(f"{bone} (no outline)")
+            lines.append(f"{bone}: no outline in this view" + ("  FLAGGED" if flag else ""))
     ax.set_aspect("equal")
-    ax.set_xlabel("u (mm, isocentre plane)")
-    ax.set_ylabel("v (mm)")
-    ax.set_title(f"{subject} {pose} {view}\nRMS mm: " + ", ".join(parts), fontsize=8)
+    ax.set_xlabel("u (mm, isocentre plane)", fontsize=10)
+    ax.set_ylabel("v (mm)", fontsize=10)
+    ax.set_title(f"{subject} {pose} {view}", fontsize=12)
+    ax.grid(True, lw=0.3, alpha=0.4)
     if fitted:
-        ax.legend(fontsize=7, loc="best", markerscale=6)
+        ax.legend(fontsize=8, loc="upper right", markerscale=4, framealpha=0.8)
+    fig.text(0.02, 0.01, "\n".join(lines), fontsize=9, family="monospace", va="bottom")
+    fig.subplots_adjust(bottom=0.05 + 0.025 * len(lines), top=0.95)
     write_figure(dest, fig)
     plt.close(fig)
 

@@ -25,8 +25,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from kneepipe.config import VIEWS
 from kneepipe.errors import InputError
 from kneepipe.io.atomic import write_csv, write_figure, write_text
+from kneepipe.io.html_report import write_html_report
 from kneepipe.paths import evaluation_file, report_file
 from kneepipe.qc import QC_COLUMNS
 from kneepipe.stats import tables as tb
@@ -119,7 +121,7 @@ def build_tables(
             "Average: mean of the pose means ± mean of the pose SEs.",
             f"* Bonferroni post-hoc p < alpha/family = {alpha:g}/{family} = {level:.6f} "
             f"(all pairwise comparisons among the levels).",
-            f"Sign: model - {ref} (DESIGN.md); the paper printed {ref} - model "
+            f"Sign: model - {ref}; the paper printed {ref} - model "
             "(Supplementary Table 9, I - J with I = EOS).",
         ],
     )
@@ -357,7 +359,7 @@ def plot_figure3(
     handles, labels = axes.flat[0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="lower center", ncol=min(7, len(labels)), frameon=False)
     lines = (
-        "model curves (predict/curves.csv)"
+        "model curves"
         if curves is not None
         else "straight lines between poses"
     )
@@ -419,6 +421,7 @@ def report_from_dir(
     kinematics_csv: Path | None = None,
     curves_csv: Path | None = None,
     compare_paper: bool = False,
+    page: dict | None = None,
 ) -> dict[str, Path]:
     """Write the paper-layout tables and Figure 3 from an evaluation folder.
 
@@ -436,6 +439,10 @@ def report_from_dir(
         it the markers are joined by straight lines.
     compare_paper : bool
         Also write ``paper_comparison.csv`` / ``.md``.
+    page : dict, optional
+        ``title``, ``subject_pictures`` and ``provenance`` of ``index.html``
+        (:func:`kneepipe.io.html_report.write_html_report`); without it the page has the
+        tables, Figure 3 and the QC table only.
 
     Returns
     -------
@@ -447,6 +454,7 @@ def report_from_dir(
     tables = build_tables(frames, meta)
     files = write_tables(tables, out_dir)
     files.update(write_qc(Path(evaluation_dir) / "qc.csv", out_dir))
+    qc_table = pd.read_csv(files["qc.csv"], dtype=str, keep_default_na=False)
     ref = meta.get("reference", "EOS")
     desc = frames["descriptives"]
     measures = [m for m in tb.MEASURE_LABELS if m in set(desc["measure"])] if len(desc) else []
@@ -460,6 +468,16 @@ def report_from_dir(
             figure3_points(desc, kin, measures, sources), cur, ref, sources, measures
         )
         files.update(write_figure3(fig, out_dir))
+    page = page or {}
+    files["index.html"] = write_html_report(
+        report_file(out_dir, "index", "html"),
+        title=page.get("title", "kneepipe report"),
+        tables=tables,
+        figure_png=files.get("figure3.png"),
+        qc=qc_table,
+        subject_pictures=page.get("subject_pictures", {}),
+        provenance=page.get("provenance", {"evaluation": str(evaluation_dir)}),
+    )
     if compare_paper:
         comp = tb.paper_comparison(
             paper_values(), frames["rmse"], frames["mean_diff"], frames["predictive"], desc,
@@ -495,6 +513,8 @@ def inputs(cfg, paths, subjects: list[str]) -> list[Path]:
     files.append(paths.evaluate_dir / "meta.json")
     if (paths.evaluate_dir / "qc.csv").is_file():
         files.append(paths.evaluate_dir / "qc.csv")
+    for pictures in _pictures(cfg, paths, list(subjects)).values():
+        files += [p for _, p in pictures]
     if paths.curves.is_file():
         files.append(paths.curves)
     return files
@@ -504,11 +524,52 @@ def outputs(cfg, paths, subjects: list[str]) -> list[Path]:
     """Every table in three formats and figure3.png / .svg."""
     out = [report_file(paths.report_dir, n, f) for n in TABLE_NAMES for f in FORMATS]
     out += [report_file(paths.report_dir, "qc", f) for f in ("csv", "md")]
+    out.append(report_file(paths.report_dir, "index", "html"))
     return out + [report_file(paths.report_dir, "figure3", f) for f in ("png", "svg")]
+
+
+def _pictures(cfg, paths, subjects: list[str]) -> dict[str, list[tuple[str, Path]]]:
+    """Per subject: its registration QC overlays and its trochlea picture, where they exist."""
+    out = {}
+    for s in subjects:
+        pics = [
+            (f"{pose} {view}", paths.register_qc(s, pose, view))
+            for pose in cfg.active_poses
+            for view in VIEWS
+        ]
+        pics.append(("trochlea", paths.trochlea_dir(s) / "qc.png"))
+        out[s] = [(label, p) for label, p in pics if p.is_file()]
+    return out
+
+
+def _provenance(cfg, subjects: list[str]) -> dict[str, str]:
+    from kneepipe import __version__
+    from kneepipe.config import config_hash
+    from kneepipe.numerics import numerics_report
+
+    num = numerics_report()
+    return {
+        "kneepipe": __version__,
+        "study file": str(cfg.config_path) if cfg.config_path else "(in memory)",
+        "config hash": config_hash(cfg),
+        "subjects": f"{len(subjects)}: {', '.join(subjects)}",
+        "poses": ", ".join(f"{p} ({spec.role})" for p, spec in cfg.poses.items()),
+        "models": ", ".join(cfg.models.ids),
+        "numerics": (
+            f"pinned={num['pinned']}, OpenBLAS {num['OPENBLAS_CORETYPE']}, "
+            f"NumPy {num['numpy']}, SciPy {num['scipy']}"
+        ),
+        "inputs": "manifest.json beside this folder: every stage's input and output hashes",
+    }
 
 
 def run(cfg, paths, subjects: list[str]) -> dict:
     """Write the study's report; returns a summary."""
     curves = paths.curves if paths.curves.is_file() else None
-    files = report_from_dir(paths.evaluate_dir, paths.report_dir, curves_csv=curves)
+    page = {
+        "title": cfg.study,
+        "subject_pictures": _pictures(cfg, paths, list(subjects)),
+        "provenance": _provenance(cfg, list(subjects)),
+    }
+    files = report_from_dir(paths.evaluate_dir, paths.report_dir, curves_csv=curves, page=page)
     return {"stage": STAGE, "files": [str(p) for p in files.values()], "curves": curves is not None}

@@ -42,6 +42,7 @@ from threadpoolctl import threadpool_limits
 from .. import __version__
 from ..config import StudyConfig, config_hash
 from ..errors import KneepipeError
+from ..interrupt import checkpoint
 from ..io.atomic import make_output_folder, write_json
 from ..io.lock import die_with_parent, study_lock
 from ..log import get_logger
@@ -331,6 +332,7 @@ def _run_study_locked(
         results.append(res)
         if on_result:
             on_result(res)
+        checkpoint()  # a Ctrl-C that a library swallowed: stop at this safe point
 
     if subject_stages:
         for res_list in _map_subjects(cfg, subject_stages, subjects, forced, opts):

@@ -34,6 +34,15 @@ MEASURE_UNITS = {
     "rotation": "deg",
     "tilt": "deg",
 }
+
+
+def column_label(measure: str) -> str:
+    """A table column's header: the measure's label with its unit, e.g. ``"ML (mm)"``."""
+    label = MEASURE_LABELS.get(measure, measure)
+    unit = MEASURE_UNITS.get(measure)
+    return f"{label} ({unit})" if unit else label
+
+
 SPSS_MEASURE_NAMES = {
     "ml": "Lateral Shift (mm)",
     "ap": "Anterior-Posterior Displacement (mm)",
@@ -117,7 +126,7 @@ def _wide_block(
         rec = {"Row": row, "n": _n_text(ns)}
         for mea in measures:
             hit = by_measure.get(mea)
-            rec[MEASURE_LABELS.get(mea, mea)] = cell_fn(hit) if hit is not None else ""
+            rec[column_label(mea)] = cell_fn(hit) if hit is not None else ""
         out.append(rec)
     return pd.DataFrame(out)
 
@@ -215,13 +224,13 @@ def table3(predictive: pd.DataFrame, decimals: int = 2) -> pd.DataFrame:
             for mea in measures:
                 hit = sub[sub["measure"] == mea]
                 if not len(hit):
-                    rec[MEASURE_LABELS.get(mea, mea)] = ""
+                    rec[column_label(mea)] = ""
                     continue
                 r = hit.iloc[0]
                 text = fmt_number(r[stat], decimals)
                 if stat == "r" and text:
                     text += f" ({CATEGORY_LETTERS.get(str(r['category']), '')})"
-                rec[MEASURE_LABELS.get(mea, mea)] = text
+                rec[column_label(mea)] = text
             out.append(rec)
     return pd.DataFrame(out)
 

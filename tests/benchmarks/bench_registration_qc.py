@@ -68,6 +68,9 @@ def bone_pose_table(cfg, paths: StudyPaths) -> pd.DataFrame:
         if not truth_file.is_file():
             sys.exit(f"{truth_file} missing: a synthetic study is needed")
         truth = json.loads(truth_file.read_text())
+        if not any(paths.registered_pose(s, p).is_file() for p in cfg.active_poses):
+            print(f"{s}: not registered (its import or register unit failed): left out")
+            continue
         verts = {
             b: np.asarray(trimesh.load(paths.canonical_mesh(s, b), process=False).vertices)
             for b in BONES

@@ -181,3 +181,62 @@ def test_a_bad_subject_is_isolated_and_reported(reference_run: dict, tmp_path: P
     again = kneepipe("run", str(study), "--keep-going", check=False)
     assert again.returncode == 1  # a failed unit is never an exit 0, --keep-going or not
     assert "1 unit(s) failed (every unit that did not depend on it ran)" in again.stderr
+
+
+def _browser():
+    """Headless Chromium driven by selenium (Debian's chromium + chromium-driver; .ci/run
+    installs them). Skips only where they are absent (a user's machine, not CI)."""
+    webdriver = pytest.importorskip("selenium.webdriver")
+    from selenium.webdriver.chrome.options import Options
+    from selenium.webdriver.chrome.service import Service
+
+    if not (Path("/usr/bin/chromium").is_file() and Path("/usr/bin/chromedriver").is_file()):
+        pytest.skip(
+            "needs /usr/bin/chromium and /usr/bin/chromedriver (apt install chromium "
+            "chromium-driver)"
+        )
+    opts = Options()
+    for arg in (
+        "--headless=new",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-quic",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+        "--no-first-run",
+        "--window-size=1280,1400",
+    ):
+        opts.add_argument(arg)
+    opts.binary_location = "/usr/bin/chromium"
+    opts.set_capability("goog:loggingPrefs", {"browser": "ALL"})
+    return webdriver.Chrome(service=Service("/usr/bin/chromedriver"), options=opts)
+
+
+def test_the_html_report_opens_in_a_browser(reference_run: dict, tmp_path: Path) -> None:
+    page = reference_run["output"] / "report" / "index.html"
+    text = page.read_text()
+    assert "http://" not in text and "https://" not in text and "<script" not in text
+    driver = _browser()
+    try:
+        driver.get(page.as_uri())
+        images = driver.execute_script(
+            "return Array.from(document.images).map(i => [i.alt, i.complete && i.naturalWidth])"
+        )
+        # Figure 3, and per subject its 10 registration overlays and its trochlea picture
+        assert len(images) == 1 + len(SUBJECTS) * (2 * len(POSES) + 1)
+        assert all(width > 0 for _, width in images), [alt for alt, w in images if not w]
+        errors = [e for e in driver.get_log("browser") if e["level"] == "SEVERE"]
+        assert errors == []
+        headings = driver.execute_script(
+            "return Array.from(document.querySelectorAll('h2')).map(h => h.textContent)"
+        )
+        assert headings == ["Quality control", "Tables", "Figure 3", "Subjects", "Provenance"]
+        header = driver.execute_script(
+            "return document.querySelector('th:nth-child(4)').textContent"
+        )
+        assert header in ("ML (mm)", "pose", "bone") or "(" in header
+        assert driver.save_screenshot(str(tmp_path / "report.png"))
+    finally:
+        driver.quit()
+    assert (tmp_path / "report.png").stat().st_size > 20_000  # something was drawn

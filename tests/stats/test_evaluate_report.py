@@ -111,18 +111,23 @@ def test_report_writes_every_file(evaluated):
         "Model",
         "Row",
         "n",
-        "ML",
-        "AP",
-        "SI",
-        "Flexion",
-        "Rotation",
-        "Tilt",
+        "ML (mm)",
+        "AP (mm)",
+        "SI (mm)",
+        "Flexion (deg)",
+        "Rotation (deg)",
+        "Tilt (deg)",
     ]
     assert len(t1) == 6 * 5
-    assert t1["ML"].str.fullmatch(r"-?\d+\.\d\d ± \d+\.\d\d").all()
+    assert t1["ML (mm)"].str.fullmatch(r"-?\d+\.\d\d ± \d+\.\d\d").all()
     t2 = pd.read_csv(out / "table2.csv")
     assert (
-        t2.filter(["ML", "AP", "SI", "Flexion", "Rotation", "Tilt"]).stack().str.endswith("*").any()
+        t2.filter(
+            ["ML (mm)", "AP (mm)", "SI (mm)", "Flexion (deg)", "Rotation (deg)", "Tilt (deg)"]
+        )
+        .stack()
+        .str.endswith("*")
+        .any()
     )
     assert (t2["n"] == 10).all()
     s9 = pd.read_csv(out / "supp_table9.csv")
@@ -139,7 +144,7 @@ def test_report_writes_every_file(evaluated):
         "ROM",
     ]
     md = (out / "table2.md").read_text()
-    assert "| Model | Row | n | ML |" in md and "0.05/18" in md
+    assert "| Model | Row | n | ML (mm) |" in md and "0.05/18" in md
     tex = (out / "table1.tex").read_text()
     assert r"\begin{tabular}" in tex and r"$\pm$" in tex
 
@@ -150,7 +155,12 @@ def test_stars_match_posthoc(evaluated):
     t2 = pd.read_csv(root / "report" / "table2.csv")
     sig = ph[(ph["level_i"] == "EOS") & ph["significant"]]
     n_stars = (
-        t2.filter(["ML", "AP", "SI", "Flexion", "Rotation", "Tilt"]).stack().str.endswith("*").sum()
+        t2.filter(
+            ["ML (mm)", "AP (mm)", "SI (mm)", "Flexion (deg)", "Rotation (deg)", "Tilt (deg)"]
+        )
+        .stack()
+        .str.endswith("*")
+        .sum()
     )
     assert n_stars == len(sig) > 0
     assert (sig["p_bonf"] < 0.05 / 18).all()

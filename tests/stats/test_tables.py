@@ -51,14 +51,14 @@ def test_table2_stars_and_table3_letters():
          "significant": [True]}
     )  # fmt: skip
     t2 = tb.table2(md, ph)
-    assert list(t2["SI"]) == ["-0.28 ± 0.50*", "1.00 ± 0.50"]
+    assert list(t2["SI (mm)"]) == ["-0.28 ± 0.50*", "1.00 ± 0.50"]
     assert list(t2["Model"]) == ["MA: TF & PF"] * 2
     pred = pd.DataFrame(
         {"source": ["ma-ma"], "measure": ["ap"], "n": [30], "r": [0.99], "p": [0.0],
          "r2": [0.98], "r2_adj": [0.979], "category": ["excellent"]}
     )  # fmt: skip
     t3 = tb.table3(pred)
-    assert list(t3["AP"]) == ["0.99 (E)", "0.98", "0.98"]
+    assert list(t3["AP (mm)"]) == ["0.99 (E)", "0.98", "0.98"]
     assert list(t3["Statistic"]) == ["R", "R²", "R²adj"]
 
 
