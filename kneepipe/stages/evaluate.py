@@ -250,6 +250,14 @@ def evaluate_file(
         evaluation_poses = _default_poses(data, reference, kinematics_csv)
     ref_poses = set(data.loc[data["source"] == reference, "pose"].dropna())
     absent = [p for p in evaluation_poses if p not in ref_poses]
+    before_poses = set(before_qc.loc[before_qc["source"] == reference, "pose"].dropna())
+    emptied = [p for p in absent if p in before_poses]  # every subject's pose left out by QC
+    if emptied and len(emptied) < len(evaluation_poses):
+        evaluation_poses = [p for p in evaluation_poses if p not in emptied]
+        absent = [p for p in absent if p not in emptied]
+    elif emptied:
+        data, empty = before_qc, True
+        ref_poses, absent = before_poses, []
     if absent:
         raise InputError(
             kinematics_csv, f"evaluation pose(s) {absent} have no {reference} values",
@@ -282,6 +290,12 @@ def evaluate_file(
         files[name] = write_csv(evaluation_file(out_dir, name), tables[name])
     meta = _meta(tables, kinematics_csv, reference, evaluation_poses, alpha, family, excluded, data)
     meta["excluded_poses"] = {f"{s}/{p}": r for (s, p), r in sorted(excluded_poses.items())}
+    if emptied and not empty:
+        meta["emptied_poses"] = emptied
+        meta["note"] = (
+            f"no subject is left at {', '.join(emptied)} after the exclusions: the statistics "
+            "cover the other evaluation poses (the study's report/qc.md says why)"
+        )
     if empty:
         meta["note"] = (
             "no subject is left in the statistics: every one was excluded (meta.json excluded "

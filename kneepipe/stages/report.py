@@ -220,6 +220,8 @@ def _n_sentence(meta: dict) -> str:
         )
     if meta.get("dropped_listwise"):
         text += " Listwise deletion in " + ", ".join(meta["dropped_listwise"]) + "."
+    if meta.get("note"):
+        text += " Note: " + meta["note"] + "."
     return text
 
 

@@ -205,8 +205,13 @@ def run_unit(
     force: bool = False,
     dry_run: bool = False,
     study_subjects: list[str] | None = None,
+    force_reason: str = "forced",
 ) -> UnitResult:
-    """Run (or skip) one unit; never raises for a user error: the result says failed."""
+    """Run (or skip) one unit; never raises for a user error: the result says failed.
+
+    ``force`` runs it even when up to date; its reason is then the unit's own when it has one
+    (``never run``, ``input changed: ...``), else ``force_reason``.
+    """
     api = _stage_api(stage)
     if api is None:
         return UnitResult(stage, subject, "not_built", reason=f"stage '{stage}' is not built yet")
@@ -223,9 +228,9 @@ def run_unit(
     inputs = {_path_key(p, paths): file_sha256(p, hash_cache) for p in input_paths}
     if stage == "gather":
         inputs["subjects"] = ",".join(study_subjects or [])
-    reason = (
-        "forced" if force else _why_run(read_record(paths, stage, subject), s_hash, inputs, paths)
-    )
+    # the unit's own reason first ("never run", "settings changed", ...), then why it is forced
+    own = _why_run(read_record(paths, stage, subject), s_hash, inputs, paths)
+    reason = own or (force_reason if force else "")
     if not reason:
         rec = read_record(paths, stage, subject) or {}
         return UnitResult(
@@ -274,6 +279,7 @@ def run_subject_chain(
     paths = StudyPaths.from_config(cfg)
     results: list[UnitResult] = []
     blocked_by = ""
+    after: dict[str, str] = {}  # stage -> the upstream stage whose re-run makes it run (dry run)
     for stage in SUBJECT_STAGES:
         if stage not in stages:
             continue
@@ -282,13 +288,18 @@ def run_subject_chain(
                 UnitResult(stage, subject, "blocked", reason=f"{blocked_by} did not succeed")
             )
             continue
-        res = run_unit(cfg, paths, stage, subject, force=stage in force_stages, dry_run=dry_run)
+        res = run_unit(
+            cfg, paths, stage, subject, force=stage in force_stages or stage in after,
+            dry_run=dry_run,
+            force_reason=f"{after[stage]} would run first" if stage in after else "forced",
+        )  # fmt: skip
         results.append(res)
         if res.status in ("failed", "not_built"):
             blocked_by = stage
         elif res.status == "would_run":
             # downstream inputs will change: they would run too
-            force_stages = (*force_stages, *SUBJECT_STAGES[SUBJECT_STAGES.index(stage) + 1 :])
+            for later in SUBJECT_STAGES[SUBJECT_STAGES.index(stage) + 1 :]:
+                after.setdefault(later, stage)
     return results
 
 

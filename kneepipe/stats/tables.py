@@ -464,7 +464,9 @@ def to_latex(table: pd.DataFrame, caption: str = "", notes: Sequence[str] = ()) 
     cols = [str(c) for c in table.columns]
     lines = [r"\begin{table}[htbp]", r"\centering", r"\small"]
     if caption:
-        lines.append(r"\caption{" + latex_escape(caption) + "}")
+        # LaTeX numbers the table itself: one prefix ("Table 1:"), not two
+        text = re.sub(r"^(Supplementary )?Table \d+:\s*", "", caption)
+        lines.append(r"\caption{" + latex_escape(text) + "}")
     lines.append(r"\begin{tabular}{" + "l" * max(len(cols), 1) + "}")
     lines.append(r"\toprule")
     lines.append(" & ".join(latex_escape(c) for c in cols) + r" \\")

@@ -221,3 +221,17 @@ def test_exit_130_on_ctrl_c(tmp_path: Path) -> None:
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
     assert "interrupted: finished units are kept" in err and "Traceback" not in err
+
+
+def test_a_stage_command_processes_every_subject_then_exits_1(tmp_path: Path) -> None:
+    sys.path.insert(0, str(REPO / "tests" / "pipeline"))
+    from pipeline_helpers import sample_study
+
+    study = sample_study(tmp_path, copy_inputs=True)
+    for s, bone in (("S01", "femur"), ("S02", "tibia")):
+        (tmp_path / "subjects" / s / "mri" / f"{bone}.stl").write_bytes(b"solid x\nfacet")
+    res = _cli("import", str(study), "--workers", "1")
+    assert res.returncode == 1
+    assert "failed: import S01" in res.stderr and "failed: import S02" in res.stderr
+    assert "femur.stl" in res.stderr and "tibia.stl" in res.stderr  # each names its file
+    assert (tmp_path / "output" / "import" / "S03" / "femur.ply").is_file()  # the intact one ran

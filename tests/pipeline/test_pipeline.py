@@ -171,7 +171,9 @@ def test_a_bad_subject_is_isolated_and_reported(reference_run: dict, tmp_path: P
     assert "failed: import S02" in res.stderr and "tibia.stl" in res.stderr
     out = tmp_path / "output"
     meta = json.loads((out / "evaluate" / "meta.json").read_text())
-    assert list(meta["excluded"]) == ["S02"]
+    assert meta["excluded"]["S02"].startswith("import failed")
+    # the sample's S01 is left out by QC too (an ambiguous patella at EOS_90, a calibration pose)
+    assert set(meta["excluded"]) == {"S01", "S02"} and meta["excluded"]["S01"].startswith("QC:")
     kin = pd.read_csv(out / "predict" / "kinematics.csv")
     assert sorted(kin["subject"].unique()) == ["S01", "S03"]
     ref = pd.read_csv(reference_run["output"] / "predict" / "kinematics.csv")
@@ -232,10 +234,14 @@ def test_the_html_report_opens_in_a_browser(reference_run: dict, tmp_path: Path)
             "return Array.from(document.querySelectorAll('h2')).map(h => h.textContent)"
         )
         assert headings == ["Quality control", "Tables", "Figure 3", "Subjects", "Provenance"]
-        header = driver.execute_script(
-            "return document.querySelector('th:nth-child(4)').textContent"
+        table1 = driver.execute_script(
+            "const t = Array.from(document.querySelectorAll('table')).find("
+            "  t => t.caption && t.caption.textContent.startsWith('Table 1'));"
+            "return Array.from(t.querySelectorAll('th')).map(h => h.textContent)"
         )
-        assert header in ("ML (mm)", "pose", "bone") or "(" in header
+        assert table1[2:] == [
+            "n", "ML (mm)", "AP (mm)", "SI (mm)", "Flexion (deg)", "Rotation (deg)", "Tilt (deg)"
+        ]  # fmt: skip
         assert driver.save_screenshot(str(tmp_path / "report.png"))
     finally:
         driver.quit()

@@ -131,3 +131,17 @@ def test_every_subject_excluded_gives_empty_tables_and_a_note_not_a_crash(tmp_pa
     report.run(cfg, paths, ["S01", "S02", "S03", "S04", "S05"])
     assert "(no rows)" in (paths.report_dir / "table1.md").read_text()
     assert "subject excluded" in (paths.report_dir / "qc.md").read_text()
+
+
+def test_a_pose_every_subject_loses_leaves_the_other_poses_with_a_note(tmp_path) -> None:
+    cfg, paths = _study(tmp_path)
+    for s in ("S01", "S02", "S03", "S04", "S05"):
+        f = paths.registered_pose(s, "EOS_45")
+        f.parent.mkdir(parents=True, exist_ok=True)
+        f.write_text(json.dumps({"bones": {"patella": {"flagged": True, "flag_reasons": ["x"]}}}))
+    summary = evaluate.run(cfg, paths, ["S01", "S02", "S03", "S04", "S05"])
+    assert summary["n_subjects_in_statistics"] == 5
+    meta = json.loads((paths.evaluate_dir / "meta.json").read_text())
+    assert meta["evaluation_poses"] == ["EOS_20", "EOS_60"] and meta["emptied_poses"] == ["EOS_45"]
+    report.run(cfg, paths, ["S01", "S02", "S03", "S04", "S05"])
+    assert "no subject is left at EOS_45" in (paths.report_dir / "table1.md").read_text()

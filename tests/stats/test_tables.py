@@ -71,3 +71,11 @@ def test_supp_table1():
 def test_posthoc_docstring_example():
     result = doctest.testmod(kneepipe.stats.posthoc, verbose=False)
     assert result.attempted >= 2 and result.failed == 0
+
+
+def test_latex_captions_carry_one_table_prefix() -> None:
+    from kneepipe.stats.tables import to_latex
+
+    tex = to_latex(pd.DataFrame({"ML (mm)": ["1.00"]}), "Table 1: RMSE between EOS and models.")
+    assert r"\caption{RMSE between EOS and models.}" in tex  # LaTeX adds "Table 1:" itself
+    assert r"\toprule" in tex and r"\bottomrule" in tex
