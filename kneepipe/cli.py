@@ -255,28 +255,81 @@ def _run_with_progress(cfg: Any, opts: Any, quiet: bool) -> list:
         else:
             log.debug(f"{res.status:>9} {res.stage:<9} {res.subject:<10} {res.reason}")
 
+    from . import progress as events
+
+    def started(event: Any) -> None:
+        kind, stage, subject, detail, _ = event
+        if kind == "start":
+            log.debug(f"{'started':>9} {stage:<9} {subject:<10} {detail}")
+
     if not progress_enabled(quiet):
-        return run_study(cfg, opts, on_result=line)
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+        events.listen(started)
+        try:
+            return run_study(cfg, opts, on_result=line)
+        finally:
+            events.listen(None)
+    return _run_with_live_display(cfg, opts, line)
+
+
+def _run_with_live_display(cfg: Any, opts: Any, line: Callable[[Any], None]) -> list:
+    """A terminal display: one line per running unit (stage, subject, what it is fitting) and
+    the units done with an estimate of the time left."""
+    import threading
+
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    from . import progress as events
+    from .stages.runner import run_study
 
     n_subjects = len(opts.subjects or cfg.subject_ids())
-    total = n_subjects * len(
-        [s for s in opts.stages if s not in ("gather", "evaluate", "report")]
-    ) + len([s for s in opts.stages if s in ("gather", "evaluate", "report")])
+    study_units = [s for s in opts.stages if s in ("gather", "evaluate", "report")]
+    total = n_subjects * (len(opts.stages) - len(study_units)) + len(study_units)
+    lock = threading.Lock()
+    running: dict[tuple[str, str], Any] = {}
     with Progress(
         TextColumn("{task.description}"),
         BarColumn(),
         MofNCompleteColumn(),
         TimeElapsedColumn(),
+        TextColumn("left"),
+        TimeRemainingColumn(),
         transient=True,
-    ) as progress:
-        task = progress.add_task("kneepipe", total=total)
+    ) as display:
+        overall = display.add_task("units", total=total)
 
-        def tick(res: Any) -> None:
+        def on_event(event: Any) -> None:
+            kind, stage, subject, detail, _ = event
+            with lock:
+                key = (stage, subject)
+                if kind == "start":
+                    running[key] = display.add_task(
+                        f"  {stage:<9} {subject:<10}", total=None, visible=True
+                    )
+                elif kind == "detail" and key in running:
+                    display.update(running[key], description=f"  {stage:<9} {subject:<10} {detail}")
+                elif kind == "done":
+                    if key in running:
+                        display.remove_task(running.pop(key))
+                    display.advance(overall)
+
+        def on_result(res: Any) -> None:
             line(res)
-            progress.update(task, advance=1, description=f"{res.stage} {res.subject}")
+            if res.status not in ("ok", "failed"):  # skipped, blocked: no start/done events
+                with lock:
+                    display.advance(overall)
 
-        return run_study(cfg, opts, on_result=tick)
+        events.listen(on_event)
+        try:
+            return run_study(cfg, opts, on_result=on_result)
+        finally:
+            events.listen(None)
 
 
 def _print_summary(results: list, summary: dict, seconds: float, dry_run: bool) -> None:
@@ -290,8 +343,15 @@ def _print_summary(results: list, summary: dict, seconds: float, dry_run: bool) 
         err=True,
     )
     if summary["seconds_per_stage"] and not dry_run:
-        per = ", ".join(f"{k} {v:.1f} s" for k, v in summary["seconds_per_stage"].items())
-        click.echo(f"time per stage: {per}", err=True)
+        ran = {k: v for k, v in summary["seconds_per_stage"].items() if v >= 0.05}
+        per = ", ".join(f"{k} {v:.1f} s" for k, v in ran.items()) or "nothing ran"
+        cpu = summary.get("cpu_seconds_per_stage", {})
+        cpu_text = ", ".join(f"{k} {cpu[k]:.1f} s" for k in ran if k in cpu)
+        click.echo(
+            f"unit time per stage (wall, summed over the workers; the run: {seconds:.1f} s): "
+            f"{per}" + (f"; CPU: {cpu_text}" if cpu_text else ""),
+            err=True,
+        )
     for r in results:
         qc = r.summary.get("qc") if r.stage == "evaluate" else None
         if qc and r.status in ("ok", "skipped"):

@@ -80,6 +80,7 @@ from typing import Any
 import numpy as np
 import trimesh
 
+from .. import progress
 from ..config import BONES, VIEWS, StudyConfig
 from ..errors import InputError
 from ..geometry.mesh import Surface
@@ -391,6 +392,7 @@ def run(cfg: StudyConfig, paths: StudyPaths, subject: str) -> dict:
                     f"bones.{bone}",
                 )
             checkpoint()
+            progress.emit("detail", STAGE, subject, f"{pose} {bone}")
             t0 = time.perf_counter()
             res = register_bone(
                 meshes[bone], views, reg, T_file=init.get(bone), T_neighbour=previous.get(bone)
@@ -400,6 +402,15 @@ def run(cfg: StudyConfig, paths: StudyPaths, subject: str) -> dict:
             )
             bones_out[bone] = entry
             fitted[bone] = (res, views)
+            comp = entry["competitor"] or {}
+            log.debug(
+                "%s %s %s: init %s, %d iterations, %d evaluations, rms %s mm, converged %s, "
+                "predicted SD %s deg, competitor z %s, %.2f s",
+                subject, pose, bone, res.init, res.iterations, res.evaluations,
+                "/".join(f"{v['rms_mm']:.3f}" for v in entry["views"].values()),
+                res.converged, (entry["uncertainty"] or {}).get("rotation_sd_deg"),
+                comp.get("z"), entry["seconds"],
+            )  # fmt: skip
             n_done += 1
             if entry["flagged"]:
                 flagged.append(f"{pose}/{bone}")

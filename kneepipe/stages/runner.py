@@ -26,8 +26,10 @@ from __future__ import annotations
 
 import hashlib
 import json
+import multiprocessing
 import os
 import platform
+import threading
 import time
 import traceback
 from collections.abc import Callable, Iterable
@@ -39,7 +41,7 @@ from typing import Any
 
 from threadpoolctl import threadpool_limits
 
-from .. import __version__
+from .. import __version__, progress
 from ..config import StudyConfig, config_hash
 from ..errors import KneepipeError
 from ..interrupt import checkpoint
@@ -64,7 +66,8 @@ class UnitResult:
     subject: str
     status: str  # ok | skipped | failed | blocked | not_built | would_run
     reason: str = ""
-    seconds: float = 0.0
+    seconds: float = 0.0  # wall time of the unit
+    cpu_seconds: float = 0.0  # CPU time of the process that ran it
     error: str = ""
     error_file: str = ""
     inputs: dict[str, str] = field(default_factory=dict)
@@ -244,7 +247,8 @@ def run_unit(
         )
     if dry_run:
         return UnitResult(stage, subject, "would_run", reason=reason)
-    t0 = time.perf_counter()
+    progress.emit("start", stage, subject, reason)
+    t0, c0 = time.perf_counter(), time.process_time()
     result = UnitResult(stage, subject, "ok", reason=reason, inputs=inputs, settings_hash=s_hash)
     try:
         # one BLAS/OpenMP thread in every executor: a pool process, a dask worker (whose nanny
@@ -263,6 +267,8 @@ def run_unit(
         result.status = "failed"
         result.error = f"internal error {type(exc).__name__}: {exc}\n{traceback.format_exc()}"
     result.seconds = time.perf_counter() - t0
+    result.cpu_seconds = time.process_time() - c0
+    progress.emit("done", stage, subject, result.status)
     result.finished = datetime.now(UTC).isoformat(timespec="seconds")
     write_json(unit_record_path(paths, stage, subject), asdict(result))
     return result
@@ -446,14 +452,43 @@ def _map_subjects(
             cfg, stages, subjects, forced, opts.scheduler or cfg.executor.scheduler
         )
         return
-    with ProcessPoolExecutor(
-        max_workers=min(workers, len(subjects)), initializer=die_with_parent
-    ) as pool:
-        futures = {pool.submit(run_subject_chain, cfg, stages, s, forced): s for s in subjects}
-        done: dict[str, list[UnitResult]] = {}
-        for fut in as_completed(futures):
-            done[futures[fut]] = fut.result()
-            yield done[futures[fut]]
+    ctx = multiprocessing.get_context()
+    queue = ctx.Queue()
+    forward = threading.Thread(target=_forward_progress, args=(queue,), daemon=True)
+    forward.start()
+    try:
+        with ProcessPoolExecutor(
+            max_workers=min(workers, len(subjects)),
+            mp_context=ctx,
+            initializer=_init_worker,
+            initargs=(queue,),
+        ) as pool:
+            futures = {pool.submit(run_subject_chain, cfg, stages, s, forced): s for s in subjects}
+            done: dict[str, list[UnitResult]] = {}
+            for fut in as_completed(futures):
+                done[futures[fut]] = fut.result()
+                yield done[futures[fut]]
+    finally:
+        queue.put(None)
+        forward.join(timeout=5)
+
+
+def _init_worker(queue: Any) -> None:
+    """Pool initializer: die with the parent, and send progress events to it."""
+    die_with_parent()
+    progress.use_queue(queue)
+
+
+def _forward_progress(queue: Any) -> None:
+    """In the main process: hand the workers' progress events to this process's listener."""
+    while True:
+        try:
+            event = queue.get()
+        except (EOFError, OSError):
+            return
+        if event is None:
+            return
+        progress.emit(*event[:4])
 
 
 def _map_dask(
@@ -533,8 +568,10 @@ def write_manifest(cfg: StudyConfig, paths: StudyPaths) -> Path:
 def summarise(results: list[UnitResult]) -> dict[str, Any]:
     """Counts per status, subjects ok/failed, seconds per stage."""
     per_stage: dict[str, float] = {}
+    cpu_stage: dict[str, float] = {}
     for r in results:
         per_stage[r.stage] = per_stage.get(r.stage, 0.0) + r.seconds
+        cpu_stage[r.stage] = cpu_stage.get(r.stage, 0.0) + r.cpu_seconds
     subjects = sorted({r.subject for r in results if r.subject != STUDY_SUBJECT})
     failed = sorted(
         {r.subject for r in results if r.status == "failed" and r.subject != STUDY_SUBJECT}
@@ -558,6 +595,9 @@ def summarise(results: list[UnitResult]) -> dict[str, Any]:
             for s in ("ok", "skipped", "failed", "blocked", "not_built", "would_run")
         },
         "seconds_per_stage": {s: round(per_stage[s], 3) for s in ALL_UNITS if s in per_stage},
+        "cpu_seconds_per_stage": {
+            s: round(cpu_stage[s], 3) for s in ALL_UNITS if s in cpu_stage
+        },
         "not_built": sorted(
             {r.stage for r in results if r.status == "not_built"}, key=lambda s: ALL_UNITS.index(s)
         ),
