@@ -556,7 +556,7 @@ def run(cfg: Any, paths: Any, subject: str) -> dict:
             exc.name,
         ) from exc
     for note in notes:
-        warnings.warn(note, FitWarning, stacklevel=2)
+        warnings.warn(f"{subject} trochlea {note}", FitWarning, stacklevel=2)
 
     fits_doc = {
         "units": "mm",

@@ -273,6 +273,11 @@ def report(title: str, recs: dict[str, dict]) -> None:
                 else ""
             )
         )
+        print(
+            f"FIGURE: registration, {bone}, automatic ({title.split(',')[0]}; n={len(rec['mtre'])})"
+            f" | median mTRE {np.median(rec['auto_mtre']):.2f} mm, rotation "
+            f"{np.median(rec['auto_rot']):.2f} deg, {np.median(rec['sec_auto']):.2f} s CPU"
+        )
 
 
 def bench_synthetic(n_poses: int, n_capture: int, seed: int) -> None:

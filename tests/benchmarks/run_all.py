@@ -5,7 +5,7 @@ machine and the floating-point set-up) and the figures block of ``README.md`` (t
 benchmarks print as ``FIGURE: <what> | <figure>``), so that no figure is copied by hand.
 
 Usage: ``python tests/benchmarks/run_all.py [--only NAME ...]`` (``--only`` runs a subset and
-still rewrites the results file with just those sections).
+keeps the other benchmarks' sections of the results file as they were).
 """
 
 from __future__ import annotations
@@ -68,6 +68,14 @@ def run(name: str, args: list[str]) -> tuple[str, float, int]:
     return out, time.perf_counter() - t0, res.returncode
 
 
+def _sections(text: str) -> dict[str, str]:
+    """Benchmark name -> its output, from a results file this script wrote."""
+    out = {}
+    for m in re.finditer(r"^## (bench_\w+\.py)\n\n```\n(.*?)\n```", text, flags=re.S | re.M):
+        out[m.group(1)] = m.group(2)
+    return out
+
+
 def figures_table(outputs: dict[str, str]) -> str:
     rows = []
     for name, out in outputs.items():
@@ -95,6 +103,11 @@ def main() -> None:
         if code:
             failed.append(name)
         outputs[name] += f"\n({seconds:.0f} s wall{'; FAILED' if code else ''})"
+    if opts.only and RESULTS.is_file():  # keep the sections of the benchmarks not rerun
+        for name, block in _sections(RESULTS.read_text()).items():
+            if name not in outputs and name in dict(BENCHES):
+                outputs[name] = block
+        outputs = {n: outputs[n] for n, _ in BENCHES if n in outputs}
     stamp = datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC")
     table = figures_table(outputs)
     doc = [
