@@ -356,7 +356,8 @@ def _print_summary(results: list, summary: dict, seconds: float, dry_run: bool) 
         qc = r.summary.get("qc") if r.stage == "evaluate" else None
         if qc and r.status in ("ok", "skipped"):
             click.echo(
-                f"QC: {qc['flags']} flag(s), {qc['warnings']} warning(s); left out of the "
+                f"QC: {qc['flags']} flag(s), {qc['warnings']} warning(s), "
+                f"{qc.get('undefined_models', 0)} undefined model(s); left out of the "
                 f"statistics: {qc['excluded_subjects']} subject(s), {qc['excluded_poses']} "
                 "subject-pose(s) (report/qc.md)",
                 err=True,

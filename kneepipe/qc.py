@@ -36,7 +36,8 @@ class Finding:
     subject, pose, bone, stage : str
         Where (``pose`` / ``bone`` empty when the finding is not about one).
     kind : str
-        ``"flag"`` (the result may be wrong) or ``"warning"`` (worth a look; never excluded).
+        ``"flag"`` (the result may be wrong), ``"warning"`` (worth a look; never excluded) or
+        ``"undefined"`` (a model calibrate could not define for the subject).
     reason : str
         The stage's words.
     """
@@ -59,6 +60,14 @@ def register_findings(subject: str, pose: str, doc: Mapping) -> list[Finding]:
     for bone, reason in doc.get("missing", {}).items():
         out.append(Finding(subject, pose, bone, "register", "flag", f"not registered: {reason}"))
     return out
+
+
+def calibrate_findings(subject: str, doc: Mapping) -> list[Finding]:
+    """The models one ``calibrate/<subject>/models.json`` leaves undefined."""
+    return [
+        Finding(subject, "", m, "calibrate", "undefined", f"model {m} undefined: {reason}")
+        for m, reason in (doc.get("undefined") or {}).items()
+    ]
 
 
 def trochlea_findings(subject: str, doc: Mapping) -> list[Finding]:
@@ -113,7 +122,9 @@ def decide(
                 poses.setdefault((f.subject, f.pose), f"{f.bone} flagged")
     rows = []
     for f in findings:
-        if f.kind != "flag":
+        if f.kind == "undefined":
+            action = "that model has no values for the subject (its statistics use the others)"
+        elif f.kind != "flag":
             action = "listed (warnings are never excluded)"
         elif not exclude_flagged:
             action = "kept (qc.exclude_flagged is false)"

@@ -431,7 +431,8 @@ def _read_csv(path: Path, default_pixel_mm: float | None) -> Outline:
             raise InputError(path, "the pixel_mm column has several values",
                              "use one pixel size per file", field="pixel_mm")
         pixel_mm = _pixel_size(path, pix_values.pop() if pix_values else None, default_pixel_mm)
-        polylines = [p * pixel_mm for p in polylines]
+        with np.errstate(over="ignore"):  # absurd pixel values: inf, refused below
+            polylines = [p * pixel_mm for p in polylines]
     return Outline(polylines, closed, path.name, units, pixel_mm)
 
 

@@ -126,6 +126,47 @@ def build_models(
     return {m: KneeModel(tfs[tf], pfs[pf]) for m, (tf, pf) in zip(ids, pairs, strict=True)}
 
 
+def build_available_models(
+    model_ids: Iterable[str], data: CalibrationData, **options: Any
+) -> tuple[dict[str, KneeModel], dict[str, str]]:
+    """Calibrate what can be calibrated: ``(models, undefined)``.
+
+    A TF or PF part that cannot be calibrated (a :class:`ModelError`, e.g. a PF moving axis whose
+    rigid tendon lies on another branch at the flexion pose than at extension) leaves only the
+    models that use it undefined; ``undefined`` maps each such model id to the reason. Missing
+    inputs (:class:`MissingCalibrationData`: a landmark, an axis) are raised at once, and so is
+    the first error when no model can be calibrated: the inputs are at fault, not a model.
+    """
+    ids = list(model_ids)
+    pairs = [split_model_id(m) for m in ids]
+    parts: dict[tuple[str, str], Any] = {}
+    errors: dict[tuple[str, str], ModelError] = {}
+    for kind, build, names in (
+        ("tf", build_tf_model, dict.fromkeys(p[0] for p in pairs)),
+        ("pf", build_pf_model, dict.fromkeys(p[1] for p in pairs)),
+    ):
+        for name in names:
+            try:
+                parts[kind, name] = build(name, data, **options)
+            except MissingCalibrationData:  # the inputs are incomplete: no model is at fault
+                raise
+            except ModelError as exc:
+                errors[kind, name] = exc
+    models, undefined = {}, {}
+    for m, (tf, pf) in zip(ids, pairs, strict=True):
+        if ("tf", tf) in parts and ("pf", pf) in parts:
+            models[m] = KneeModel(parts["tf", tf], parts["pf", pf])
+        else:
+            undefined[m] = "; ".join(
+                f"{kind.upper()} {name}: {errors[kind, name]}"
+                for kind, name in (("tf", tf), ("pf", pf))
+                if (kind, name) in errors
+            )
+    if not models and errors:
+        raise next(iter(errors.values()))
+    return models, undefined
+
+
 def model_from_dict(d: dict[str, Any]) -> TFModel | PFModel:
     """Rebuild a TF or PF model from its ``to_dict()`` (models.json entry)."""
     registry: dict[str, Any] = {"tf": TF_MODELS, "pf": PF_MODELS}.get(d.get("kind", ""), {})
@@ -162,6 +203,7 @@ __all__ = [
     "TFInterpolated",
     "TFModel",
     "TFMovingAxis",
+    "build_available_models",
     "build_model",
     "build_models",
     "model_from_dict",

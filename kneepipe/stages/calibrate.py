@@ -31,13 +31,15 @@ from ..config import StudyConfig
 from ..errors import InputError
 from ..geometry.transforms import check_transform, invert_transform
 from ..io.atomic import write_json
-from ..models import build_models, split_model_id
+from ..log import get_logger
+from ..models import build_available_models, split_model_id
 from ..models.base import CalibrationData, FloatArray, ModelError
 from ..models.pf import tendon_length_from_poses
 from ..paths import StudyPaths
 
 STAGE = "calibrate"
 PER_SUBJECT = True
+log = get_logger("calibrate")
 BONES = ("femur", "tibia", "patella")
 AXIS_NAMES = ("hinge", "efc", "ffc", "tf_extension", "tf_flexion")
 
@@ -241,13 +243,16 @@ def run(cfg: StudyConfig, paths: StudyPaths, subject: str) -> dict[str, Any]:
             raise InputError(cfg.config_path, str(exc), "fix models.ids", "models.ids") from None
     data, flagged = calibration_data(cfg, paths, subject)
     try:
-        models = build_models(
+        models, undefined = build_available_models(
             cfg.models.ids, data, moving_axis_offset=cfg.models.moving_axis_offset
         )
     except ModelError as exc:
         raise (exc if exc.subject else exc.with_subject(subject)) from None
-    write_json(paths.models_file(subject),
-               models_document(subject, data, models, cfg.models.moving_axis_offset))
+    for m, reason in undefined.items():
+        log.warning("%s: model %s is undefined: %s", subject, m, reason)
+    doc = models_document(subject, data, models, cfg.models.moving_axis_offset)
+    doc["undefined"] = undefined
+    write_json(paths.models_file(subject), doc)
     i0, i1 = data.i_ext, data.i_flex
     lengths: dict[str, float] = {}
     try:
@@ -263,4 +268,5 @@ def run(cfg: StudyConfig, paths: StudyPaths, subject: str) -> dict[str, Any]:
         "calibration_poses": [data.pose_names[i0], data.pose_names[i1]],
         "tendon_length_mm": lengths,
         "flagged": list(flagged),
+        "undefined": undefined,
     }

@@ -357,6 +357,7 @@ def _qc_sources(cfg, paths, subjects: list[str]) -> list[Path]:
     """The files the QC table is built from: every register pose file and trochlea fit."""
     files = [paths.registered_pose(s, p) for s in subjects for p in cfg.active_poses]
     files += [paths.trochlea_fits(s) for s in subjects]
+    files += [paths.models_file(s) for s in subjects]
     return [f for f in files if f.is_file()]
 
 
@@ -385,6 +386,9 @@ def study_qc(cfg, paths, subjects: list[str]) -> qc.Exclusions:
         f = paths.trochlea_fits(s)
         if f.is_file():
             findings += qc.trochlea_findings(s, json.loads(f.read_text()))
+        f = paths.models_file(s)
+        if f.is_file():
+            findings += qc.calibrate_findings(s, json.loads(f.read_text()))
     roles = {p: spec.role for p, spec in cfg.poses.items()}
     return qc.decide(findings, roles, cfg.qc.exclude_flagged)
 
@@ -415,6 +419,7 @@ def run(cfg, paths, subjects: list[str]) -> dict:
         excluded_poses=decided.poses,
     )
     flags = decided.table[decided.table["kind"] == "flag"]
+    n_undefined = int((decided.table["kind"] == "undefined").sum())
     meta = json.loads(files["meta"].read_text())
     return {
         "stage": STAGE,
@@ -424,6 +429,7 @@ def run(cfg, paths, subjects: list[str]) -> dict:
         "qc": {
             "flags": len(flags),
             "warnings": int((decided.table["kind"] == "warning").sum()),
+            "undefined_models": n_undefined,
             "excluded_subjects": len(decided.subjects),
             "excluded_poses": len(decided.poses),
         },

@@ -57,6 +57,16 @@ def outputs(cfg: StudyConfig, paths: StudyPaths, subject: str) -> list[Path]:
     return [paths.subject_kinematics(subject), paths.subject_curves(subject)]
 
 
+def undefined_models(path: Path) -> dict[str, str]:
+    """Model id -> reason of the models calibrate could not define (models.json ``undefined``)."""
+    if not path.is_file():
+        return {}
+    try:
+        return dict(json.loads(path.read_text()).get("undefined") or {})
+    except (json.JSONDecodeError, AttributeError, TypeError, ValueError):
+        return {}
+
+
 def load_models(path: Path, model_ids: list[str]) -> dict[str, KneeModel]:
     """Rebuild the requested ``<tf>-<pf>`` models from a models.json (InputError if absent)."""
     if not path.is_file():
@@ -82,8 +92,11 @@ def load_models(path: Path, model_ids: list[str]) -> dict[str, KneeModel]:
 
 
 def run(cfg: StudyConfig, paths: StudyPaths, subject: str) -> dict[str, Any]:
-    """Predict every model at every pose's measured TF flexion and on the curve grid."""
-    models = load_models(paths.models_file(subject), list(cfg.models.ids))
+    """Predict every model at every pose's measured TF flexion and on the curve grid (the
+    models calibrate left undefined for the subject have no rows; the summary lists them)."""
+    undefined = undefined_models(paths.models_file(subject))
+    wanted = [m for m in cfg.models.ids if m not in undefined]
+    models = load_models(paths.models_file(subject), wanted)
     poses = read_measured_poses(cfg, paths, subject)
     landmarks = read_landmarks(paths, subject)
     T_facs, T_tacs, T_pacs = acs_frames(landmarks, paths.canonical_landmarks(subject))
@@ -105,6 +118,7 @@ def run(cfg: StudyConfig, paths: StudyPaths, subject: str) -> dict[str, Any]:
         "curve_rows": len(curves),
         "tf_flexion_deg": dict(zip(poses.pose_names, np.round(th, 3).tolist(), strict=True)),
         "curve_gaps_deg": gaps,
+        "undefined": {m: r for m, r in undefined.items() if m in cfg.models.ids},
     }
 
 

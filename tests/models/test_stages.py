@@ -161,3 +161,49 @@ def test_invalid_pf_translations_is_a_config_error(tmp_path):
     (tmp_path / "subjects").mkdir(exist_ok=True)
     with pytest.raises(ConfigError, match="pf_translations"):
         _config(tmp_path, pf_translations="floating")
+
+
+def test_a_model_that_cannot_be_calibrated_is_undefined_not_a_lost_subject(study, monkeypatch):
+    """A PF moving axis whose rigid tendon flips branch (seen on 6 of 100 cohort subjects)
+    leaves its three models undefined, with the reason; the PF hinge models stay."""
+    import kneepipe.models as models_pkg
+    from kneepipe.models.base import ModelError
+
+    original = models_pkg.build_pf_model
+
+    def flipping(name, data, **kw):
+        if name == "ma":
+            raise ModelError("PF moving axis: the EOS_90 patella lies on the other branch")
+        return original(name, data, **kw)
+
+    cfg, paths = study
+    monkeypatch.setattr(models_pkg, "build_pf_model", flipping)
+    summary = calibrate.run(cfg, paths, "S01")
+    assert summary["models"] == ["hinge-hinge", "ma-hinge", "int-hinge"]
+    assert set(summary["undefined"]) == {"hinge-ma", "ma-ma", "int-ma"}
+    assert "other branch" in summary["undefined"]["ma-ma"]
+    psum = predict.run(cfg, paths, "S01")
+    assert set(psum["undefined"]) == {"hinge-ma", "ma-ma", "int-ma"}
+    kin = pd.read_csv(paths.subject_kinematics("S01"), keep_default_na=False)
+    assert set(kin["source"]) == {"EOS", "hinge-hinge", "ma-hinge", "int-hinge"}
+    from kneepipe import qc
+
+    found = qc.calibrate_findings("S01", json.loads(paths.models_file("S01").read_text()))
+    assert {f.bone for f in found} == {"hinge-ma", "ma-ma", "int-ma"}
+    table = qc.decide(found, {}).table
+    assert set(table["action"]) == {
+        "that model has no values for the subject (its statistics use the others)"
+    }
+
+
+def test_every_model_failing_is_still_an_error(study, monkeypatch):
+    import kneepipe.models as models_pkg
+    from kneepipe.models.base import ModelError
+
+    def failing(name, data, **kw):
+        raise ModelError(f"PF {name}: no tendon root")
+
+    cfg, paths = study
+    monkeypatch.setattr(models_pkg, "build_pf_model", failing)
+    with pytest.raises(ModelError, match="S01: PF hinge: no tendon root"):
+        calibrate.run(cfg, paths, "S01")

@@ -92,7 +92,10 @@ def test_a_planted_failure_reaches_the_qc_section_and_leaves_the_statistics(tmp_
     subjects = ["S01", "S02", "S03", "S04", "S05"]
     assert paths.registered_pose("S02", "EOS_45") in evaluate.inputs(cfg, paths, subjects)
     summary = evaluate.run(cfg, paths, subjects)
-    assert summary["qc"] == {"flags": 1, "warnings": 0, "excluded_subjects": 0, "excluded_poses": 1}
+    assert summary["qc"] == {
+        "flags": 1, "warnings": 0, "undefined_models": 0, "excluded_subjects": 0,
+        "excluded_poses": 1,
+    }  # fmt: skip
     table = pd.read_csv(paths.evaluate_dir / "qc.csv")
     assert table.loc[0, "reason"] == "ambiguous: planted" and table.loc[0, "action"] == (
         "pose excluded"
