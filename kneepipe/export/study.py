@@ -135,7 +135,7 @@ def plan_subject(
         Missing calibrate / predict / import output, an unknown or undefined model, a curves.csv
         that does not match models.json.
     """
-    from ..stages.calibrate import acs_frames, read_landmarks
+    from ..io.artefacts import acs_frames, read_landmarks
     from ..stages.predict import load_models, undefined_models
 
     models_file = paths.models_file(subject)

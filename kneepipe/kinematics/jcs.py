@@ -116,10 +116,12 @@ __all__ = [
     "jcs_from_relative_acs",
     "jcs_translations",
     "matrix_from_cardan_zxy",
+    "measures_from_relative_poses",
     "pf_measures_from_poses",
     "pose_from_pf_measures",
     "pose_from_tf_measures",
     "relative_acs_from_jcs",
+    "tf_flexion_deg",
     "tf_measures_from_poses",
 ]
 
@@ -852,3 +854,66 @@ def pose_from_tf_measures(
     q = np.stack([-m[:, 3], m[:, 4], m[:, 5]], axis=-1)
     ang = np.radians(np.stack([-m[:, 0], m[:, 1], m[:, 2]], axis=-1))
     return _world_from_jcs(q, ang, T_world_femur, T_femur_acs, T_tibia_acs, "tibia", check)
+
+
+def measures_from_relative_poses(
+    T_femur_tibia: ArrayLike,
+    T_femur_patella: ArrayLike,
+    T_femur_acs: ArrayLike,
+    T_tibia_acs: ArrayLike,
+    T_patella_acs: ArrayLike,
+    *,
+    pf_translations: str = "jcs",
+) -> FloatArray:
+    """PF and TF measures (n, 12) of relative poses (femur mesh frame, mm).
+
+    Parameters
+    ----------
+    T_femur_tibia, T_femur_patella : (n, 4, 4) float
+        Tibia and patella mesh frames -> femur mesh frame (mm).
+    T_femur_acs, T_tibia_acs, T_patella_acs : (4, 4) float
+        ACS in each bone's mesh frame.
+    pf_translations : {"jcs", "femur"}, keyword-only
+        Reading of the PF ml/ap/si (``translations`` of
+        :func:`pf_measures_from_poses`); TF measures are unaffected.
+
+    Returns
+    -------
+    (n, 12) float
+        Columns :data:`PF_MEASURES` then :data:`TF_MEASURES` (mm, deg).
+
+    Raises
+    ------
+    ValueError
+        Unknown ``pf_translations``.
+    """
+    Tt = np.asarray(T_femur_tibia, dtype=float).reshape(-1, 4, 4)
+    Tp = np.asarray(T_femur_patella, dtype=float).reshape(-1, 4, 4)
+    eye = np.broadcast_to(np.eye(4), Tt.shape)
+    pf = pf_measures_from_poses(
+        eye, Tp, T_femur_acs, T_patella_acs, check=False, translations=pf_translations
+    )
+    tf = tf_measures_from_poses(eye, Tt, T_femur_acs, T_tibia_acs, check=False)
+    return np.concatenate([pf, tf], axis=1)
+
+
+def tf_flexion_deg(
+    T_femur_tibia: ArrayLike, T_femur_acs: ArrayLike, T_tibia_acs: ArrayLike
+) -> FloatArray:
+    """TF JCS flexion of relative tibia poses.
+
+    Parameters
+    ----------
+    T_femur_tibia : (k, 4, 4) float
+        Tibia mesh frame -> femur mesh frame (mm).
+    T_femur_acs, T_tibia_acs : (4, 4) float
+        ACS in each bone's mesh frame.
+
+    Returns
+    -------
+    (k,) float
+        Flexion, deg.
+    """
+    Tt = np.asarray(T_femur_tibia, dtype=float).reshape(-1, 4, 4)
+    eye = np.broadcast_to(np.eye(4), Tt.shape)
+    return tf_measures_from_poses(eye, Tt, T_femur_acs, T_tibia_acs)[:, 0]

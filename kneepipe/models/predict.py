@@ -37,54 +37,12 @@ from ..kinematics.jcs import (
     PF_MEASURES,
     PF_TRANSLATIONS,
     TF_MEASURES,
-    pf_measures_from_poses,
-    tf_measures_from_poses,
+    measures_from_relative_poses,
 )
 from .base import FloatArray, KneeModel, TFFlexionUnreachable
 
 MEASURES: tuple[str, ...] = (*PF_MEASURES, *TF_MEASURES)
 COLUMNS: tuple[str, ...] = ("subject", "source", "pose", "tf_flexion_deg", "measure", "value")
-
-
-def measures_from_relative_poses(
-    T_femur_tibia: ArrayLike,
-    T_femur_patella: ArrayLike,
-    T_femur_acs: ArrayLike,
-    T_tibia_acs: ArrayLike,
-    T_patella_acs: ArrayLike,
-    *,
-    pf_translations: str = "jcs",
-) -> FloatArray:
-    """PF and TF measures (n, 12) of relative poses (femur mesh frame, mm).
-
-    Parameters
-    ----------
-    T_femur_tibia, T_femur_patella : (n, 4, 4) float
-        Tibia and patella mesh frames -> femur mesh frame (mm).
-    T_femur_acs, T_tibia_acs, T_patella_acs : (4, 4) float
-        ACS in each bone's mesh frame.
-    pf_translations : {"jcs", "femur"}, keyword-only
-        Reading of the PF ml/ap/si (``translations`` of
-        :func:`~kneepipe.kinematics.jcs.pf_measures_from_poses`); TF measures are unaffected.
-
-    Returns
-    -------
-    (n, 12) float
-        Columns :data:`MEASURES` (mm, deg).
-
-    Raises
-    ------
-    ValueError
-        Unknown ``pf_translations``.
-    """
-    Tt = np.asarray(T_femur_tibia, dtype=float).reshape(-1, 4, 4)
-    Tp = np.asarray(T_femur_patella, dtype=float).reshape(-1, 4, 4)
-    eye = np.broadcast_to(np.eye(4), Tt.shape)
-    pf = pf_measures_from_poses(
-        eye, Tp, T_femur_acs, T_patella_acs, check=False, translations=pf_translations
-    )
-    tf = tf_measures_from_poses(eye, Tt, T_femur_acs, T_tibia_acs, check=False)
-    return np.concatenate([pf, tf], axis=1)
 
 
 def tidy_from_measures(

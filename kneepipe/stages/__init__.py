@@ -1,8 +1,9 @@
 """Pipeline stages, one module each, in the order of :data:`STAGE_ORDER`.
 
-Every stage module exposes ``STAGE``, ``PER_SUBJECT``, ``settings(cfg)``, ``inputs(...)``,
-``outputs(...)`` and ``run(...)`` (docs/formats.md). :func:`load_stage` returns None for a
-stage that is not built yet, so the CLI and the runner can say so instead of faking output.
+Every stage module exposes ``STAGE``, ``PER_SUBJECT``, ``READS``, ``settings(cfg)``,
+``inputs(...)``, ``outputs(...)`` and ``run(...)`` (docs/contributing.md); ``run`` is given only
+the settings ``READS`` declares (:mod:`kneepipe.stages.cache`). :func:`load_stage` returns None
+for a stage that is not built yet, so the CLI and the runner can say so instead of faking output.
 """
 
 from __future__ import annotations

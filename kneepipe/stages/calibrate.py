@@ -20,7 +20,6 @@ in the summary.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -30,13 +29,16 @@ import numpy as np
 from ..config import StudyConfig
 from ..errors import InputError
 from ..geometry.transforms import check_transform, invert_transform
+from ..io.artefacts import acs_frames, read_json_artefact, read_landmarks
 from ..io.atomic import write_json
 from ..io.opensim_knee import read_knee_translation_splines
+from ..kinematics.jcs import tf_flexion_deg
 from ..log import get_logger
 from ..models import build_available_models, split_model_id
 from ..models.base import CalibrationData, FloatArray, ModelError
 from ..models.pf import tendon_length_from_poses
 from ..paths import StudyPaths
+from .cache import StageConfig, stage_config
 
 STAGE = "calibrate"
 PER_SUBJECT = True
@@ -45,16 +47,14 @@ BONES = ("femur", "tibia", "patella")
 AXIS_NAMES = ("hinge", "efc", "ffc", "tf_extension", "tf_flexion")
 
 
-def settings(cfg: StudyConfig) -> dict[str, Any]:
-    """Settings this stage reads (cache key): model ids, offset mode, poses and their roles."""
-    out = {
-        "ids": list(cfg.models.ids),
-        "moving_axis_offset": cfg.models.moving_axis_offset,
-        "poses": {p: [s.role, s.nominal_flexion_deg] for p, s in cfg.poses.items()},
-    }
-    if _uses_opensim_knee(cfg):  # only then (the paper's studies keep their cache key)
-        out["opensim_knee"] = cfg.models.opensim_knee
-    return out
+#: The config fields this stage reads (its cache key; kneepipe.stages.cache).
+READS = ("models.ids", "models.moving_axis_offset", "models.opensim_knee", "poses")
+
+
+def settings(cfg: StudyConfig) -> StageConfig:
+    """The part of the study config this stage reads: model ids, offset mode, the OpenSim
+    knee of the ``delp`` model, poses and their roles."""
+    return stage_config(cfg, READS, STAGE)
 
 
 def _uses_opensim_knee(cfg: StudyConfig) -> bool:
@@ -80,15 +80,6 @@ def outputs(cfg: StudyConfig, paths: StudyPaths, subject: str) -> list[Path]:
 # --------------------------------------------------------------------------------------------
 # Readers shared with the predict stage
 # --------------------------------------------------------------------------------------------
-def _read_json(path: Path, what: str, fix: str) -> dict:
-    if not path.is_file():
-        raise InputError(path, f"{what} is missing", fix)
-    try:
-        return json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise InputError(path, f"{what} is not valid JSON ({exc})", fix) from None
-
-
 @dataclass(frozen=True)
 class MeasuredPoses:
     """Registered poses of one subject, relative to the femur (femur mesh frame, mm)."""
@@ -105,7 +96,8 @@ def read_measured_poses(cfg: StudyConfig, paths: StudyPaths, subject: str) -> Me
     T_ft, T_fp, flagged = [], [], []
     for pose in names:
         path = paths.registered_pose(subject, pose)
-        doc = _read_json(path, "registered pose", f"run `kneepipe register --subject {subject}`")
+        fix = f"run `kneepipe register --subject {subject}`"
+        doc = read_json_artefact(path, "registered pose", fix)
         T: dict[str, FloatArray] = {}
         for bone in BONES:
             entry = doc.get("bones", {}).get(bone)
@@ -125,44 +117,10 @@ def read_measured_poses(cfg: StudyConfig, paths: StudyPaths, subject: str) -> Me
     return MeasuredPoses(names, np.stack(T_ft), np.stack(T_fp), tuple(flagged))
 
 
-def read_landmarks(paths: StudyPaths, subject: str) -> dict[str, dict[str, FloatArray]]:
-    """Canonical landmarks, bone mesh frame, mm (a patch becomes its mean)."""
-    path = paths.canonical_landmarks(subject)
-    doc = _read_json(path, "canonical landmarks", f"run `kneepipe import --subject {subject}`")
-    out: dict[str, dict[str, FloatArray]] = {}
-    for bone, pts in doc.get("landmarks", {}).items():
-        out[bone] = {}
-        for name, value in pts.items():
-            arr = np.asarray(value, dtype=float)
-            if arr.ndim == 2:
-                arr = arr.mean(axis=0)
-            if arr.shape != (3,) or not np.all(np.isfinite(arr)):
-                raise InputError(path, "a landmark must be [x, y, z] or a list of them",
-                                 "fix the landmark", f"landmarks.{bone}.{name}")
-            out[bone][name] = arr
-    return out
-
-
-def acs_frames(
-    landmarks: dict[str, dict[str, FloatArray]], path: Path
-) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """(T_femur_acs, T_tibia_acs, T_patella_acs) from landmarks (InputError when impossible)."""
-    from ..kinematics.acs import acs_from_landmarks
-
-    frames = []
-    for bone in ("femur", "tibia", "patella"):
-        try:
-            frames.append(acs_from_landmarks(bone, landmarks.get(bone, {})))
-        except (ValueError, KeyError) as exc:
-            raise InputError(path, f"cannot build the {bone} ACS: {exc}",
-                             "check the landmarks", f"landmarks.{bone}") from None
-    return frames[0], frames[1], frames[2]
-
-
 def read_axes(paths: StudyPaths, subject: str) -> dict[str, tuple[FloatArray, FloatArray]]:
     """Fitted axes of fits.json (femur mesh frame, mm); absent axes are simply left out."""
     path = paths.trochlea_fits(subject)
-    doc = _read_json(path, "trochlea fits", f"run `kneepipe trochlea --subject {subject}`")
+    doc = read_json_artefact(path, "trochlea fits", f"run `kneepipe trochlea --subject {subject}`")
     axes = {}
     for name, entry in (doc.get("axes") or {}).items():
         try:
@@ -186,16 +144,6 @@ def calibration_pose_pair(cfg: StudyConfig) -> tuple[str, str]:
         raise InputError(cfg.config_path, "the models need two calibration poses (e.g. EOS_0 and "
                          "EOS_90)", "give two poses role: calibration", "poses")
     return cal[0][1], cal[-1][1]
-
-
-def tf_flexion_deg(
-    T_femur_tibia: FloatArray, T_femur_acs: FloatArray, T_tibia_acs: FloatArray
-) -> FloatArray:
-    """Measured TF JCS flexion (k,) deg of relative tibia poses."""
-    from ..kinematics.jcs import tf_measures_from_poses
-
-    eye = np.broadcast_to(np.eye(4), T_femur_tibia.shape)
-    return tf_measures_from_poses(eye, T_femur_tibia, T_femur_acs, T_tibia_acs)[:, 0]
 
 
 def calibration_data(

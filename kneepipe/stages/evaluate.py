@@ -29,10 +29,13 @@ import pandas as pd
 
 import kneepipe
 from kneepipe import qc
+from kneepipe.config import StudyConfig
 from kneepipe.errors import InputError
 from kneepipe.io.atomic import write_csv, write_json
 from kneepipe.paths import evaluation_file
 from kneepipe.stats import agreement, anova, posthoc
+
+from .cache import StageConfig, stage_config
 
 STAGE = "evaluate"
 PER_SUBJECT = False
@@ -340,17 +343,13 @@ def _meta(tables, kinematics_csv, reference, poses, alpha, family, excluded, dat
 # --------------------------------------------------------------------------------------------
 # Stage interface
 # --------------------------------------------------------------------------------------------
-def settings(cfg) -> dict:
-    """What the stage depends on besides its input file (the cache key)."""
-    return {
-        "reference": cfg.stats.reference,
-        "alpha": cfg.stats.alpha,
-        "family": cfg.stats.family,
-        "evaluation_poses": list(cfg.evaluation_poses),
-        "models": list(cfg.models.ids),
-        "qc": {"exclude_flagged": cfg.qc.exclude_flagged},
-        "poses": {p: spec.role for p, spec in cfg.poses.items()},
-    }
+#: The config fields this stage reads (its cache key; kneepipe.stages.cache).
+READS = ("stats", "qc.exclude_flagged", "models.ids", "poses")
+
+
+def settings(cfg: StudyConfig) -> StageConfig:
+    """The part of the study config this stage reads besides its input file."""
+    return stage_config(cfg, READS, STAGE)
 
 
 def _qc_sources(cfg, paths, subjects: list[str]) -> list[Path]:

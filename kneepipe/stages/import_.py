@@ -75,6 +75,7 @@ from ..io.outlines import Outline, read_outline
 from ..kinematics.landmarks import LANDMARKS, estimate_landmarks
 from ..log import get_logger
 from ..paths import OUTLINE_SUFFIXES, StudyPaths, SubjectInputs
+from .cache import StageConfig, stage_config
 
 STAGE = "import"
 PER_SUBJECT = True
@@ -88,15 +89,16 @@ WORLD_MIRROR_AXIS = 2  # z (vertical) of the EOS world
 # ------------------------------------------------------------------------------------------
 # stage API (docs/formats.md)
 # ------------------------------------------------------------------------------------------
-def settings(cfg: StudyConfig) -> dict[str, Any]:
-    """Settings the import depends on (cache key)."""
-    return {
-        "import": dataclasses.asdict(cfg.import_),
-        "poses": list(cfg.active_poses),
-        "side": cfg.subjects.side,
-        "side_overrides": dict(sorted(cfg.subjects.side_overrides.items())),
-        "pixel_mm": {view: getattr(cfg.imaging, view).pixel_mm for view in VIEWS},
-    }
+#: The config fields this stage reads (its cache key; kneepipe.stages.cache). ``raw.import``
+#: tells whether study.yaml sets ``import.label_map`` itself.
+READS = (
+    "import_", "imaging", "poses", "subjects.side", "subjects.side_overrides", "raw.import",
+)  # fmt: skip
+
+
+def settings(cfg: StudyConfig) -> StageConfig:
+    """The part of the study config this stage reads."""
+    return stage_config(cfg, READS, STAGE)
 
 
 def inputs(cfg: StudyConfig, paths: StudyPaths, subject: str) -> list[Path]:

@@ -35,6 +35,7 @@ from ..models.predict import (
     predicted_patella_poses,
 )
 from ..paths import StudyPaths
+from .cache import StageConfig, stage_config
 from .calibrate import (
     acs_frames,
     calibration_pose_pair,
@@ -47,15 +48,17 @@ STAGE = "predict"
 PER_SUBJECT = True
 
 
-def settings(cfg: StudyConfig) -> dict[str, Any]:
-    """Settings this stage reads: model ids, curve grid, poses, PF translation reading."""
-    return {
-        "pf_translations": cfg.kinematics.pf_translations,
-        "ids": list(cfg.models.ids),
-        "curve_range_deg": list(cfg.models.curve_range_deg),
-        "curve_step_deg": cfg.models.curve_step_deg,
-        "poses": {p: [s.role, s.nominal_flexion_deg] for p, s in cfg.poses.items()},
-    }
+#: The config fields this stage reads (its cache key; kneepipe.stages.cache).
+READS = (
+    "kinematics.pf_translations", "models.ids", "models.curve_range_deg",
+    "models.curve_step_deg", "poses",
+)  # fmt: skip
+
+
+def settings(cfg: StudyConfig) -> StageConfig:
+    """The part of the study config this stage reads: model ids, curve grid, poses, PF
+    translation reading."""
+    return stage_config(cfg, READS, STAGE)
 
 
 def inputs(cfg: StudyConfig, paths: StudyPaths, subject: str) -> list[Path]:

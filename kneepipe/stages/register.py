@@ -70,7 +70,6 @@ keeps the first fit when the residuals are not correlated. A fixed model
 from __future__ import annotations
 
 import csv
-import dataclasses
 import io
 import json
 import time
@@ -88,7 +87,9 @@ from ..geometry.projection import Projection, projection_from_geometry
 from ..geometry.silhouette import SilhouetteMesh, outline_from_mesh
 from ..geometry.transforms import check_transform
 from ..interrupt import checkpoint
+from ..io.artefacts import acs_frames, read_landmarks
 from ..io.atomic import write_figure, write_json, write_text
+from ..kinematics.jcs import PF_MEASURES, measures_from_relative_poses, tf_flexion_deg
 from ..log import get_logger
 from ..paths import StudyPaths
 from ..registration import (
@@ -102,21 +103,20 @@ from ..registration import (
 )
 from ..registration.ambiguity import Z_AMBIGUOUS, closest_competitor
 from ..registration.plausibility import contact, plausibility_flags
+from .cache import StageConfig, stage_config
 
 STAGE = "register"
 PER_SUBJECT = True
-ALGORITHM_VERSION = "7"
 log = get_logger("register")
 
 
-def settings(cfg: StudyConfig) -> dict:
-    """The settings this stage depends on (its cache key)."""
-    return {
-        "registration": dataclasses.asdict(cfg.registration),
-        "imaging": {v: dataclasses.asdict(getattr(cfg.imaging, v)) for v in VIEWS},
-        "poses": cfg.active_poses,
-        "algorithm": ALGORITHM_VERSION,
-    }
+#: The config fields this stage reads (its cache key; kneepipe.stages.cache).
+READS = ("registration", "imaging", "poses", "kinematics.pf_translations")
+
+
+def settings(cfg: StudyConfig) -> StageConfig:
+    """The part of the study config this stage reads."""
+    return stage_config(cfg, READS, STAGE)
 
 
 def inputs(cfg: StudyConfig, paths: StudyPaths, subject: str) -> list[Path]:
@@ -455,13 +455,9 @@ def run(cfg: StudyConfig, paths: StudyPaths, subject: str) -> dict:
     }
 
 
-def _acs_frames(
-    paths: StudyPaths, subject: str
-) -> tuple[np.ndarray, np.ndarray, np.ndarray] | str:
+def _acs_frames(paths: StudyPaths, subject: str) -> tuple[np.ndarray, np.ndarray, np.ndarray] | str:
     """(T_femur_acs, T_tibia_acs, T_patella_acs) from the canonical landmarks, or why they
     cannot be built."""
-    from .calibrate import acs_frames, read_landmarks
-
     try:
         return acs_frames(read_landmarks(paths, subject), paths.canonical_landmarks(subject))
     except InputError as exc:
@@ -479,8 +475,6 @@ def _record_pf_changes(
     ambiguous bone, the two largest changes to its ``ambiguous`` reason: what the person who
     reads the flag needs to judge whether it matters for the study.
     """
-    from ..models.predict import PF_MEASURES, measures_from_relative_poses
-
     if isinstance(acs, str) or not {"femur", "patella", "tibia"} <= set(bones_out):
         return
     W = {b: np.asarray(e["T_world_bone"], dtype=float) for b, e in bones_out.items()}
@@ -522,8 +516,6 @@ def _plausibility(
     acs: tuple[np.ndarray, np.ndarray, np.ndarray] | str,
 ) -> dict[str, Any]:
     """The pose's ``checks`` entry (bone contacts, TF flexion) and its ``flags`` per bone."""
-    from .calibrate import tf_flexion_deg
-
     if "femur" not in bones_out:
         return {"flags": {}, "note": "femur not registered: no plausibility check"}
     T_f = np.asarray(bones_out["femur"]["T_world_bone"])

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from kneepipe.config import VIEWS
+from kneepipe.config import VIEWS, StudyConfig
 from kneepipe.errors import InputError
 from kneepipe.io.atomic import write_csv, write_figure, write_text
 from kneepipe.io.html_report import write_html_report
@@ -33,6 +33,8 @@ from kneepipe.models import leave_one_out_model_ids
 from kneepipe.paths import evaluation_file, report_file
 from kneepipe.qc import QC_COLUMNS
 from kneepipe.stats import tables as tb
+
+from .cache import StageConfig, stage_config
 
 STAGE = "report"
 PER_SUBJECT = False
@@ -377,11 +379,7 @@ def plot_figure3(
         ax.set_visible(False)
     handles, labels = axes.flat[0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="lower center", ncol=min(7, len(labels)), frameon=False)
-    lines = (
-        "model curves"
-        if curves is not None
-        else "straight lines between poses"
-    )
+    lines = "model curves" if curves is not None else "straight lines between poses"
     fig.suptitle(
         f"Subject-mean patellofemoral kinematics: markers at the measured poses, lines {lines}"
     )
@@ -521,9 +519,14 @@ def report_from_dir(
     return files
 
 
-def settings(cfg) -> dict:
-    """The report depends only on its inputs (and the reference, for labels)."""
-    return {"reference": cfg.stats.reference}
+#: The config fields this stage reads (its cache key; kneepipe.stages.cache).
+READS = ("study", "stats.reference", "models.ids", "poses")
+
+
+def settings(cfg: StudyConfig) -> StageConfig:
+    """The part of the study config this stage reads (names and labels; the numbers come
+    from its inputs)."""
+    return stage_config(cfg, READS, STAGE)
 
 
 def inputs(cfg, paths, subjects: list[str]) -> list[Path]:

@@ -10,8 +10,11 @@ number of workers); subjects run in parallel on a process pool or a dask.distrib
 Caching
 -------
 A unit is skipped when its record (``<output>/.kneepipe/units/<stage>/<subject>.json``) says it
-succeeded with the same kneepipe version, the same hash of the settings the stage reads and the same
-SHA-256 of every input file, and every output it wrote still has the recorded hash. Records are
+succeeded with the same code (:func:`kneepipe.stages.cache.code_fingerprint`: the sources of the
+modules the stage runs, the versions of the packages they import, the floating-point path), the
+same hash of the settings the stage declares it reads (the only settings its ``run`` is given:
+:class:`kneepipe.stages.cache.StageConfig`) and the same SHA-256 of every input file, and every
+output it wrote still has the recorded hash. Records are
 written atomically the moment a unit finishes, so a run killed at any point (Ctrl-C, kill -9)
 resumes without redoing finished units. ``manifest.json`` is assembled from the records.
 
@@ -51,6 +54,7 @@ from ..log import get_logger
 from ..numerics import numerics_report
 from ..paths import StudyPaths
 from . import STAGE_ORDER, SUBJECT_STAGES, load_stage
+from .cache import code_changes, code_fingerprint, fingerprint_hash
 
 log = get_logger("run")
 STUDY_UNITS = ("gather", "evaluate", "report")
@@ -73,6 +77,7 @@ class UnitResult:
     inputs: dict[str, str] = field(default_factory=dict)
     outputs: dict[str, str] = field(default_factory=dict)
     settings_hash: str = ""
+    code: dict[str, str] = field(default_factory=dict)  # kneepipe.stages.cache.code_fingerprint
     version: str = __version__
     summary: dict[str, Any] = field(default_factory=dict)
     finished: str = ""
@@ -112,10 +117,6 @@ def file_sha256(path: Path, _cache: dict[tuple[str, int, int], str] | None = Non
     if _cache is not None:
         _cache[key] = digest
     return digest
-
-
-def settings_hash(settings: dict) -> str:
-    return hashlib.sha256(json.dumps(settings, sort_keys=True, default=str).encode()).hexdigest()
 
 
 def unit_record_path(paths: StudyPaths, stage: str, subject: str) -> Path:
@@ -172,14 +173,22 @@ def _path_from_key(key: str, paths: StudyPaths) -> Path:
     return Path(key)
 
 
-def _why_run(record: dict | None, s_hash: str, inputs: dict[str, str], paths: StudyPaths) -> str:
+def _why_run(
+    record: dict | None,
+    s_hash: str,
+    inputs: dict[str, str],
+    paths: StudyPaths,
+    code: dict[str, str] | None = None,
+) -> str:
     """'' when the unit is up to date, else the reason it must run."""
     if record is None:
         return "never run"
     if record.get("status") != "ok":
         return f"last run {record.get('status')}"
-    if record.get("version") != __version__:
-        return f"kneepipe version changed ({record.get('version')} -> {__version__})"
+    changed_code = code_changes(record.get("code"), code or {})
+    if changed_code:
+        more = f" (+{len(changed_code) - 1})" if len(changed_code) > 1 else ""
+        return f"code changed: {changed_code[0]}{more}"
     if record.get("settings_hash") != s_hash:
         return "settings changed"
     old = record.get("inputs", {})
@@ -218,12 +227,14 @@ def run_unit(
     api = _stage_api(stage)
     if api is None:
         return UnitResult(stage, subject, "not_built", reason=f"stage '{stage}' is not built yet")
-    _, settings_fn, inputs_fn, outputs_fn, run_fn = api
+    module, settings_fn, inputs_fn, outputs_fn, run_fn = api
     target: Any = study_subjects if subject == STUDY_SUBJECT else subject
     hash_cache: dict = {}
     try:
-        s_hash = settings_hash({"stage": stage, **settings_fn(cfg)})
-        input_paths = [Path(p) for p in inputs_fn(cfg, paths, target)]
+        # the unit sees only the settings its cache key hashes (kneepipe.stages.cache)
+        view = settings_fn(cfg)
+        s_hash = view.hash()
+        input_paths = [Path(p) for p in inputs_fn(view, paths, target)]
     except KneepipeError as exc:
         return UnitResult(
             stage, subject, "failed", error=str(exc), error_file=str(getattr(exc, "path", "") or "")
@@ -232,7 +243,8 @@ def run_unit(
     if stage == "gather":
         inputs["subjects"] = ",".join(study_subjects or [])
     # the unit's own reason first ("never run", "settings changed", ...), then why it is forced
-    own = _why_run(read_record(paths, stage, subject), s_hash, inputs, paths)
+    code = code_fingerprint(module.__name__)
+    own = _why_run(read_record(paths, stage, subject), s_hash, inputs, paths, code)
     reason = own or (force_reason if force else "")
     if not reason:
         rec = read_record(paths, stage, subject) or {}
@@ -244,21 +256,24 @@ def run_unit(
             summary=rec.get("summary", {}),
             inputs=inputs,
             settings_hash=s_hash,
+            code=code,
         )
     if dry_run:
         return UnitResult(stage, subject, "would_run", reason=reason)
     progress.emit("start", stage, subject, reason)
     t0, c0 = time.perf_counter(), time.process_time()
-    result = UnitResult(stage, subject, "ok", reason=reason, inputs=inputs, settings_hash=s_hash)
+    result = UnitResult(
+        stage, subject, "ok", reason=reason, inputs=inputs, settings_hash=s_hash, code=code
+    )
     try:
         # one BLAS/OpenMP thread in every executor: a pool process, a dask worker (whose nanny
         # already sets one) and an in-process run then do the same floating-point sums, so the
         # results are bit-identical whatever --workers and --executor say
         with threadpool_limits(limits=1):
-            summary = run_fn(cfg, paths, target) or {}
+            summary = run_fn(view, paths, target) or {}
         result.summary = json.loads(json.dumps(summary, default=str))
         result.outputs = {
-            _path_key(Path(p), paths): file_sha256(Path(p)) for p in outputs_fn(cfg, paths, target)
+            _path_key(Path(p), paths): file_sha256(Path(p)) for p in outputs_fn(view, paths, target)
         }
     except KneepipeError as exc:
         result.status, result.error = "failed", str(exc)
@@ -536,7 +551,7 @@ def write_manifest(cfg: StudyConfig, paths: StudyPaths) -> Path:
                 rec = json.loads(rec_path.read_text())
             except json.JSONDecodeError:
                 continue
-            stages.setdefault(stage, {})[rec_path.stem] = {
+            entry = {
                 k: rec.get(k)
                 for k in (
                     "status",
@@ -549,6 +564,8 @@ def write_manifest(cfg: StudyConfig, paths: StudyPaths) -> Path:
                     "error",
                 )
             }
+            entry["code_hash"] = fingerprint_hash(rec.get("code") or {})
+            stages.setdefault(stage, {})[rec_path.stem] = entry
     manifest = {
         "kneepipe_version": __version__,
         "config": str(cfg.config_path) if cfg.config_path else None,

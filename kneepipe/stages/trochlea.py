@@ -80,13 +80,12 @@ from ..errors import InputError
 from ..geometry.fits import FitWarning
 from ..geometry.mesh import Surface
 from ..geometry.transforms import check_transform, relative_transform
+from ..io.artefacts import read_json_artefact
 from ..io.atomic import write_figure, write_json
 from ..io.meshes import read_canonical_surface
 from ..trochlea.axes import (
     AXIS_SURFACES,
     CENTRE_SENSITIVITY_WARN_MM_PER_MM,
-    FALLBACK_AXES,
-    ML_CONSTRAINED_AXES,
     SURFACE_NAMES,
     FacetFit,
     axes_from_facets,
@@ -97,12 +96,11 @@ from ..trochlea.axes import (
 from ..trochlea.selection import (
     DENSE_SPACING_MM,
     MIN_PATCH_AREA_MM2,
-    SIDE_GAP_SEARCH_MM,
-    TF_WINDOW_DEG,
     SurfaceSelection,
     select_surfaces,
     vertex_ids_from_patch,
 )
+from .cache import StageConfig, stage_config
 
 STAGE = "trochlea"
 PER_SUBJECT = True
@@ -113,8 +111,6 @@ FACING_ANGLE_DEG = 60.0
 HINGE_POSES = "all"
 #: Wider selection margins tried when a single-pose facet has too few vertices (mm).
 MARGIN_STEPS_MM = (4.0, 6.0, 8.0, 10.0)
-#: Bump when the algorithm changes results (part of the cache key).
-ALGORITHM_VERSION = 13
 USER_SELECTIONS = "selections.json"
 
 
@@ -145,25 +141,17 @@ def _calibration_pair(cfg: Any) -> tuple[str, str]:
     return cal[0], cal[-1]
 
 
-def settings(cfg: Any) -> dict:
-    """JSON-able settings this stage depends on (its cache key)."""
-    ext, flex = _calibration_pair(cfg)
-    return {
-        "trochlea": dataclasses.asdict(cfg.trochlea),
-        "extension_pose": ext,
-        "flexion_pose": flex,
-        "active_poses": list(cfg.active_poses),
-        "hinge_poses": _hinge_poses_mode(cfg),
-        "facing_angle_deg": FACING_ANGLE_DEG,
-        "margin_steps_mm": list(MARGIN_STEPS_MM),
-        "min_patch_area_mm2": MIN_PATCH_AREA_MM2,
-        "dense_spacing_mm": DENSE_SPACING_MM,
-        "tf_window_deg": TF_WINDOW_DEG,
-        "side_gap_search_mm": SIDE_GAP_SEARCH_MM,
-        "ml_constrained_axes": list(ML_CONSTRAINED_AXES),
-        "fallback_axes": list(FALLBACK_AXES),
-        "algorithm_version": ALGORITHM_VERSION,
-    }
+#: The config fields this stage reads (its cache key; kneepipe.stages.cache).
+READS = ("trochlea", "poses")
+
+
+def settings(cfg: Any) -> StageConfig:
+    """The part of the study config this stage reads (validated: two calibration poses, a
+    known ``hinge_poses``)."""
+    view = stage_config(cfg, READS, STAGE)
+    _calibration_pair(view)
+    _hinge_poses_mode(view)
+    return view
 
 
 def _hinge_pose_names(cfg: Any, paths: Any, subject: str) -> list[str]:
@@ -209,15 +197,6 @@ def _load_surface(path: Path, bone: str) -> Surface:
     return read_canonical_surface(path, bone)
 
 
-def _read_json(path: Path, what: str, fix: str) -> Any:
-    if not path.is_file():
-        raise InputError(path, f"{what} is missing", fix)
-    try:
-        return json.loads(path.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise InputError(path, f"{what} is not valid JSON: {exc}", fix) from exc
-
-
 def _landmark(value: Any, path: Path, field: str) -> np.ndarray:
     arr = np.asarray(value, dtype=float)
     if arr.ndim == 2 and arr.shape[1] == 3 and len(arr):
@@ -228,7 +207,7 @@ def _landmark(value: Any, path: Path, field: str) -> np.ndarray:
 
 
 def _femur_landmarks(path: Path) -> dict[str, np.ndarray]:
-    data = _read_json(path, "canonical landmarks", "run `kneepipe import` first")
+    data = read_json_artefact(path, "canonical landmarks", "run `kneepipe import` first")
     try:
         femur = data["landmarks"]["femur"]
     except (KeyError, TypeError) as exc:
@@ -249,7 +228,7 @@ def _femur_landmarks(path: Path) -> dict[str, np.ndarray]:
 
 
 def _pose(path: Path, bone: str) -> np.ndarray:
-    data = _read_json(path, "registered pose", "run `kneepipe register` first")
+    data = read_json_artefact(path, "registered pose", "run `kneepipe register` first")
     field = f"bones.{bone}.T_world_bone"
     try:
         T = data["bones"][bone]["T_world_bone"]
@@ -275,7 +254,7 @@ def _user_mesh_files(path: Path) -> list[Path]:
 
 def _user_selections(path: Path, femur: Surface) -> dict[str, SurfaceSelection]:
     """Parse and apply the user override file (schema in the module docstring)."""
-    data = _read_json(path, "user selections", "fix the JSON or remove the file")
+    data = read_json_artefact(path, "user selections", "fix the JSON or remove the file")
     surfaces = data.get("surfaces") if isinstance(data, dict) else None
     if not isinstance(surfaces, dict):
         raise InputError(path, 'expected {"surfaces": {name: {...}}}', "see the schema", "surfaces")

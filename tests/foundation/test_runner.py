@@ -13,6 +13,7 @@ from kneepipe.errors import InputError
 from kneepipe.io.atomic import write_text
 from kneepipe.paths import StudyPaths
 from kneepipe.stages import runner
+from kneepipe.stages.cache import stage_config
 from kneepipe.stages.runner import RunOptions, run_study, summarise
 
 
@@ -42,10 +43,12 @@ def fake_stage(name: str, per_subject: bool, calls: list, fail_for: set[str] = f
         write_text(out(cfg, paths, subject), src(cfg, paths, subject).read_text() + name)
         return {"summary": f"{name} ok"}
 
+    reads = ("trochlea.gap_margin_mm",) if name == "trochlea" else ()
     mod = types.SimpleNamespace(
+        __name__=f"fake_stages.{name}",  # not a kneepipe module: no source to fingerprint
         STAGE=name,
         PER_SUBJECT=per_subject,
-        settings=lambda cfg: {"margin": cfg.trochlea.gap_margin_mm} if name == "trochlea" else {},
+        settings=lambda cfg: stage_config(cfg, reads, name),
         inputs=lambda cfg, paths, s: [src(cfg, paths, s)],
         outputs=lambda cfg, paths, s: [out(cfg, paths, s)],
         run=run,
@@ -69,9 +72,10 @@ def study_level(name: str, calls: list):
         write_text(paths.output / name / "done.txt", ",".join(subjects))
 
     return types.SimpleNamespace(
+        __name__=f"fake_stages.{name}",
         STAGE=name,
         PER_SUBJECT=False,
-        settings=lambda cfg: {},
+        settings=lambda cfg: stage_config(cfg, (), name),
         inputs=lambda cfg, paths, s: [paths.kinematics],
         outputs=lambda cfg, paths, s: [paths.output / name / "done.txt"],
         run=run,

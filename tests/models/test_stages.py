@@ -16,8 +16,6 @@ from kneepipe.errors import ConfigError, InputError
 from kneepipe.geometry.transforms import make_transform
 from kneepipe.models.synthetic import synthetic_subject
 from kneepipe.paths import StudyPaths
-
-pytest.importorskip("kneepipe.kinematics.acs")
 from kneepipe.stages import calibrate, predict
 
 
@@ -72,19 +70,19 @@ def test_stage_modules_follow_the_contract(study):
     cfg, paths = study
     for mod in (calibrate, predict):
         assert mod.PER_SUBJECT is True
-        json.dumps(mod.settings(cfg))
+        json.dumps(mod.settings(cfg).values())
         assert all(p.is_file() for p in mod.inputs(cfg, paths, "S01") if mod is calibrate)
 
 
 def test_calibrate_predict_gather(study):
     cfg, paths = study
     for s in ("S01", "S02"):
-        summary = calibrate.run(cfg, paths, s)
+        summary = calibrate.run(calibrate.settings(cfg), paths, s)
         assert summary["models"] == list(PAPER_IDS)
         assert summary["flagged"] == ["EOS_45/tibia"]
         doc = json.loads(paths.models_file(s).read_text())
         assert set(doc["tf"]) == {"hinge", "ma", "int"} and set(doc["pf"]) == {"hinge", "ma"}
-        psum = predict.run(cfg, paths, s)
+        psum = predict.run(predict.settings(cfg), paths, s)
         assert psum["curve_gaps_deg"] == {}
         assert all(p.is_file() for p in predict.outputs(cfg, paths, s))
         checks = json.loads(paths.prediction_checks(s).read_text())
@@ -132,10 +130,10 @@ def test_pf_translations_is_in_the_predict_cache_key_not_calibrate(study, tmp_pa
     cfg, _ = study
     femur = _config(tmp_path, pf_translations="femur")
     assert cfg.kinematics.pf_translations == "jcs"
-    assert predict.settings(cfg)["pf_translations"] == "jcs"
-    assert predict.settings(femur)["pf_translations"] == "femur"
-    assert predict.settings(cfg) != predict.settings(femur)
-    assert calibrate.settings(cfg) == calibrate.settings(femur)
+    assert predict.settings(cfg).values()["kinematics.pf_translations"] == "jcs"
+    assert predict.settings(femur).values()["kinematics.pf_translations"] == "femur"
+    assert predict.settings(cfg).hash() != predict.settings(femur).hash()
+    assert calibrate.settings(cfg).hash() == calibrate.settings(femur).hash()
 
 
 def test_predict_stage_with_femur_translations(study, tmp_path):
@@ -256,9 +254,10 @@ def test_delp_model_reads_the_users_opensim_file_at_calibration(study, tmp_path)
            "models": {"ids": ["delp-ma", "hinge-hinge"], "opensim_knee": str(osim)}}
     cfg = config_from_dict(raw, tmp_path / "study.yaml", check_files=False)
     assert osim in calibrate.inputs(cfg, paths, "S01")
-    assert calibrate.settings(cfg)["opensim_knee"] == str(osim.resolve())
-    assert "opensim_knee" not in calibrate.settings(_config(tmp_path))
-    assert calibrate.run(cfg, paths, "S01")["models"] == ["delp-ma", "hinge-hinge"]
+    assert calibrate.settings(cfg).values()["models.opensim_knee"] == str(osim.resolve())
+    assert calibrate.settings(_config(tmp_path)).values()["models.opensim_knee"] is None
+    view = calibrate.settings(cfg)
+    assert calibrate.run(view, paths, "S01")["models"] == ["delp-ma", "hinge-hinge"]
     doc = json.loads(paths.models_file("S01").read_text())
     assert doc["tf"]["delp"]["params"]["ty_m"] == [-0.42, -0.41, -0.40, -0.396, -0.395]
     predict.run(cfg, paths, "S01")

@@ -89,7 +89,7 @@ def test_register_stage_end_to_end(tmp_path: Path, subject_data: dict) -> None:
     cfg, paths = _study(tmp_path, subject_data)
     assert register.STAGE == "register" and register.PER_SUBJECT
     assert paths.canonical_outlines("S01") in register.inputs(cfg, paths, "S01")
-    summary = register.run(cfg, paths, "S01")
+    summary = register.run(register.settings(cfg), paths, "S01")
     # the test bones are posed one by one, not as a knee: exactly the implausible ones are flagged
     surf = {b: Surface(m.vertices, m.faces) for b, m in subject_data["meshes"].items()}
     truth = subject_data["truth"]
@@ -137,7 +137,7 @@ def test_one_view_missing_is_flagged(tmp_path: Path, subject_data: dict) -> None
     del outlines["EOS_0"]["lateral"]["tibia"]
     cfg, paths = _study(tmp_path, subject_data, outlines, qc_figures=False)
     cfg = dataclasses.replace(cfg, poses={"EOS_0": cfg.poses["EOS_0"]})
-    register.run(cfg, paths, "S01")
+    register.run(register.settings(cfg), paths, "S01")
     doc = json.loads(paths.registered_pose("S01", "EOS_0").read_text())
     pat = doc["bones"]["patella"]
     assert pat["flagged"] and "lateral outline missing" in pat["flag_reasons"]
@@ -161,7 +161,7 @@ def test_high_residual_is_flagged_and_init_file_used(tmp_path: Path, subject_dat
             }
         )
     )
-    register.run(cfg, paths, "S01")
+    register.run(register.settings(cfg), paths, "S01")
     doc = json.loads(paths.registered_pose("S01", "EOS_0").read_text())
     for e in doc["bones"].values():
         assert e["init"] == "file"
@@ -171,4 +171,4 @@ def test_high_residual_is_flagged_and_init_file_used(tmp_path: Path, subject_dat
 def test_init_file_required(tmp_path: Path, subject_data: dict) -> None:
     cfg, paths = _study(tmp_path, subject_data, init="file", qc_figures=False)
     with pytest.raises(InputError, match="initial pose"):
-        register.run(cfg, paths, "S01")
+        register.run(register.settings(cfg), paths, "S01")

@@ -152,7 +152,7 @@ def load_json(path: Path) -> dict:
 def test_import_writes_canonical_outputs(tmp_path: Path) -> None:
     cfg, paths = make_cfg(tmp_path)
     make_subject(cfg.subjects.root, "S01")
-    out = stage.run(cfg, paths, "S01")
+    out = stage.run(stage.settings(cfg), paths, "S01")
     assert out["summary"].startswith("S01: right knee;") and "4 outlines" not in out["summary"]
     assert "12 outlines in 2 poses" in out["summary"]
     for p in stage.outputs(cfg, paths, "S01"):
@@ -190,7 +190,7 @@ def test_stage_api(tmp_path: Path) -> None:
     cfg, paths = make_cfg(tmp_path)
     make_subject(cfg.subjects.root, "S01")
     assert stage.STAGE == "import" and stage.PER_SUBJECT is True
-    json.dumps(stage.settings(cfg))
+    json.dumps(stage.settings(cfg).values())
     files = stage.inputs(cfg, paths, "S01")
     assert cfg.subjects.root / "S01" / "landmarks.json" in files
     assert not any("truth" in p.parts for p in files)
@@ -213,7 +213,7 @@ def test_every_format_in_one_subject(tmp_path: Path) -> None:
         folder / "eos" / "EOS_90" / "frontal_patella.csv",
         outline_points("EOS_90", "frontal", "patella"),
     )
-    stage.run(cfg, paths, "S01")
+    stage.run(stage.settings(cfg), paths, "S01")
     report = load_json(paths.import_report("S01"))
     assert [report["meshes"][b]["file"] for b in BONES] == ["femur.stl", "tibia.obj", "patella.off"]
     assert any("merged" in r for r in report["meshes"]["femur"]["repairs"])
@@ -289,7 +289,7 @@ def test_label_volume_subject(tmp_path: Path, name: str) -> None:
                 "space origin": A[:3, 3],
             },
         )
-    stage.run(cfg, paths, "S01")
+    stage.run(stage.settings(cfg), paths, "S01")
     report = load_json(paths.import_report("S01"))
     assert report["meshes"]["tibia"] == {
         **report["meshes"]["tibia"],
@@ -360,7 +360,8 @@ def test_side_precedence(tmp_path: Path) -> None:
     cfg, paths = make_cfg(tmp_path, subjects={"side_overrides": {"S02": "right"}})
     make_subject(cfg.subjects.root, "S01", side="left")
     make_subject(cfg.subjects.root, "S02", side="left")
-    assert stage.run(cfg, paths, "S01")["mirrored"] is True  # subject.yaml over default
+    # subject.yaml over the default
+    assert stage.run(stage.settings(cfg), paths, "S01")["mirrored"] is True
     assert stage.run(cfg, paths, "S02")["mirrored"] is False  # study override over subject.yaml
     report = load_json(paths.import_report("S02"))
     assert any("side_overrides" in n for n in report["notes"])
@@ -478,7 +479,7 @@ def test_bad_input_fails_cleanly(tmp_path: Path, case: str) -> None:
     breaker, file_name, words = BAD_INPUTS[case]
     breaker(folder)
     with pytest.raises(InputError) as err:
-        stage.run(cfg, paths, "S01")
+        stage.run(stage.settings(cfg), paths, "S01")
     msg = str(err.value)
     assert file_name in msg and words in msg, msg
     assert err.value.fix, "every error says what to do"
@@ -490,16 +491,16 @@ def test_bad_input_fails_cleanly(tmp_path: Path, case: str) -> None:
 def test_failed_rerun_keeps_previous_output_intact(tmp_path: Path) -> None:
     cfg, paths = make_cfg(tmp_path)
     folder = make_subject(cfg.subjects.root, "S01")
-    stage.run(cfg, paths, "S01")
+    stage.run(stage.settings(cfg), paths, "S01")
     before = {p.name: p.read_bytes() for p in paths.import_dir("S01").iterdir()}
     _metres(folder)
     with pytest.raises(InputError):
-        stage.run(cfg, paths, "S01")
+        stage.run(stage.settings(cfg), paths, "S01")
     after = {p.name: p.read_bytes() for p in paths.import_dir("S01").iterdir()}
     assert after == before
     # a good rerun replaces the folder whole
     write_mesh_file(folder / "mri" / "femur.ply", bone_mesh("femur"))
-    stage.run(cfg, paths, "S01")
+    stage.run(stage.settings(cfg), paths, "S01")
     assert sorted(p.name for p in paths.import_dir("S01").parent.iterdir()) == ["S01"]
 
 
@@ -548,7 +549,7 @@ def test_missing_landmark_is_estimated(tmp_path: Path) -> None:
         "lateral": (c + ml).tolist(),
     }
     (folder / "landmarks.json").write_text(json.dumps(doc))
-    out = stage.run(cfg, paths, "S01")
+    out = stage.run(stage.settings(cfg), paths, "S01")
     assert "1 auto" in out["summary"]
     lms = load_json(paths.canonical_landmarks("S01"))
     assert lms["source"]["patella"]["tendon_origin"] == "auto"
@@ -563,7 +564,7 @@ def test_landmark_that_cannot_be_estimated_names_the_file(tmp_path: Path) -> Non
     del doc["landmarks"]["femur"]["hip_centre"]  # a distal femur has no head to fit
     (folder / "landmarks.json").write_text(json.dumps(doc))
     with pytest.raises(InputError, match="hip_centre") as err:
-        stage.run(cfg, paths, "S01")
+        stage.run(stage.settings(cfg), paths, "S01")
     assert err.value.path == folder / "landmarks.json"
     assert not paths.import_dir("S01").exists()
 
@@ -610,7 +611,7 @@ def test_dicom_pixel_spacing_scales_pixel_outlines(tmp_path: Path) -> None:
         "u_px,v_px,closed\n" + "".join(f"{u},{v},true\n" for u, v in px)
     )
     dm._write_dicom(folder / "eos/EOS_0/frontal.dcm", pixel_spacing=(0.2, 0.2))
-    stage.run(cfg, paths, "S01")
+    stage.run(stage.settings(cfg), paths, "S01")
     entry = load_json(paths.canonical_outlines("S01"))["outlines"]["EOS_0"]["frontal"]["femur"]
     pts = np.asarray(entry["polylines"][0])
     want = outline_points("EOS_0", "frontal", "femur")
@@ -627,7 +628,7 @@ def test_dicom_geometry_that_disagrees_with_study_yaml_is_refused(tmp_path: Path
     folder = make_subject(cfg.subjects.root, "S01")
     dm._write_dicom(folder / "eos/EOS_90/lateral.dcm")  # f = 987 mm, study.yaml lateral: 918
     with pytest.raises(InputError) as info:
-        stage.run(cfg, paths, "S01")
+        stage.run(stage.settings(cfg), paths, "S01")
     assert info.value.path.name == "lateral.dcm" and info.value.field == "DistanceSourceToIsocenter"
     assert "imaging.lateral.source_isocentre_mm: 987" in str(info.value)
     assert not paths.import_dir("S01").exists()
@@ -661,7 +662,7 @@ def test_a_slicer_segmentation_is_found_and_read_by_segment_name(tmp_path: Path)
         "Segment3_LabelValue": "9",
     }
     nrrd.write(str(folder / "mri" / "Segmentation.seg.nrrd"), lab, header)
-    stage.run(cfg, paths, "S01")
+    stage.run(stage.settings(cfg), paths, "S01")
     report = load_json(paths.import_report("S01"))
     assert report["meshes"]["femur"]["segment"] == "Femur bone"
     assert report["meshes"]["femur"]["label"] == 2 and report["meshes"]["patella"]["label"] == 1

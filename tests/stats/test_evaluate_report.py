@@ -221,8 +221,9 @@ def test_stage_interface(tmp_path):
     subjects = ["S01", "S02", "S03", "S04", "S05", "S99"]
     for stage in (evaluate, report):
         assert stage.PER_SUBJECT is False and stage.STAGE in ("evaluate", "report")
-        json.dumps(stage.settings(cfg))
-        summary = stage.run(cfg, paths, subjects)
+        view = stage.settings(cfg)  # the runner hands run only the declared settings
+        json.dumps(view.values())
+        summary = stage.run(view, paths, subjects)
         assert summary["stage"] == stage.STAGE
         for path in stage.outputs(cfg, paths, subjects):
             assert path.is_file(), path

@@ -91,7 +91,7 @@ def test_a_planted_failure_reaches_the_qc_section_and_leaves_the_statistics(tmp_
     cfg, paths = _study(tmp_path)
     subjects = ["S01", "S02", "S03", "S04", "S05"]
     assert paths.registered_pose("S02", "EOS_45") in evaluate.inputs(cfg, paths, subjects)
-    summary = evaluate.run(cfg, paths, subjects)
+    summary = evaluate.run(evaluate.settings(cfg), paths, subjects)
     assert summary["qc"] == {
         "flags": 1, "warnings": 0, "undefined_models": 0, "excluded_subjects": 0,
         "excluded_poses": 1,
@@ -104,7 +104,7 @@ def test_a_planted_failure_reaches_the_qc_section_and_leaves_the_statistics(tmp_
     assert meta["excluded_poses"] == {"S02/EOS_45": "patella flagged"}
     assert {v for k, v in meta["n_per_cell"].items() if k.endswith("EOS_45")} == {4}
     assert {v for k, v in meta["n_per_cell"].items() if k.endswith("EOS_20")} == {5}
-    report.run(cfg, paths, subjects)
+    report.run(report.settings(cfg), paths, subjects)
     md = (paths.report_dir / "qc.md").read_text()
     assert "| S02 | EOS_45 | patella | register | flag | ambiguous: planted | pose excluded |" in md
     assert "S02 EOS_45 (patella flagged)" in (paths.report_dir / "table1.md").read_text()
@@ -112,7 +112,7 @@ def test_a_planted_failure_reaches_the_qc_section_and_leaves_the_statistics(tmp_
 
 def test_exclude_flagged_false_keeps_the_planted_failure_in(tmp_path) -> None:
     cfg, paths = _study(tmp_path, qc={"exclude_flagged": False})
-    evaluate.run(cfg, paths, ["S01", "S02", "S03", "S04", "S05"])
+    evaluate.run(evaluate.settings(cfg), paths, ["S01", "S02", "S03", "S04", "S05"])
     meta = json.loads((paths.evaluate_dir / "meta.json").read_text())
     assert meta["excluded_poses"] == {}
     assert set(meta["n_per_cell"].values()) == {5}
@@ -126,12 +126,12 @@ def test_every_subject_excluded_gives_empty_tables_and_a_note_not_a_crash(tmp_pa
         f = paths.registered_pose(s, "EOS_0")
         f.parent.mkdir(parents=True, exist_ok=True)
         f.write_text(json.dumps({"bones": {"tibia": {"flagged": True, "flag_reasons": ["x"]}}}))
-    summary = evaluate.run(cfg, paths, ["S01", "S02", "S03", "S04", "S05"])
+    summary = evaluate.run(evaluate.settings(cfg), paths, ["S01", "S02", "S03", "S04", "S05"])
     assert summary["n_subjects_in_statistics"] == 0
     meta = json.loads((paths.evaluate_dir / "meta.json").read_text())
     assert "no subject is left in the statistics" in meta["note"]
     assert pd.read_csv(paths.evaluate_dir / "rmse.csv").empty
-    report.run(cfg, paths, ["S01", "S02", "S03", "S04", "S05"])
+    report.run(report.settings(cfg), paths, ["S01", "S02", "S03", "S04", "S05"])
     assert "(no rows)" in (paths.report_dir / "table1.md").read_text()
     assert "subject excluded" in (paths.report_dir / "qc.md").read_text()
 
@@ -142,9 +142,9 @@ def test_a_pose_every_subject_loses_leaves_the_other_poses_with_a_note(tmp_path)
         f = paths.registered_pose(s, "EOS_45")
         f.parent.mkdir(parents=True, exist_ok=True)
         f.write_text(json.dumps({"bones": {"patella": {"flagged": True, "flag_reasons": ["x"]}}}))
-    summary = evaluate.run(cfg, paths, ["S01", "S02", "S03", "S04", "S05"])
+    summary = evaluate.run(evaluate.settings(cfg), paths, ["S01", "S02", "S03", "S04", "S05"])
     assert summary["n_subjects_in_statistics"] == 5
     meta = json.loads((paths.evaluate_dir / "meta.json").read_text())
     assert meta["evaluation_poses"] == ["EOS_20", "EOS_60"] and meta["emptied_poses"] == ["EOS_45"]
-    report.run(cfg, paths, ["S01", "S02", "S03", "S04", "S05"])
+    report.run(report.settings(cfg), paths, ["S01", "S02", "S03", "S04", "S05"])
     assert "no subject is left at EOS_45" in (paths.report_dir / "table1.md").read_text()

@@ -68,15 +68,13 @@ def test_stage_contract_and_outputs(knee, tmp_path):
     cfg, paths = _write_subject(knee, tmp_path)
     assert stage.STAGE == "trochlea" and stage.PER_SUBJECT is True
     s = stage.settings(cfg)
-    json.dumps(s)
-    for key in ("tf_window_deg", "side_gap_search_mm", "min_patch_area_mm2", "dense_spacing_mm"):
-        assert key in s, key
-    assert s["extension_pose"] == "EOS_0" and s["flexion_pose"] == "EOS_90"
+    assert set(json.loads(json.dumps(s.values()))) == {"trochlea", "poses"}
+    assert stage._calibration_pair(s) == ("EOS_0", "EOS_90")
     ins = stage.inputs(cfg, paths, SUBJECT)
     assert paths.registered_pose(SUBJECT, "EOS_0") in ins
     assert paths.canonical_landmarks(SUBJECT) in ins
     outs = stage.outputs(cfg, paths, SUBJECT)
-    summary = stage.run(cfg, paths, SUBJECT)
+    summary = stage.run(s, paths, SUBJECT)  # the runner hands run only the declared settings
     assert all(p.is_file() for p in outs)
     assert summary["hinge_angle_to_epicondylar_deg"] < 1e-3
 
