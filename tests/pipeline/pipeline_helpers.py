@@ -46,13 +46,16 @@ def kneepipe(*args: str, check: bool = True) -> subprocess.CompletedProcess:
     return res
 
 
-def comparable_outputs(output: Path) -> dict[str, object]:
-    """Every output file of a run: CSV as DataFrames, JSON without timings, the rest as bytes
-    (figures included: they are byte-reproducible)."""
+def comparable_outputs(output: Path, subject: str | None = None) -> dict[str, object]:
+    """Every output file of a run (or only the files of one subject, ``<stage>/<subject>/...``):
+    CSV as DataFrames, JSON without timings, the rest as bytes (figures included: they are
+    byte-reproducible)."""
     files: dict[str, object] = {}
     for p in sorted(output.rglob("*")):
         rel = p.relative_to(output).as_posix()
         if not p.is_file() or rel.startswith(".kneepipe") or p.name == "manifest.json":
+            continue
+        if subject is not None and rel.split("/")[1:2] != [subject]:
             continue
         if p.suffix == ".csv":
             frame = pd.read_csv(p)

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import json
 import os
+import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -127,6 +129,27 @@ def test_dry_run_after_an_input_change(reference_run: dict, tmp_path: Path) -> N
     assert "S01" not in res.stderr.split("dry run:")[0]
 
 
+def test_a_code_edit_reruns_only_the_stages_that_run_that_code(
+    reference_run: dict, tmp_path: Path
+) -> None:
+    # stand in for an edit of kneepipe/models/tf.py: every record that fingerprinted it now
+    # remembers other bytes (editing the source itself would race the other test workers)
+    study = sample_study(tmp_path)
+    shutil.copytree(reference_run["output"], tmp_path / "output")
+    edited = "kneepipe/models/tf.py"
+    for rec_path in (tmp_path / "output" / ".kneepipe" / "units").rglob("*.json"):
+        rec = json.loads(rec_path.read_text())
+        if edited in rec.get("code", {}):
+            rec["code"][edited] = "0" * 64
+            rec_path.write_text(json.dumps(rec))
+    res = kneepipe("run", str(study), "--dry-run")
+    would = re.findall(r"would run ([a-z]+) +(\S+) ", res.stderr)
+    stages = {stage for stage, _ in would}
+    assert stages == {"calibrate", "predict", "gather", "evaluate", "report"}, res.stderr
+    assert {s for st, s in would if st == "calibrate"} == set(SUBJECTS)
+    assert f"code changed: {edited}" in res.stderr
+
+
 def test_matches_golden_files(reference_run: dict) -> None:
     out = reference_run["output"]
     keys = ["subject", "source", "pose", "measure"]
@@ -150,12 +173,14 @@ def test_matches_golden_files(reference_run: dict) -> None:
 def test_executors_give_identical_outputs(
     reference_run: dict, tmp_path: Path, executor: str
 ) -> None:
-    study = sample_study(tmp_path)
+    # one subject's chain: what an executor could change (its process, threads, pickling) is
+    # per unit; the study units' inputs are then the same files (test_matches_golden_files)
+    study = sample_study(tmp_path, subjects=["S03"])
     args = ["--workers", "1"] if executor == "local-1" else ["--executor", "dask"]
     kneepipe("run", str(study), *args)
-    ref = comparable_outputs(reference_run["output"])
-    got = comparable_outputs(tmp_path / "output")
-    assert sorted(got) == sorted(ref)
+    ref = comparable_outputs(reference_run["output"], subject="S03")
+    got = comparable_outputs(tmp_path / "output", subject="S03")
+    assert sorted(got) == sorted(ref) and len(ref) >= 25  # meshes, poses, fits, models, ...
     for name, value in ref.items():
         if isinstance(value, pd.DataFrame):
             pd.testing.assert_frame_equal(got[name], value, check_exact=True, obj=name)
@@ -164,11 +189,15 @@ def test_executors_give_identical_outputs(
 
 
 def test_a_bad_subject_is_isolated_and_reported(reference_run: dict, tmp_path: Path) -> None:
+    # the reference run's outputs with S02's tibia mesh broken afterwards: S01 and S03 stay
+    # cached, S02 fails, the study units re-run without it
     study = sample_study(tmp_path, copy_inputs=True)
+    shutil.copytree(reference_run["output"], tmp_path / "output")
     (tmp_path / "subjects" / "S02" / "mri" / "tibia.stl").write_bytes(b"solid truncated\nfacet")
-    res = kneepipe("run", str(study), check=False)
+    res = kneepipe("run", str(study), "--verbose", check=False)
     assert res.returncode == 1
     assert "failed: import S02" in res.stderr and "tibia.stl" in res.stderr
+    assert "ran import    S01" not in res.stderr and "ran evaluate" in res.stderr
     out = tmp_path / "output"
     meta = json.loads((out / "evaluate" / "meta.json").read_text())
     assert meta["excluded"]["S02"].startswith("import failed")

@@ -128,8 +128,9 @@ def test_written_outlines_import_and_noise_matches_model(subject: Path) -> None:
 @pytest.mark.slow
 @pytest.mark.parametrize("seed", [2019, 7, 123])
 def test_generated_cohorts_import(tmp_path: Path, seed: int) -> None:
-    """Three seeds x 2 subjects, every outline file through import's reader."""
-    generate_cohort(tmp_path, 2, seed)
+    """Three seeds, one subject each (30 outline files), every outline through import's reader
+    (more noise seeds, cheaper: test_outlines_of_a_real_subject_for_several_noise_seeds)."""
+    generate_cohort(tmp_path, 1, seed)
     for folder in sorted((tmp_path / "subjects").iterdir()):
         _assert_importable(folder)
     assert imaging.MIN_POLYLINE_POINTS == MIN_POINTS
