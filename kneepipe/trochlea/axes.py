@@ -117,8 +117,9 @@ kept as a diagnostic only.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import warnings
-from collections.abc import Mapping
+from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -410,6 +411,152 @@ def fit_policy(surface: str) -> dict[str, object]:
     }
 
 
+#: Messages of :func:`kneepipe.geometry.fits.cylinder_from_points` errors that are properties of
+#: the patch, not of the start: the multi-start re-raises them instead of trying the next start.
+_PATCH_ERRORS: tuple[str, ...] = (
+    "too few points",
+    "points are planar",
+    "collinear",
+    "normals are all parallel",
+)
+
+
+def _seed_directions(
+    normals: FloatArray, ml_dir: FloatArray, seed_angles_deg: tuple[float, ...]
+) -> list[tuple[str, FloatArray | None]]:
+    """The multi-start's initial axes: ``("normals", None)`` (the normals-based estimate of
+    :func:`cylinder_from_points`), then ``("ml<angle>", (3,) unit)`` for the ML direction rotated
+    by each angle (deg) about the facet's mean normal (made normal to ML; femur mesh frame)."""
+    m = ml_dir
+    u = normals.mean(axis=0)
+    u = u - (u @ m) * m
+    u = (
+        u / np.linalg.norm(u)
+        if np.linalg.norm(u) > 1e-9
+        else np.cross(m, np.eye(3)[np.argmin(np.abs(m))])
+    )
+    starts: list[tuple[str, FloatArray | None]] = [("normals", None)]
+    starts += [(f"ml{a:+g}", axis_angle_matrix(u, np.radians(a)) @ m) for a in seed_angles_deg]
+    return starts
+
+
+def _start_fits(
+    points: FloatArray,
+    normals: FloatArray,
+    starts: list[tuple[str, FloatArray | None]],
+    errors: list[str],
+    *,
+    robust: bool,
+    min_points: int,
+    axis_sd_warn_deg: float,
+) -> Iterator[tuple[str, CylinderFit]]:
+    """Free cylinder of each start in turn, lazily: ``(start name, fit)`` of those that converge.
+
+    A start that fails appends ``"<name>: <message>"`` to ``errors``; a failure that is a
+    property of the patch (:data:`_PATCH_ERRORS`) is raised (it would fail every start).
+    """
+    for name, seed in starts:
+        try:
+            fit = cylinder_from_points(
+                points,
+                normals,
+                initial_direction=seed,
+                robust=robust,
+                min_points=min_points,
+                axis_sd_warn_deg=axis_sd_warn_deg,
+                warn=False,
+            )
+        except ValueError as exc:
+            if any(k in str(exc) for k in _PATCH_ERRORS):
+                raise
+            errors.append(f"{name}: {exc}")
+            continue
+        yield name, fit
+
+
+def _best_start(
+    runs: Iterable[tuple[str, CylinderFit]],
+    points: FloatArray,
+    ml_dir: FloatArray,
+    robust: bool,
+    max_angle_to_ml_deg: float | None,
+    errors: list[str],
+) -> tuple[str, CylinderFit]:
+    """The start with the smallest residual scale (:func:`_score`), preferring axes within
+    ``max_angle_to_ml_deg`` of ML (a warning is recorded when none is); the first of equals.
+    The direction is returned pointing laterally (``direction . ml_dir >= 0``)."""
+    best: tuple[tuple[int, float], str, CylinderFit] | None = None
+    for name, fit in runs:
+        score = _score(fit, points, robust)
+        ang = float(np.degrees(np.arccos(np.clip(abs(fit.direction @ ml_dir), 0.0, 1.0))))
+        plausible = max_angle_to_ml_deg is None or ang <= max_angle_to_ml_deg
+        key = (0 if plausible else 1, score)
+        if best is None or key < best[0]:
+            best = (key, name, fit)
+    if best is None:
+        raise ValueError("no start converged to a cylinder: " + "; ".join(errors))
+    (rank, _), seed_name, fit = best
+    if rank:
+        fit = dataclasses.replace(
+            fit,
+            warnings=(
+                *fit.warnings,
+                f"no start gave an axis within {max_angle_to_ml_deg:g} deg of the ML direction",
+            ),
+        )
+    direction = fit.direction if fit.direction @ ml_dir >= 0 else -fit.direction
+    fit = CylinderFit(
+        point=fit.point,
+        direction=direction,
+        radius=fit.radius,
+        rms_mm=fit.rms_mm,
+        n_points=fit.n_points,
+        axis_sd_deg=fit.axis_sd_deg,
+        radius_sd_mm=fit.radius_sd_mm,
+        converged=fit.converged,
+        iterations=fit.iterations,
+        warnings=fit.warnings,
+    )
+    return seed_name, fit
+
+
+def _constrained_facet(
+    points: FloatArray,
+    con: CylinderFit,
+    reason: str,
+    ml_constrained: bool,
+    free: CylinderFit | None,
+) -> FacetFit:
+    """The :class:`FacetFit` of an ML-constrained refit ``con`` of a patch (mm): its notes
+    (the fallback warning unless the policy requested it, a radius outside the range), issued
+    as :class:`FitWarning`; ``reason`` is the free fit's implausibility."""
+    notes = [
+        f"free cylinder implausible ({reason}): refitted with the axis fixed to ML "
+        f"(radius {con.radius:.1f} mm, rms {con.rms_mm:.2f} mm)",
+        *con.warnings,
+    ]
+    lo, hi = RADIUS_RANGE_MM
+    if not lo <= con.radius <= hi:
+        notes.append(
+            f"ML-constrained radius {con.radius:.1f} mm is also outside {lo:g}-{hi:g} mm: "
+            "check the selection"
+        )
+    if ml_constrained:
+        notes = notes[1:]  # requested, not a fallback: nothing to warn about
+    con = dataclasses.replace(con, warnings=tuple(notes))
+    for note in con.warnings:
+        warnings.warn(note, FitWarning, stacklevel=3)
+    return FacetFit(
+        cylinder=con,
+        centre=facet_centre(con, points),
+        seed="ml",
+        angle_to_ml_deg=0.0,
+        fit="ml_constrained",
+        fit_reason=reason,
+        free=free,
+    )
+
+
 def fit_facet(
     points: ArrayLike,
     normals: ArrayLike,
@@ -425,6 +572,7 @@ def fit_facet(
     fallback_limits: Mapping[str, object] | None = None,
     constrained_max_normal_tilt_deg: float | None = None,
     constrained_max_radius_mm: float | None = None,
+    free_diagnostics: bool = True,
 ) -> FacetFit:
     """Multi-start cylinder fit of one facet patch and its facet centre.
 
@@ -465,6 +613,14 @@ def fit_facet(
         Upper bound of the ML-constrained fit's radius (mm;
         :func:`kneepipe.geometry.fits.cylinder_with_axis`): a nearly flat patch then gets the
         centre of the flattest plausible profile instead of one tens of mm away. None: no bound.
+    free_diagnostics : bool
+        With ``ml_constrained``: compute the free multi-start in full for ``free`` and
+        ``fit_reason`` (default). False (speed, when only the constrained cylinder and the
+        centre are wanted, as in :func:`centre_margin_sensitivity`): the starts run only until
+        the first converges, which raises exactly when the full multi-start would; ``free`` is
+        then None and ``fit_reason`` has no free-fit reasons. The cylinder and the centre are
+        the same either way (the free fit is used only if the constrained refit fails, and
+        then computed in full).
 
     Returns
     -------
@@ -484,73 +640,40 @@ def fit_facet(
     m = unit_vector(ml_dir, "ml_dir")
     if len(p) < min_points:
         raise ValueError(f"too few points for a facet fit: got {len(p)}, need {min_points}")
-    u = nrm.mean(axis=0)
-    u = u - (u @ m) * m
-    u = (
-        u / np.linalg.norm(u)
-        if np.linalg.norm(u) > 1e-9
-        else np.cross(m, np.eye(3)[np.argmin(np.abs(m))])
-    )
-    starts: list[tuple[str, FloatArray | None]] = [("normals", None)]
-    starts += [(f"ml{a:+g}", axis_angle_matrix(u, np.radians(a)) @ m) for a in seed_angles_deg]
-    best: tuple[float, str, CylinderFit] | None = None
     errors: list[str] = []
-    for name, seed in starts:
-        try:
-            fit = cylinder_from_points(
-                p,
-                nrm,
-                initial_direction=seed,
-                robust=robust,
-                min_points=min_points,
-                axis_sd_warn_deg=axis_sd_warn_deg,
-                warn=False,
-            )
-        except ValueError as exc:
-            msg = str(exc)
-            if any(
-                k in msg
-                for k in (
-                    "too few points",
-                    "points are planar",
-                    "collinear",
-                    "normals are all parallel",
-                )
-            ):
-                raise  # properties of the patch, not of the start
-            errors.append(f"{name}: {exc}")
-            continue
-        score = _score(fit, p, robust)
-        ang = float(np.degrees(np.arccos(np.clip(abs(fit.direction @ m), 0.0, 1.0))))
-        plausible = max_angle_to_ml_deg is None or ang <= max_angle_to_ml_deg
-        key = (0 if plausible else 1, score)
-        if best is None or key < best[0]:
-            best = (key, name, fit)
-    if best is None:
-        raise ValueError("no start converged to a cylinder: " + "; ".join(errors))
-    (rank, _), seed_name, fit = best
-    if rank:
-        fit = dataclasses.replace(
-            fit,
-            warnings=(
-                *fit.warnings,
-                f"no start gave an axis within {max_angle_to_ml_deg:g} deg of the ML direction",
-            ),
-        )
-    direction = fit.direction if fit.direction @ m >= 0 else -fit.direction
-    fit = CylinderFit(
-        point=fit.point,
-        direction=direction,
-        radius=fit.radius,
-        rms_mm=fit.rms_mm,
-        n_points=fit.n_points,
-        axis_sd_deg=fit.axis_sd_deg,
-        radius_sd_mm=fit.radius_sd_mm,
-        converged=fit.converged,
-        iterations=fit.iterations,
-        warnings=fit.warnings,
+    runs: Iterable[tuple[str, CylinderFit]] = _start_fits(
+        p,
+        nrm,
+        _seed_directions(nrm, m, seed_angles_deg),
+        errors,
+        robust=robust,
+        min_points=min_points,
+        axis_sd_warn_deg=axis_sd_warn_deg,
     )
-    angle = float(np.degrees(np.arccos(np.clip(abs(direction @ m), 0.0, 1.0))))
+
+    def constrained() -> CylinderFit:
+        return _constrained(
+            sagittal_points(p, nrm, m, constrained_max_normal_tilt_deg, min_points),
+            m,
+            robust,
+            min_points,
+            constrained_max_radius_mm,
+        )
+
+    con: CylinderFit | ValueError | None = None  # the constrained refit, once tried
+    if ml_constrained and not free_diagnostics:
+        first = next(iter(runs), None)  # raises as the full multi-start would
+        if first is None:
+            raise ValueError("no start converged to a cylinder: " + "; ".join(errors))
+        try:
+            con = constrained()
+        except ValueError as exc:
+            con = exc  # the free fit is the result: run the other starts as well
+            runs = itertools.chain([first], runs)
+        else:
+            return _constrained_facet(p, con, "ML-constrained fit requested", True, None)
+    seed_name, fit = _best_start(runs, p, m, robust, max_angle_to_ml_deg, errors)
+    angle = float(np.degrees(np.arccos(np.clip(abs(fit.direction @ m), 0.0, 1.0))))
     reasons = (
         plausibility(
             fit, angle, convex_share=convex_fraction(fit, p, nrm), **dict(fallback_limits or {})
@@ -563,13 +686,10 @@ def fit_facet(
         if ml_constrained:  # the policy, not a fallback: the free fit is a diagnostic only
             reason = "ML-constrained fit requested" + (f" (free fit: {reason})" if reason else "")
         try:
-            con = _constrained(
-                sagittal_points(p, nrm, m, constrained_max_normal_tilt_deg, min_points),
-                m,
-                robust,
-                min_points,
-                constrained_max_radius_mm,
-            )
+            if con is None:
+                con = constrained()
+            if isinstance(con, ValueError):
+                raise con
         except ValueError as exc:
             note = (
                 f"free cylinder implausible ({reason}) and the ML-constrained refit failed: {exc}"
@@ -584,31 +704,7 @@ def fit_facet(
                 fit="free",
                 fit_reason=f"implausible ({reason}); constrained refit failed",
             )
-        notes = [
-            f"free cylinder implausible ({reason}): refitted with the axis fixed to ML "
-            f"(radius {con.radius:.1f} mm, rms {con.rms_mm:.2f} mm)",
-            *con.warnings,
-        ]
-        lo, hi = RADIUS_RANGE_MM
-        if not lo <= con.radius <= hi:
-            notes.append(
-                f"ML-constrained radius {con.radius:.1f} mm is also outside {lo:g}-{hi:g} mm: "
-                "check the selection"
-            )
-        if ml_constrained:
-            notes = notes[1:]  # requested, not a fallback: nothing to warn about
-        con = dataclasses.replace(con, warnings=tuple(notes))
-        for note in con.warnings:
-            warnings.warn(note, FitWarning, stacklevel=2)
-        return FacetFit(
-            cylinder=con,
-            centre=facet_centre(con, p),
-            seed="ml",
-            angle_to_ml_deg=0.0,
-            fit="ml_constrained",
-            fit_reason=reason,
-            free=fit,
-        )
+        return _constrained_facet(p, con, reason, ml_constrained, fit)
     for note in fit.warnings:
         warnings.warn(note, FitWarning, stacklevel=2)
     return FacetFit(
@@ -628,8 +724,9 @@ def centre_margin_sensitivity(
 ) -> float | None:
     """Facet-centre movement (mm per mm of selection margin) when the patch is shrunk.
 
-    The patch is refitted (:func:`fit_facet`, same options) without its points within
-    ``step_mm`` of the margin, i.e. of the patch's largest excess gap. The target of a facet
+    The patch is refitted (:func:`fit_facet`, same options, ``free_diagnostics=False``: an
+    ML-constrained facet's free multi-start is not needed for its centre) without its points
+    within ``step_mm`` of the margin, i.e. of the patch's largest excess gap. The target of a facet
     centre is a property of the patch's extent as much as of the surface: on a facet whose
     sagittal curvature varies along the groove, a small change of the gap field (0.1-0.2 mm of
     mesh error or pose error) moves the boundary and with it the centre. The axis SD of the
@@ -664,7 +761,12 @@ def centre_margin_sensitivity(
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", FitWarning)
         try:
-            sub = fit_facet(p[keep], np.asarray(normals, float)[keep], ml_dir, **fit_options)
+            sub = fit_facet(
+                p[keep],
+                np.asarray(normals, float)[keep],
+                ml_dir,
+                **{**fit_options, "free_diagnostics": False},  # only the centre is used
+            )
         except ValueError:
             return None
     return float(np.linalg.norm(sub.centre - facet.centre) / step_mm)

@@ -232,3 +232,38 @@ def test_a_concave_free_cylinder_falls_back_and_a_convex_one_does_not():
     assert any("concave" in m for m in msgs)
     # without the fallback the concave cylinder is kept: the rule is what rejects it
     assert _fit(pts, -radial, fallback=False)[0].fit == "free"
+
+
+@pytest.mark.parametrize("surface", ["ffc_medial", "tf_flexion_lateral"])
+def test_constrained_fit_without_free_diagnostics_is_the_same_fit(surface):
+    # free_diagnostics=False (centre_margin_sensitivity) skips the free multi-start's other
+    # starts: the constrained cylinder and the centre are bit-identical, only ``free`` is gone
+    pts, nrm = _condyle(40.0, 16.0, 20.0, 20.0, 0.2, seed=1)
+    opts = dict(robust=True, **fit_policy(surface))
+    full, _ = _fit(pts, nrm, **opts)
+    lean, _ = _fit(pts, nrm, free_diagnostics=False, **opts)
+    assert full.fit == lean.fit == "ml_constrained"
+    assert lean.free is None and full.free is not None
+    assert np.array_equal(lean.centre, full.centre)
+    assert lean.cylinder.to_dict() == full.cylinder.to_dict()
+    # errors of the patch are raised as by the full multi-start
+    with pytest.raises(ValueError, match="too few points"):
+        fit_facet(pts[:10], nrm[:10], ML, free_diagnostics=False, **opts)
+
+
+def test_constrained_fit_without_free_diagnostics_falls_back_to_the_full_free_fit():
+    # a constrained refit that fails (a profile straight along ML): the free fit is the result,
+    # the best of ALL starts, as with the diagnostics
+    pts, nrm = _strip(60.0, 14.0, 20.0, 0.05)
+    opts = dict(robust=False, **fit_policy("ffc_medial"))
+    with pytest.MonkeyPatch.context() as mp:
+        from kneepipe.trochlea import axes
+
+        def failing(*a, **k):
+            raise ValueError("constrained refit failed (test)")
+
+        mp.setattr(axes, "_constrained", failing)
+        full, _ = _fit(pts, nrm, **opts)
+        lean, _ = _fit(pts, nrm, free_diagnostics=False, **opts)
+    assert full.fit == lean.fit == "free" and "constrained refit failed" in lean.fit_reason
+    assert lean.to_dict() == full.to_dict() and np.array_equal(lean.centre, full.centre)
