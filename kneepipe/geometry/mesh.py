@@ -121,6 +121,44 @@ def closest_points_on_triangles(points: ArrayLike, triangles: ArrayLike) -> Floa
     return out
 
 
+def first_occurrences(ids: IntArray) -> IntArray:
+    """Each row of ``ids`` without its repeats: first occurrences, in their order (padded).
+
+    The faces around a point's nearest vertices repeat (a face is incident to up to three of
+    them; ``Surface.incident_faces`` pads each vertex's list with its first face), so the
+    narrow phase tested most triangles two or three times. Removing the later repeats leaves
+    ``argmin`` over the candidates unchanged: ``argmin`` picks the first of equal distances,
+    and a repeat is never before its first occurrence; the closest point, its distance and its
+    face are bit-identical.
+
+    Parameters
+    ----------
+    ids : (m, c) int
+        Candidate ids per row.
+
+    Returns
+    -------
+    (m, w) int
+        ``w`` = the most distinct ids of a row; a row with fewer is padded at the end with its
+        first id (a repeat, again never the first of equal distances).
+    """
+    ids = np.asarray(ids, dtype=np.int64)
+    if ids.size == 0:
+        return ids
+    order = np.argsort(ids, axis=1, kind="stable")  # equal ids: in their order in the row
+    in_order = np.take_along_axis(ids, order, axis=1)
+    first = np.ones(ids.shape, dtype=bool)
+    first[:, 1:] = in_order[:, 1:] != in_order[:, :-1]
+    keep = np.empty(ids.shape, dtype=bool)
+    np.put_along_axis(keep, order, first, axis=1)
+    n_kept = keep.sum(axis=1)
+    width = int(n_kept.max())
+    front = np.argsort(~keep, axis=1, kind="stable")[:, :width]  # kept ones first, in order
+    out = np.take_along_axis(ids, front, axis=1)
+    pad = np.arange(width)[None, :] >= n_kept[:, None]
+    return np.where(pad, ids[:, :1], out)
+
+
 class Surface:
     """A triangle mesh with cached query structures (k-d tree, trimesh, fcl BVH).
 
@@ -209,7 +247,7 @@ class Surface:
             q = p[lo : lo + chunk]
             _, nv = self.kdtree.query(q, k=k)
             nv = nv.reshape(len(q), k)
-            faces = self.incident_faces[nv].reshape(len(q), -1)  # (m, k * valence)
+            faces = first_occurrences(self.incident_faces[nv].reshape(len(q), -1))  # (m, c)
             tri = self.vertices[self.faces[faces]]  # (m, c, 3, 3)
             cp = closest_points_on_triangles(q[:, None, :], tri)
             d2 = np.einsum("mci,mci->mc", cp - q[:, None, :], cp - q[:, None, :])

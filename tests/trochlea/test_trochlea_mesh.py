@@ -74,3 +74,35 @@ def test_local_narrow_phase_equals_exact(sphere):
     ok = np.isfinite(d_exact)
     np.testing.assert_allclose(d_fast[ok], d_exact[ok], atol=1e-9)
     np.testing.assert_allclose(cp_fast[ok], cp_exact[ok], atol=1e-6)
+
+
+def test_first_occurrences_keeps_the_first_of_each_id_in_order():
+    from kneepipe.geometry.mesh import first_occurrences
+
+    ids = np.array([[5, 3, 5, 7, 3, 3], [2, 2, 2, 2, 2, 2], [9, 1, 4, 1, 9, 8]])
+    np.testing.assert_array_equal(
+        first_occurrences(ids), [[5, 3, 7, 5], [2, 2, 2, 2], [9, 1, 4, 8]]
+    )
+
+
+def test_narrow_phase_without_repeated_faces_is_bit_identical(sphere):
+    # the narrow phase over every candidate face, repeats included (before first_occurrences),
+    # and the deduplicated one pick the same face: the same closest point and distance, exactly
+    from kneepipe.geometry.mesh import closest_points_on_triangles
+
+    rng = np.random.default_rng(5)
+    idx = rng.integers(0, len(sphere.vertices), 3000)
+    q = (
+        sphere.vertices[idx]
+        + rng.normal(0, 1, (3000, 3)) * rng.choice([0, 1e-3, 0.3, 4], 3000)[:, None]
+    )
+    _, nv = sphere.kdtree.query(q, k=8)
+    faces = sphere.incident_faces[nv].reshape(len(q), -1)
+    cp = closest_points_on_triangles(q[:, None, :], sphere.vertices[sphere.faces[faces]])
+    d2 = np.einsum("mci,mci->mc", cp - q[:, None, :], cp - q[:, None, :])
+    j = np.argmin(d2, axis=1)
+    rows = np.arange(len(q))
+    got_cp, got_d, got_face = sphere._closest_local(q, 8)
+    np.testing.assert_array_equal(got_face, faces[rows, j])
+    np.testing.assert_array_equal(got_cp, cp[rows, j])
+    np.testing.assert_array_equal(got_d, np.sqrt(d2[rows, j]))
