@@ -32,6 +32,7 @@ projected onto the plane normal to that direction.
 
 from __future__ import annotations
 
+import math
 import warnings
 from dataclasses import dataclass, field
 from typing import Any
@@ -41,6 +42,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 
 FloatArray = NDArray[np.float64]
+_Vec3 = tuple[float, float, float]
 
 #: Huber tuning constant (95 % efficiency at the normal distribution), in units of the scale.
 HUBER_K = 1.345
@@ -175,20 +177,34 @@ def _unit(v: ArrayLike, name: str) -> FloatArray:
     return v / n
 
 
+def _basis_floats(a: FloatArray) -> tuple[_Vec3, _Vec3]:
+    """:func:`_basis` as Python floats (the LM's per-step arithmetic: no numpy overhead).
+
+    The same IEEE operations in the same order as the numpy version had (its 3-vector dot
+    product, a BLAS ddot, sums left to right without FMA: checked bit for bit), so the fits
+    are bit-identical.
+    """
+    ax, ay, az = float(a[0]), float(a[1]), float(a[2])
+    if not (math.isfinite(ax) and math.isfinite(ay) and math.isfinite(az)):
+        i = int(np.argmin(np.abs(a)))  # NaN: np.argmin's choice (the first NaN)
+    else:
+        bx, by, bz = abs(ax), abs(ay), abs(az)
+        i = 0 if bx <= by and bx <= bz else (1 if by <= bz else 2)  # first of the smallest
+    if i == 0:
+        ux, uy, uz = 0.0, az, -ay
+    elif i == 1:
+        ux, uy, uz = -az, 0.0, ax
+    else:
+        ux, uy, uz = ay, -ax, 0.0
+    s = math.sqrt((ux * ux + uy * uy) + uz * uz)
+    ux, uy, uz = ux / s, uy / s, uz / s
+    return (ux, uy, uz), (ay * uz - az * uy, az * ux - ax * uz, ax * uy - ay * ux)
+
+
 def _basis(a: FloatArray) -> tuple[FloatArray, FloatArray]:
     """Two unit vectors completing unit ``a`` to a right-handed orthonormal basis (e1, e2, a)."""
-    # Hand-written cross products: np.cross is slow for single 3-vectors (hot loop).
-    ax, ay, az = float(a[0]), float(a[1]), float(a[2])
-    i = int(np.argmin(np.abs(a)))
-    if i == 0:
-        e1 = np.array([0.0, az, -ay])
-    elif i == 1:
-        e1 = np.array([-az, 0.0, ax])
-    else:
-        e1 = np.array([ay, -ax, 0.0])
-    e1 /= np.sqrt(e1 @ e1)
-    e2 = np.array([ay * e1[2] - az * e1[1], az * e1[0] - ax * e1[2], ax * e1[1] - ay * e1[0]])
-    return e1, e2
+    e1, e2 = _basis_floats(a)
+    return np.array(e1), np.array(e2)
 
 
 def _extent(points: FloatArray) -> float:
@@ -386,17 +402,15 @@ def _circle_2d(uv: FloatArray) -> tuple[FloatArray, float]:
 
 
 _Frame = tuple[FloatArray, FloatArray, FloatArray, FloatArray]
+#: Smallest positive normal double: the distance floor of a point on the axis (mm).
+_TINY = float(np.finfo(float).tiny)
 
 
 def _frame(p: FloatArray, x0: FloatArray, a: FloatArray) -> _Frame:
     """Coordinates ``(x, y, z)`` of the points in the LSGE local frame of axis (x0, a) and
     their distance ``rho`` (n,) from the axis (mm)."""
-    e1, e2 = _basis(a)
-    q = p - x0
-    x, y, z = q @ e1, q @ e2, q @ a
-    rho = np.hypot(x, y)
-    rho = np.where(rho > 0.0, rho, np.finfo(float).tiny)
-    return x, y, z, rho
+    trial = _Trial(np.ascontiguousarray(p.T), x0, a)
+    return trial.x, trial.y, trial.z, trial.rho
 
 
 def _jacobian(frame: _Frame) -> FloatArray:
@@ -411,9 +425,63 @@ def _local(p: FloatArray, x0: FloatArray, a: FloatArray) -> tuple[FloatArray, Fl
     return frame[3], _jacobian(frame)
 
 
+class _Trial:
+    """One axis ``(x0, a)`` (mm, unit) tried by the LM: the points' distances from it, and on
+    demand their coordinates along it and the Jacobian.
+
+    Computes exactly what :func:`_frame` and :func:`_jacobian` did, in the same floating-point
+    operations (so the fits stay bit-identical), but lazily: a rejected LM trial needs only the
+    distances ``rho`` (n,) for its cost, not ``z`` (n,) nor the (n, 5) Jacobian.
+
+    Parameters
+    ----------
+    pT : (3, n) float
+        The points, transposed and C-contiguous (mm).
+    x0 : (3,) float
+        Axis point (mm).
+    a : (3,) float
+        Unit axis direction.
+    """
+
+    __slots__ = ("_z", "a", "basis", "q", "rho", "x", "x0", "y")
+
+    def __init__(self, pT: FloatArray, x0: FloatArray, a: FloatArray) -> None:
+        self.x0, self.a = x0, a
+        self.basis = _basis_floats(a)  # e1, e2 of the local frame, for _apply_step
+        e1, e2 = (np.array(e) for e in self.basis)
+        # q = p - x0, (n, 3) C order (the 2-D @ 1-D products below are BLAS gemv, whose
+        # rounding depends on the layout), filled by columns: a broadcast (n, 3) - (3,) runs an
+        # inner loop of 3 per row, several times slower
+        self.q = np.empty(pT.shape[::-1])
+        for i in range(3):
+            np.subtract(pT[i], x0[i], out=self.q[:, i])
+        self.x, self.y = self.q @ e1, self.q @ e2
+        rho = np.hypot(self.x, self.y)
+        self.rho = np.where(rho > 0.0, rho, _TINY)
+        self._z: FloatArray | None = None
+
+    @property
+    def z(self) -> FloatArray:
+        """Coordinate (n,) of the points along the axis from ``x0`` (mm)."""
+        if self._z is None:
+            self._z = self.q @ self.a
+        return self._z
+
+    def jacobian(self) -> FloatArray:
+        """Jacobian (n, 5) of ``rho``: :func:`_jacobian`'s columns, filled in place."""
+        x, y, z, rho = self.x, self.y, self.z, self.rho
+        J = np.empty((len(x), 5))
+        np.divide(-x, rho, out=J[:, 0])
+        np.divide(-y, rho, out=J[:, 1])
+        np.divide(-x * z, rho, out=J[:, 2])
+        np.divide(-y * z, rho, out=J[:, 3])
+        J[:, 4] = -1.0
+        return J
+
+
 def _huber_weights(res: FloatArray, k: float) -> FloatArray:
     a = np.abs(res)
-    return np.where(a <= k, 1.0, k / np.maximum(a, np.finfo(float).tiny))
+    return np.where(a <= k, 1.0, k / np.maximum(a, _TINY))
 
 
 def _huber_cost(res: FloatArray, k: float | None) -> float:
@@ -424,15 +492,46 @@ def _huber_cost(res: FloatArray, k: float | None) -> float:
 
 
 def _apply_step(
-    x0: FloatArray, a: FloatArray, r: float, step: FloatArray, centroid: FloatArray
+    x0: FloatArray,
+    a: FloatArray,
+    r: float,
+    step: FloatArray,
+    centroid: _Vec3,
+    basis: tuple[_Vec3, _Vec3],
 ) -> tuple[FloatArray, FloatArray, float]:
-    e1, e2 = _basis(a)
-    x0_new = x0 + step[0] * e1 + step[1] * e2
-    a_new = a + step[2] * e1 + step[3] * e2
-    a_new /= np.linalg.norm(a_new)
-    # Keep the axis point in the plane through the centroid normal to the axis.
-    x0_new = x0_new + ((centroid - x0_new) @ a_new) * a_new
-    return x0_new, a_new, r + float(step[4])
+    """The LSGE update: axis point shifted by ``step[:2]`` (mm) along ``basis``, axis tilted by
+    ``step[2:4]`` (rad) and renormalised, radius + ``step[4]`` (mm); then the axis point moved
+    along the axis into the plane through ``centroid`` normal to it.
+
+    Python floats, the operations of the numpy version in its order (3-vector dot products
+    and norms left to right, as BLAS ddot does them for three elements; checked bit for bit).
+    """
+    (e1x, e1y, e1z), (e2x, e2y, e2z) = basis
+    s0, s1, s2, s3, s4 = step.tolist()
+    x, y, z = x0.tolist()
+    x, y, z = (x + s0 * e1x) + s1 * e2x, (y + s0 * e1y) + s1 * e2y, (z + s0 * e1z) + s1 * e2z
+    u, v, w = a.tolist()
+    u, v, w = (u + s2 * e1x) + s3 * e2x, (v + s2 * e1y) + s3 * e2y, (w + s2 * e1z) + s3 * e2z
+    norm = math.sqrt((u * u + v * v) + w * w)
+    u, v, w = u / norm, v / norm, w / norm
+    cx, cy, cz = centroid
+    t = ((cx - x) * u + (cy - y) * v) + (cz - z) * w
+    x0_new = np.array([x + t * u, y + t * v, z + t * w])
+    return x0_new, np.array([u, v, w]), r + s4
+
+
+def _normal_equations(
+    trial: _Trial, res: FloatArray, k: float | None
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """``J^T W J`` (5, 5), ``J^T W d`` (5,) and the LM scaling ``D`` (5, 5, diagonal) at a trial
+    with residuals ``res`` (n,) (mm): ``W`` the Huber weights (identity when ``k`` is None)."""
+    J = trial.jacobian()
+    # J * 1 when unweighted: a copy, not J itself (J.T @ J would be a BLAS syrk, whose
+    # rounding differs from the gemm of the weighted case)
+    Jw = J.copy() if k is None else J * _huber_weights(res, k)[:, None]
+    JtJ = Jw.T @ J
+    D = np.diag(np.maximum(np.diag(JtJ), 1e-12 * np.trace(JtJ)))
+    return JtJ, Jw.T @ res, D
 
 
 def _lm(
@@ -446,19 +545,20 @@ def _lm(
     xtol: float,
     length: float,
 ) -> tuple[FloatArray, FloatArray, float, int, bool]:
-    """Levenberg-Marquardt (IRLS for Huber with threshold ``k``; plain LS when k is None)."""
+    """Levenberg-Marquardt (IRLS for Huber with threshold ``k``; plain LS when k is None).
+
+    The accepted trial (its distances, residuals and cost) is the next iteration's state:
+    each is computed once.
+    """
     lam = 1e-4
-    # the frame of the accepted trial step is the next iteration's: computed once
-    frame = _frame(p, x0, a)
+    pT = np.ascontiguousarray(p.T)
+    c = tuple(centroid.tolist())
+    scale = np.array([1.0, 1.0, length, length, 1.0])  # step (mm, rad) to mm
+    trial = _Trial(pT, x0, a)
+    res = trial.rho - r
+    cost = _huber_cost(res, k)
     for it in range(1, max_iterations + 1):
-        rho, J = frame[3], _jacobian(frame)
-        res = rho - r
-        w = np.ones(len(p)) if k is None else _huber_weights(res, k)
-        Jw = J * w[:, None]
-        JtJ = Jw.T @ J
-        g = Jw.T @ res
-        cost = _huber_cost(res, k)
-        D = np.diag(np.maximum(np.diag(JtJ), 1e-12 * np.trace(JtJ)))
+        JtJ, g, D = _normal_equations(trial, res, k)
         accepted = False
         for _ in range(40):
             try:
@@ -466,18 +566,19 @@ def _lm(
             except np.linalg.LinAlgError:
                 lam *= 10.0
                 continue
-            x0_n, a_n, r_n = _apply_step(x0, a, r, step, centroid)
-            frame_n = _frame(p, x0_n, a_n)
-            if _huber_cost(frame_n[3] - r_n, k) <= cost:
+            x0_n, a_n, r_n = _apply_step(x0, a, r, step, c, trial.basis)
+            trial_n = _Trial(pT, x0_n, a_n)
+            res_n = trial_n.rho - r_n
+            cost_n = _huber_cost(res_n, k)
+            if cost_n <= cost:
                 accepted = True
                 lam = max(lam / 10.0, 1e-15)
                 break
             lam *= 10.0
         if not accepted:
             return x0, a, r, it, True  # no decrease possible: a minimum to rounding
-        x0, a, r, frame = x0_n, a_n, r_n, frame_n
-        scaled = np.abs(step) * np.array([1.0, 1.0, length, length, 1.0])
-        if np.max(scaled) <= xtol * (1.0 + abs(r)):
+        x0, a, r, trial, res, cost = x0_n, a_n, r_n, trial_n, res_n, cost_n
+        if np.max(np.abs(step) * scale) <= xtol * (1.0 + abs(r)):
             return x0, a, r, it, True
     return x0, a, r, max_iterations, False
 

@@ -299,3 +299,55 @@ def test_cylinder_with_axis_radius_bound():
     apex = np.array([5.0, 147.0])  # the patch's middle: (5, -3 + 150)
     assert np.linalg.norm(fit.point[:2] - apex) == pytest.approx(60.0, abs=0.5)
     assert abs(fit.point[0] - 5.0) < 0.5  # on the patch's mean normal, not sideways
+
+
+def _basis_numpy(a):
+    """The numpy formulation the LM's float arithmetic replaces (reference)."""
+    i = int(np.argmin(np.abs(a)))
+    ax, ay, az = a
+    e1 = [np.array([0.0, az, -ay]), np.array([-az, 0.0, ax]), np.array([ay, -ax, 0.0])][i]
+    e1 /= np.sqrt(e1 @ e1)
+    return e1, np.array([ay * e1[2] - az * e1[1], az * e1[0] - ax * e1[2], ax * e1[1] - ay * e1[0]])
+
+
+def test_lm_step_arithmetic_is_bit_identical_to_numpy():
+    # _basis_floats / _apply_step use Python floats for speed; they must round exactly as the
+    # numpy version (3-vector BLAS dot products and norms), or the fits would change
+    from kneepipe.geometry.fits import _apply_step, _basis, _basis_floats
+
+    rng = np.random.default_rng(11)
+    for _ in range(3000):
+        a = rng.normal(size=3)
+        a /= np.linalg.norm(a)
+        if rng.random() < 0.1:
+            a[rng.integers(3)] = 0.0  # ties of the smallest component
+        e1, e2 = _basis_numpy(a)
+        np.testing.assert_array_equal(np.array(_basis_floats(a)), [e1, e2])
+        np.testing.assert_array_equal(np.array(_basis(a)), [e1, e2])
+        x0, c = rng.normal(0, 20, 3), rng.normal(0, 20, 3)
+        step = rng.normal(0, 1, 5) * rng.choice([1e-9, 1e-3, 1.0])
+        x_ref = x0 + step[0] * e1 + step[1] * e2
+        a_ref = a + step[2] * e1 + step[3] * e2
+        a_ref /= np.linalg.norm(a_ref)
+        x_ref = x_ref + ((c - x_ref) @ a_ref) * a_ref
+        x_new, a_new, r_new = _apply_step(x0, a, 20.0, step, tuple(c), _basis_floats(a))
+        np.testing.assert_array_equal(x_new, x_ref)
+        np.testing.assert_array_equal(a_new, a_ref)
+        assert r_new == 20.0 + float(step[4])
+
+
+def test_lm_trial_is_bit_identical_to_the_frame_and_jacobian():
+    from kneepipe.geometry.fits import _Trial
+
+    rng = np.random.default_rng(12)
+    p = rng.normal(0, 15, (777, 3))
+    x0, a = rng.normal(0, 5, 3), rng.normal(size=3)
+    a /= np.linalg.norm(a)
+    e1, e2 = _basis_numpy(a)
+    q = p - x0
+    x, y, z = q @ e1, q @ e2, q @ a
+    rho = np.hypot(x, y)
+    J = np.column_stack([-x / rho, -y / rho, -x * z / rho, -y * z / rho, -np.ones(len(x))])
+    trial = _Trial(np.ascontiguousarray(p.T), x0, a)
+    np.testing.assert_array_equal(trial.rho, rho)
+    np.testing.assert_array_equal(trial.jacobian(), J)
