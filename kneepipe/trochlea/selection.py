@@ -781,6 +781,27 @@ def _info(
     }
 
 
+def first_in_each_cell(cells: IntArray) -> IntArray:
+    """Indices (sorted) of the first row of each distinct row of ``cells`` (m, 3) int.
+
+    ``np.unique(cells, axis=0, return_index=True)`` (a stable sort: the first occurrence of
+    each row), computed on one int64 key per row (the cell's index in the bounding box of the
+    cells), which is several times faster than numpy's row-wise unique; the same indices.
+    """
+    cells = np.asarray(cells, dtype=np.int64)
+    if len(cells) == 0:
+        return np.zeros(0, dtype=np.int64)
+    lo = cells.min(axis=0)
+    span = cells.max(axis=0) - lo + 1
+    if float(span[0]) * float(span[1]) * float(span[2]) >= 2.0**62:  # key would overflow
+        _, first = np.unique(cells, axis=0, return_index=True)
+        return np.sort(first)
+    c = cells - lo
+    key = (c[:, 0] * span[1] + c[:, 1]) * span[2] + c[:, 2]
+    _, first = np.unique(key, return_index=True)
+    return np.sort(first)
+
+
 def face_samples(
     femur: Surface,
     ids: ArrayLike,
@@ -844,8 +865,7 @@ def face_samples(
         pts.append((0.5 * (lin + proj)).reshape(-1, 3))
         nrm.append(np.einsum("mk,fkd->fmd", w, tn).reshape(-1, 3))
     p, nv = np.concatenate(pts), np.concatenate(nrm)
-    _, first = np.unique(np.floor(p / spacing_mm).astype(np.int64), axis=0, return_index=True)
-    first = np.sort(first)
+    first = first_in_each_cell(np.floor(p / spacing_mm).astype(np.int64))
     p, nv = p[first], nv[first]
     nv /= np.maximum(np.linalg.norm(nv, axis=1, keepdims=True), 1e-12)
     return p, nv, float(face_area / len(p))

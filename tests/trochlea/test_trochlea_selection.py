@@ -404,3 +404,16 @@ def test_area_widening_stops_at_the_margin_that_covers_the_area(knee, surfaces, 
         margins.append(got["gap_margin_mm"])
     assert margins[0] <= margins[1] < margins[2]
     assert margins[1] - margins[0] < 0.2  # 1 mm^2 more area: a small step, not a jump
+
+
+def test_first_in_each_cell_is_numpy_rowwise_unique():
+    from kneepipe.trochlea.selection import first_in_each_cell
+
+    rng = np.random.default_rng(8)
+    for n in (0, 1, 7, 5000):
+        cells = np.floor(rng.normal(0, 6, (n, 3)) / 0.5).astype(np.int64)
+        if n:
+            _, ref = np.unique(cells, axis=0, return_index=True)
+        else:
+            ref = np.zeros(0, dtype=np.int64)
+        np.testing.assert_array_equal(first_in_each_cell(cells), np.sort(ref))
