@@ -37,6 +37,7 @@ BENCHES: list[tuple[str, list[str]]] = [
     ("bench_registration.py", ["--quick"]),
     ("bench_trochlea.py", []),
     ("bench_truth_errors.py", []),
+    ("bench_trochlea_stage.py", []),
     ("bench_conclusions.py", []),
     ("bench_registration_qc.py", []),
     ("bench_numerical_stability.py", []),
