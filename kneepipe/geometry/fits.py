@@ -488,7 +488,9 @@ def _huber_cost(res: FloatArray, k: float | None) -> float:
     if k is None:
         return float(res @ res)
     a = np.abs(res)
-    return float(np.sum(np.where(a <= k, a**2, 2.0 * k * a - k**2)))
+    # np.add.reduce and a * a: np.sum and a**2 without their Python-level overhead (the same
+    # pairwise sum and products: bit-identical)
+    return float(np.add.reduce(np.where(a <= k, a * a, (2.0 * k) * a - k**2)))
 
 
 def _apply_step(
