@@ -91,9 +91,14 @@ def closest_points_on_triangles(points: ArrayLike, triangles: ArrayLike) -> Floa
     """
     p = np.asarray(points, dtype=float)
     tri = np.asarray(triangles, dtype=float)
+    shape = np.broadcast_shapes(p.shape[:-1], tri.shape[:-2])
     a, b, c = tri[..., 0, :], tri[..., 1, :], tri[..., 2, :]
-    ab, ac = b - a, c - a
-    ap, bp, cp = p - a, p - b, p - c
+    # Elementwise work runs per coordinate, on (...)-shaped views: a (..., 3) operand broadcast
+    # against another (or a (...) factor against a (..., 3) one) makes numpy loop over 3
+    # elements at a time, several times slower. The values are the same, element by element;
+    # the dot products keep einsum over contiguous (..., 3) arrays (their rounding is einsum's).
+    ab, ac = _difference(b, a, shape), _difference(c, a, shape)
+    ap, bp, cp = _difference(p, a, shape), _difference(p, b, shape), _difference(p, c, shape)
 
     def dot(x: FloatArray, y: FloatArray) -> FloatArray:
         return np.einsum("...i,...i->...", x, y)
@@ -106,18 +111,36 @@ def closest_points_on_triangles(points: ArrayLike, triangles: ArrayLike) -> Floa
         denom = va + vb + vc
         v_in = np.where(denom != 0, vb / denom, 0.0)
         w_in = np.where(denom != 0, vc / denom, 0.0)
-        out = a + ab * v_in[..., None] + ac * w_in[..., None]  # interior
-        # Voronoi regions, lowest priority first so that the earlier tests of Ericson win.
-        w_bc = (d4 - d3) / ((d4 - d3) + (d5 - d6))
-        bc = (va <= 0) & (d4 - d3 >= 0) & (d5 - d6 >= 0)
-        out = np.where(bc[..., None], b + (c - b) * np.nan_to_num(w_bc)[..., None], out)
-        ac_r = (vb <= 0) & (d2 >= 0) & (d6 <= 0)
-        out = np.where(ac_r[..., None], a + ac * np.nan_to_num(d2 / (d2 - d6))[..., None], out)
-        out = np.where(((d6 >= 0) & (d5 <= d6))[..., None], c, out)
-        ab_r = (vc <= 0) & (d1 >= 0) & (d3 <= 0)
-        out = np.where(ab_r[..., None], a + ab * np.nan_to_num(d1 / (d1 - d3))[..., None], out)
-        out = np.where(((d3 >= 0) & (d4 <= d3))[..., None], b, out)
-        out = np.where(((d1 <= 0) & (d2 <= 0))[..., None], a, out)
+        w_bc = np.nan_to_num((d4 - d3) / ((d4 - d3) + (d5 - d6)))
+        t_ac = np.nan_to_num(d2 / (d2 - d6))
+        t_ab = np.nan_to_num(d1 / (d1 - d3))
+    # Voronoi regions, lowest priority first so that the earlier tests of Ericson win.
+    in_bc = (va <= 0) & (d4 - d3 >= 0) & (d5 - d6 >= 0)
+    in_ac = (vb <= 0) & (d2 >= 0) & (d6 <= 0)
+    at_c = (d6 >= 0) & (d5 <= d6)
+    in_ab = (vc <= 0) & (d1 >= 0) & (d3 <= 0)
+    at_b = (d3 >= 0) & (d4 <= d3)
+    at_a = (d1 <= 0) & (d2 <= 0)
+    out = np.empty((*shape, 3))
+    with np.errstate(over="ignore", invalid="ignore"):
+        for i in range(3):
+            ai, bi, ci = a[..., i], b[..., i], c[..., i]
+            o = ai + ab[..., i] * v_in + ac[..., i] * w_in  # interior
+            o = np.where(in_bc, bi + (ci - bi) * w_bc, o)
+            o = np.where(in_ac, ai + ac[..., i] * t_ac, o)
+            o = np.where(at_c, ci, o)
+            o = np.where(in_ab, ai + ab[..., i] * t_ab, o)
+            o = np.where(at_b, bi, o)
+            out[..., i] = np.where(at_a, ai, o)
+    return out
+
+
+def _difference(x: FloatArray, y: FloatArray, shape: tuple[int, ...]) -> FloatArray:
+    """``x - y`` of two broadcastable (..., 3) arrays as a C-contiguous ``shape + (3,)`` array,
+    computed per coordinate (the same values as ``x - y``)."""
+    out = np.empty((*shape, 3))
+    for i in range(3):
+        np.subtract(x[..., i], y[..., i], out=out[..., i])
     return out
 
 
@@ -250,7 +273,8 @@ class Surface:
             faces = first_occurrences(self.incident_faces[nv].reshape(len(q), -1))  # (m, c)
             tri = self.vertices[self.faces[faces]]  # (m, c, 3, 3)
             cp = closest_points_on_triangles(q[:, None, :], tri)
-            d2 = np.einsum("mci,mci->mc", cp - q[:, None, :], cp - q[:, None, :])
+            diff = _difference(cp, q[:, None, :], cp.shape[:-1])  # cp - q, per coordinate
+            d2 = np.einsum("mci,mci->mc", diff, diff)
             j = np.argmin(d2, axis=1)
             rows = np.arange(len(q))
             cps.append(cp[rows, j])

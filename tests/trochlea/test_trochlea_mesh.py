@@ -106,3 +106,49 @@ def test_narrow_phase_without_repeated_faces_is_bit_identical(sphere):
     np.testing.assert_array_equal(got_face, faces[rows, j])
     np.testing.assert_array_equal(got_cp, cp[rows, j])
     np.testing.assert_array_equal(got_d, np.sqrt(d2[rows, j]))
+
+
+def _closest_points_on_triangles_reference(p, tri):
+    """The broadcast (..., 3) formulation closest_points_on_triangles had (reference)."""
+    a, b, c = tri[..., 0, :], tri[..., 1, :], tri[..., 2, :]
+    ab, ac = b - a, c - a
+    ap, bp, cp = p - a, p - b, p - c
+    dot = lambda x, y: np.einsum("...i,...i->...", x, y)  # noqa: E731
+    d1, d2, d3, d4, d5, d6 = (
+        dot(ab, ap),
+        dot(ac, ap),
+        dot(ab, bp),
+        dot(ac, bp),
+        dot(ab, cp),
+        dot(ac, cp),
+    )
+    va, vb, vc = d3 * d6 - d5 * d4, d5 * d2 - d1 * d6, d1 * d4 - d3 * d2
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        denom = va + vb + vc
+        v_in = np.where(denom != 0, vb / denom, 0.0)
+        w_in = np.where(denom != 0, vc / denom, 0.0)
+        out = a + ab * v_in[..., None] + ac * w_in[..., None]
+        w_bc = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+        bc = (va <= 0) & (d4 - d3 >= 0) & (d5 - d6 >= 0)
+        out = np.where(bc[..., None], b + (c - b) * np.nan_to_num(w_bc)[..., None], out)
+        ac_r = (vb <= 0) & (d2 >= 0) & (d6 <= 0)
+        out = np.where(ac_r[..., None], a + ac * np.nan_to_num(d2 / (d2 - d6))[..., None], out)
+        out = np.where(((d6 >= 0) & (d5 <= d6))[..., None], c, out)
+        ab_r = (vc <= 0) & (d1 >= 0) & (d3 <= 0)
+        out = np.where(ab_r[..., None], a + ab * np.nan_to_num(d1 / (d1 - d3))[..., None], out)
+        out = np.where(((d3 >= 0) & (d4 <= d3))[..., None], b, out)
+        return np.where(((d1 <= 0) & (d2 <= 0))[..., None], a, out)
+
+
+def test_closest_points_on_triangles_is_bit_identical_to_the_broadcast_formulation():
+    from kneepipe.geometry.mesh import closest_points_on_triangles
+
+    rng = np.random.default_rng(6)
+    tri = rng.normal(0, 5, (500, 20, 3, 3))
+    tri[:, :2, 2] = tri[:, :2, 1]  # degenerate triangles: two equal corners
+    tri[:, 2:4, 2] = tri[:, 2:4, 0] + 1e-12
+    pts = rng.normal(0, 8, (500, 1, 3))
+    pts[:50, 0] = tri[:50, 5, 0]  # on a corner
+    np.testing.assert_array_equal(
+        closest_points_on_triangles(pts, tri), _closest_points_on_triangles_reference(pts, tri)
+    )
