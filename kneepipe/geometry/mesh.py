@@ -204,6 +204,7 @@ class Surface:
         self._face_normals: FloatArray | None = None
         self._vertex_normals: FloatArray | None = None
         self._incident: IntArray | None = None
+        self._corners: FloatArray | None = None
         edges = self.vertices[self.faces] - self.vertices[np.roll(self.faces, 1, axis=1)]
         #: Longest edge (mm): bounds the vertex-to-surface error of the k-d tree broad phase.
         self.max_edge_mm = float(np.linalg.norm(edges, axis=2).max()) if len(self.faces) else 0.0
@@ -249,6 +250,13 @@ class Surface:
         return self._incident
 
     @property
+    def corners(self) -> FloatArray:
+        """(F, 3, 3) corners of each face (mm): ``vertices[faces]``, gathered once."""
+        if self._corners is None:
+            self._corners = self.vertices[self.faces]
+        return self._corners
+
+    @property
     def face_normals(self) -> FloatArray:
         if self._face_normals is None:
             self._face_normals = face_normals(self.vertices, self.faces)
@@ -271,7 +279,7 @@ class Surface:
             _, nv = self.kdtree.query(q, k=k)
             nv = nv.reshape(len(q), k)
             faces = first_occurrences(self.incident_faces[nv].reshape(len(q), -1))  # (m, c)
-            tri = self.vertices[self.faces[faces]]  # (m, c, 3, 3)
+            tri = self.corners[faces]  # (m, c, 3, 3)
             cp = closest_points_on_triangles(q[:, None, :], tri)
             diff = _difference(cp, q[:, None, :], cp.shape[:-1])  # cp - q, per coordinate
             d2 = np.einsum("mci,mci->mc", diff, diff)
