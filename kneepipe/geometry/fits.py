@@ -429,9 +429,9 @@ class _Trial:
     """One axis ``(x0, a)`` (mm, unit) tried by the LM: the points' distances from it, and on
     demand their coordinates along it and the Jacobian.
 
-    Computes exactly what :func:`_frame` and :func:`_jacobian` did, in the same floating-point
-    operations (so the fits stay bit-identical), but lazily: a rejected LM trial needs only the
-    distances ``rho`` (n,) for its cost, not ``z`` (n,) nor the (n, 5) Jacobian.
+    The values of the frame and of :func:`_jacobian`, in the same floating-point operations (so
+    the fits stay bit-identical), computed lazily: a rejected LM trial needs only the distances
+    ``rho`` (n,) for its cost, not ``z`` (n,) nor the (n, 5) Jacobian.
 
     Parameters
     ----------
