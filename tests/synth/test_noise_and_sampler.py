@@ -72,11 +72,14 @@ def test_pf_deviations_are_nonlinear_in_flexion() -> None:
 
 @pytest.mark.slow
 def test_cohort_pf_distribution_against_supplementary_table_2() -> None:
-    """N = 200 subjects: the SEATED PF measures (what the truth holds, in the femoral-axis
+    """N = 60 subjects: the SEATED PF measures (what the truth holds, in the femoral-axis
     reading the sampler uses, kneepipe.synth.kinematics) against Dzialo 2019 Supp. Table 2:
     cohort mean within the paper's mean +/- 1 SD and cohort SD within a factor 2 of the paper's.
 
-    Coarse meshes (6000-face femur) keep this at a few minutes; seating (cartilage gap and
+    N = 60 (was 200, which cost five minutes of the suite): the standard error of a cell mean is
+    then 0.13 of the sample SD and that of an SD about 9 %, well inside the tolerances (on
+    this seed the largest cell is 0.73 paper SD off the paper's mean, the SD ratios 0.73-1.39).
+    Coarse meshes (6000-face femur) keep each subject near a second; seating (cartilage gap and
     patellar tendon) and the rejection of infeasible draws are the generator's own
     (:func:`kneepipe.synth.sample_seated_pf`). Every cell is asserted: AP and SI at
     EOS_20..EOS_90 are the anatomy's answer (gap + tendon), not sampled from the table.
@@ -84,11 +87,11 @@ def test_cohort_pf_distribution_against_supplementary_table_2() -> None:
     from kneepipe.synth import sample_seated_pf
 
     seated, rejected = [], 0
-    for child in np.random.SeedSequence(2026).spawn(200):
+    for child in np.random.SeedSequence(2026).spawn(60):
         pf, attempts = sample_seated_pf(np.random.default_rng(child), target_faces=6000)
         seated.append(pf[:5])
         rejected += attempts - 1
-    x = np.array(seated)  # (200, 5, 6)
+    x = np.array(seated)  # (60, 5, 6)
     mean, sd = x.mean(axis=0), x.std(axis=0, ddof=1)
     pm, psd = kinematics.PAPER_PF_MEAN, kinematics.PAPER_PF_SD
     ok_mean = np.abs(mean - pm) <= psd
