@@ -21,6 +21,7 @@ import click
 from . import __version__
 from .errors import EXIT_INTERRUPTED, KneepipeError, StageNotBuilt
 from .log import get_logger, progress_enabled, setup_logging
+from .stages import ALL_UNITS, SUBJECT_STAGES
 
 log = get_logger("cli")
 
@@ -395,7 +396,7 @@ def _print_summary(results: list, summary: dict, seconds: float, dry_run: bool) 
     "--from",
     "from_stage",
     type=click.Choice(
-        ["import", "register", "trochlea", "calibrate", "predict", "gather", "evaluate", "report"]
+        list(ALL_UNITS)
     ),
     default=None,
     help="Re-run this stage and every later one.",
@@ -437,8 +438,6 @@ def run(
     Reads the subject folders named in STUDY and writes every stage's outputs, manifest.json and
     the report under the study's output folder.
     """
-    from .stages.runner import ALL_UNITS
-
     _execute(
         study,
         ALL_UNITS,
@@ -470,7 +469,7 @@ def _make_stage_command(stage: str) -> None:
     main.command(name=stage)(command)
 
 
-for _stage in ("import", "register", "trochlea", "calibrate", "predict"):
+for _stage in SUBJECT_STAGES:
     _make_stage_command(_stage)
 
 

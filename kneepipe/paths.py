@@ -33,12 +33,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .config import BONES, VIEWS, StudyConfig
+from .stages import STAGE_ORDER
 
 MESH_SUFFIXES = (".stl", ".ply", ".obj", ".off")
 VOLUME_NAMES = ("labels.nii.gz", "labels.nii", "labels.nrrd")
 LANDMARK_NAMES = ("landmarks.json", "landmarks.mrk.json", "landmarks.fcsv", "landmarks.csv")
 OUTLINE_SUFFIXES = (".json", ".csv", ".png", ".tif", ".tiff")
-STAGE_NAMES = ("import", "register", "trochlea", "calibrate", "predict", "evaluate", "report")
 
 
 #: Words that mark a mesh as something other than the bone (cartilage, a subchondral patch).
@@ -238,7 +238,7 @@ class StudyPaths:
         return self.output / "excluded_subjects.json"
 
     def stage_dir(self, stage: str) -> Path:
-        if stage not in STAGE_NAMES:
+        if stage not in STAGE_ORDER:
             raise ValueError(f"unknown stage {stage!r}")
         return self.output / stage
 

@@ -11,9 +11,14 @@ from __future__ import annotations
 import importlib
 from types import ModuleType
 
-STAGE_ORDER = ("import", "register", "trochlea", "calibrate", "predict", "evaluate", "report")
+#: The one list of stages (everything else derives from these three).
 SUBJECT_STAGES = ("import", "register", "trochlea", "calibrate", "predict")
+#: Study-level units: ``gather`` (predict's second half) then evaluate and report.
 STUDY_STAGES = ("gather", "evaluate", "report")
+#: The stage modules, in order (``gather`` lives in the predict module).
+STAGE_ORDER = (*SUBJECT_STAGES, *STUDY_STAGES[1:])
+#: Every unit ``kneepipe run`` knows, in order.
+ALL_UNITS = (*SUBJECT_STAGES, *STUDY_STAGES)
 _MODULES = {
     "import": "import_",
     "register": "register",

@@ -35,18 +35,10 @@ from kneepipe.qc import QC_COLUMNS
 from kneepipe.stats import tables as tb
 
 from .cache import StageConfig, stage_config
+from .evaluate import TABLES as EVALUATION_TABLES
 
 STAGE = "report"
 PER_SUBJECT = False
-EVALUATION_TABLES = (
-    "rmse",
-    "mean_diff",
-    "predictive",
-    "normality",
-    "anova",
-    "posthoc",
-    "descriptives",
-)
 TABLE_NAMES = (
     "table1", "table2", "table3", *(f"supp_table{i}" for i in range(1, 10)), "anova_table"
 )  # fmt: skip

@@ -53,12 +53,10 @@ from ..io.lock import die_with_parent, study_lock
 from ..log import get_logger
 from ..numerics import numerics_report
 from ..paths import StudyPaths
-from . import STAGE_ORDER, SUBJECT_STAGES, load_stage
+from . import ALL_UNITS, STAGE_ORDER, STUDY_STAGES, SUBJECT_STAGES, load_stage
 from .cache import code_changes, code_fingerprint, fingerprint_hash
 
 log = get_logger("run")
-STUDY_UNITS = ("gather", "evaluate", "report")
-ALL_UNITS = (*SUBJECT_STAGES, *STUDY_UNITS)
 STUDY_SUBJECT = "_study"
 
 
@@ -374,7 +372,7 @@ def _run_study_locked(
     if "register" in subject_stages and not opts.dry_run:
         _write_register_summary(cfg, paths, cfg.subject_ids())
 
-    study_stages = [s for s in opts.stages if s in STUDY_UNITS]
+    study_stages = [s for s in opts.stages if s in STUDY_STAGES]
     if study_stages:
         ok_subjects, excluded = _subjects_for_study(paths, subjects, results)
         if not opts.dry_run:
@@ -408,7 +406,7 @@ def _run_study_locked(
             if res.status in ("failed", "not_built"):
                 blocked = stage
             elif res.status == "would_run":
-                forced = (*forced, *STUDY_UNITS)
+                forced = (*forced, *STUDY_STAGES)
     if not opts.dry_run:
         write_manifest(cfg, paths)
     return results
