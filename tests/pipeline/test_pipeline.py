@@ -175,6 +175,8 @@ def test_executors_give_identical_outputs(
 ) -> None:
     # one subject's chain: what an executor could change (its process, threads, pickling) is
     # per unit; the study units' inputs are then the same files (test_matches_golden_files)
+    if executor == "dask":  # the optional extra kneepipe[dask] (CI installs every extra)
+        pytest.importorskip("distributed")
     study = sample_study(tmp_path, subjects=["S03"])
     args = ["--workers", "1"] if executor == "local-1" else ["--executor", "dask"]
     kneepipe("run", str(study), *args)
