@@ -556,7 +556,16 @@ def test_invalid_translations_raise(bad) -> None:
         pose_from_pf_measures(np.zeros(6), good, good, good, translations=bad)
 
 
-def test_pf_translations_constant() -> None:
-    from kneepipe import kinematics
+def test_the_config_accepts_exactly_the_readings_jcs_computes(tmp_path) -> None:
+    from kneepipe.config import config_from_dict
+    from kneepipe.errors import ConfigError
 
-    assert jcs.PF_TRANSLATIONS == ("jcs", "femur") == kinematics.PF_TRANSLATIONS
+    def cfg(reading: str):
+        raw = {"study": "t", "subjects": {"root": str(tmp_path)}, "output": str(tmp_path / "o"),
+               "kinematics": {"pf_translations": reading}}  # fmt: skip
+        return config_from_dict(raw, tmp_path / "study.yaml", check_files=False)
+
+    for reading in jcs.PF_TRANSLATIONS:
+        assert cfg(reading).kinematics.pf_translations == reading
+    with pytest.raises(ConfigError, match="pf_translations"):
+        cfg("acs")
