@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import doctest
+import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -43,16 +45,22 @@ def _pf(T_facs_pacs: np.ndarray) -> np.ndarray:
     return pf_measures_from_poses(T_WF, _patella_pose(T_facs_pacs), T_FA, T_PA)
 
 
-def test_measure_names() -> None:
-    assert PF_MEASURES == ("ml", "ap", "si", "flexion", "rotation", "tilt")
-    assert TF_MEASURES == (
-        "tf_flexion",
-        "tf_adduction",
-        "tf_internal_rotation",
-        "tf_medial",
-        "tf_anterior",
-        "tf_proximal",
-    )
+def _documented_names(heading: str) -> dict[str, list[str]]:
+    """Bullet label -> the backticked names of one section of docs/contributing.md."""
+    text = (Path(__file__).parents[2] / "docs" / "contributing.md").read_text()
+    section = text.split(f"## {heading}\n", 1)[1].split("\n## ", 1)[0]
+    out: dict[str, list[str]] = {}
+    for item in re.split(r"\n- ", "\n" + section)[1:]:
+        label, _, rest = item.partition(":")
+        out[label.split("(")[0].strip()] = re.findall(r"`([a-z_]+)`", rest.split("\n-")[0])
+    return out
+
+
+def test_measure_names_are_the_documented_contract() -> None:
+    # the tidy tables' measure names are a file format (docs/contributing.md)
+    doc = _documented_names("Kinematics measures (tidy tables)")
+    assert tuple(doc["PF"]) == PF_MEASURES
+    assert tuple(doc["TF"]) == TF_MEASURES
 
 
 def test_docstring_examples() -> None:

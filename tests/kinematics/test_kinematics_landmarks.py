@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import re
+from pathlib import Path
+
 import numpy as np
 import pytest
 from kin_helpers import random_rigid
@@ -69,13 +72,15 @@ def test_landmark_point() -> None:
             landmark_point(bad)
 
 
-def test_landmark_names_match_contract() -> None:
-    assert LANDMARKS == {
-        "femur": ("medial_epicondyle", "lateral_epicondyle", "hip_centre"),
-        "patella": ("superior", "inferior", "medial", "lateral", "tendon_origin"),
-        "tibia": ("medial_condyle", "lateral_condyle", "medial_malleolus", "lateral_malleolus",
-                  "ankle_centre", "tuberosity"),
-    }  # fmt: skip
+def test_landmark_names_are_the_documented_contract() -> None:
+    # the canonical landmark names are a file format (docs/contributing.md "Landmarks")
+    text = (Path(__file__).parents[2] / "docs" / "contributing.md").read_text()
+    section = text.split("## Landmarks", 1)[1].split("\n## ", 1)[0]
+    documented = {
+        bone: tuple(re.findall(r"`([a-z_]+)`", section.split(f"- {bone}:", 1)[1].split("\n- ")[0]))
+        for bone in LANDMARKS
+    }
+    assert documented == LANDMARKS
 
 
 def test_sphere_fit_recovers_centre_and_radius() -> None:
