@@ -27,7 +27,6 @@ from .init import (
     candidate_rotations,
     outline_direction_world,
     register_from,
-    translate_to_outlines,
 )
 from .optimise import (
     ERROR_CORRELATED_FRACTION,
@@ -42,6 +41,7 @@ from .optimise import (
     view_fits,
     whitened,
 )
+from .placement import translate_to_outlines
 
 __all__ = [
     "ERROR_CORRELATED_FRACTION",

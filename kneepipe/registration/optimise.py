@@ -98,6 +98,7 @@ from .cost import (
     huber_weights,
     outline_residuals,
 )
+from .placement import translate_to_outlines
 
 FloatArray = NDArray[np.float64]
 #: Stopping rule (module docstring): relative cost change that counts as flat, and the step
@@ -263,8 +264,8 @@ def refine_pose(
         Outline sampling (:func:`kneepipe.geometry.silhouette.outline_from_mesh`).
     pre_align : bool
         First shift the start by a few translation-only 2-D ICP steps
-        (:func:`kneepipe.registration.init.translate_to_outlines`), kept when it lowers the cost:
-        widens the capture range in translation at the price of about two evaluations.
+        (:func:`kneepipe.registration.placement.translate_to_outlines`), kept when it lowers
+        the cost: widens the capture range in translation at the price of about two evaluations.
     ftol : float
         Relative cost change that counts as flat (stopping rule; default ``FTOL``). The automatic
         search uses 1e-3 for its many candidate refinements, then refines the winner with FTOL.
@@ -304,8 +305,6 @@ def refine_pose(
     res, cost, centre, rw, Jw = evaluate(T, initial_residuals)
     n_eval, n_iter = (0 if initial_residuals is not None else 1), 0
     if pre_align:
-        from .init import translate_to_outlines
-
         T_sh, _ = translate_to_outlines(smesh, views, T[:3, :3], t_start_mm=T[:3, 3])
         n_eval += 1
         try:

@@ -12,11 +12,8 @@ from kneepipe.config import load_config
 from kneepipe.geometry.projection import Projection, projection_from_geometry
 from kneepipe.geometry.silhouette import SilhouetteMesh
 from kneepipe.registration import ViewData, auto_register, view_from_polylines
-from kneepipe.registration.init import (
-    open_end_direction_world,
-    open_end_gap_uv,
-    shaft_direction_mesh,
-)
+from kneepipe.registration.init import open_end_direction_world, shaft_direction_mesh
+from kneepipe.registration.placement import open_end_gap_uv
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from synthetic_bones import long_bone_mesh, mtre_mm, patella_mesh, rotation_error_deg
