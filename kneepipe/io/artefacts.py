@@ -7,11 +7,14 @@ hand-edited or truncated artefact is an input problem of the stage that reads it
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import InputError
+from ..geometry.transforms import check_transform
 from ..kinematics.acs import acs_from_landmarks
 from ..paths import StudyPaths
 
@@ -107,3 +110,47 @@ def acs_frames(
                 f"landmarks.{bone}",
             ) from None
     return frames[0], frames[1], frames[2]
+
+
+@dataclass(frozen=True)
+class RegisteredPose:
+    """The bone poses of one ``register/<s>/<pose>.json``.
+
+    Attributes
+    ----------
+    T_world_bone : dict of str to (4, 4) float
+        Bone mesh frame -> EOS world of the pose (mm), for the bones asked for.
+    flagged : frozenset of str
+        Those of them that registration flagged.
+    """
+
+    T_world_bone: dict[str, FloatArray]
+    flagged: frozenset[str]
+
+
+def read_registered_pose(
+    path: Path, bones: Sequence[str] = ("femur", "tibia", "patella")
+) -> RegisteredPose:
+    """Read a registered pose, checking that every bone asked for has a rigid transform.
+
+    Raises
+    ------
+    InputError
+        The file is missing or not JSON, a bone's ``T_world_bone`` is missing or not rigid.
+    """
+    doc = read_json_artefact(path, "registered pose", "run `kneepipe register`")
+    entries = doc.get("bones") if isinstance(doc.get("bones"), dict) else {}
+    T: dict[str, FloatArray] = {}
+    flagged = set()
+    for bone in bones:
+        field = f"bones.{bone}.T_world_bone"
+        entry = entries.get(bone)
+        if not isinstance(entry, dict) or "T_world_bone" not in entry:
+            raise InputError(path, f"no pose of the {bone}", "re-run `kneepipe register`", field)
+        try:
+            T[bone] = check_transform(entry["T_world_bone"], f"{bone} T_world_bone")
+        except ValueError as exc:
+            raise InputError(path, str(exc), "re-run `kneepipe register`", field) from None
+        if entry.get("flagged"):
+            flagged.add(bone)
+    return RegisteredPose(T, frozenset(flagged))

@@ -28,8 +28,8 @@ import numpy as np
 
 from ..config import StudyConfig
 from ..errors import InputError
-from ..geometry.transforms import check_transform, invert_transform
-from ..io.artefacts import acs_frames, read_json_artefact, read_landmarks
+from ..geometry.transforms import invert_transform
+from ..io.artefacts import acs_frames, read_json_artefact, read_landmarks, read_registered_pose
 from ..io.atomic import write_json
 from ..io.opensim_knee import read_knee_translation_splines
 from ..kinematics.jcs import tf_flexion_deg
@@ -95,22 +95,9 @@ def read_measured_poses(cfg: StudyConfig, paths: StudyPaths, subject: str) -> Me
     names = tuple(cfg.active_poses)
     T_ft, T_fp, flagged = [], [], []
     for pose in names:
-        path = paths.registered_pose(subject, pose)
-        fix = f"run `kneepipe register --subject {subject}`"
-        doc = read_json_artefact(path, "registered pose", fix)
-        T: dict[str, FloatArray] = {}
-        for bone in BONES:
-            entry = doc.get("bones", {}).get(bone)
-            if entry is None or "T_world_bone" not in entry:
-                raise InputError(path, f"no pose of the {bone}", "re-run registration",
-                                 f"bones.{bone}.T_world_bone")
-            try:
-                T[bone] = check_transform(entry["T_world_bone"], f"{bone} T_world_bone")
-            except ValueError as exc:
-                raise InputError(path, str(exc), "re-run registration",
-                                 f"bones.{bone}.T_world_bone") from None
-            if entry.get("flagged"):
-                flagged.append(f"{pose}/{bone}")
+        reg = read_registered_pose(paths.registered_pose(subject, pose), BONES)
+        T = reg.T_world_bone
+        flagged += [f"{pose}/{bone}" for bone in BONES if bone in reg.flagged]
         inv_f = invert_transform(T["femur"])
         T_ft.append(inv_f @ T["tibia"])
         T_fp.append(inv_f @ T["patella"])

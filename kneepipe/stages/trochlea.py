@@ -79,8 +79,8 @@ import trimesh
 from ..errors import InputError
 from ..geometry.fits import FitWarning
 from ..geometry.mesh import Surface
-from ..geometry.transforms import check_transform, relative_transform
-from ..io.artefacts import read_json_artefact
+from ..geometry.transforms import relative_transform
+from ..io.artefacts import read_json_artefact, read_registered_pose
 from ..io.atomic import write_figure, write_json
 from ..io.meshes import read_canonical_surface
 from ..trochlea.axes import (
@@ -225,19 +225,6 @@ def _femur_landmarks(path: Path) -> dict[str, np.ndarray]:
     if np.linalg.norm(out["lateral_epicondyle"] - out["medial_epicondyle"]) < 1e-6:
         raise InputError(path, "medial and lateral epicondyles coincide", "", "landmarks.femur")
     return out
-
-
-def _pose(path: Path, bone: str) -> np.ndarray:
-    data = read_json_artefact(path, "registered pose", "run `kneepipe register` first")
-    field = f"bones.{bone}.T_world_bone"
-    try:
-        T = data["bones"][bone]["T_world_bone"]
-    except (KeyError, TypeError) as exc:
-        raise InputError(path, f"{field} is missing", "re-run `kneepipe register`", field) from exc
-    try:
-        return check_transform(T, field)
-    except ValueError as exc:
-        raise InputError(path, str(exc), "re-run `kneepipe register`", field) from exc
 
 
 def _user_mesh_files(path: Path) -> list[Path]:
@@ -486,11 +473,11 @@ def run(cfg: Any, paths: Any, subject: str) -> dict:
     T_fp: dict[str, np.ndarray] = {}
     T_ft: dict[str, np.ndarray] = {}
     for pose in dict.fromkeys([*hinge_poses, ext, flex]):
-        ppath = paths.registered_pose(subject, pose)
-        T_wf = _pose(ppath, "femur")
-        T_fp[pose] = relative_transform(T_wf, _pose(ppath, "patella"))
+        bones = ("femur", "patella", "tibia") if pose in (ext, flex) else ("femur", "patella")
+        T_w = read_registered_pose(paths.registered_pose(subject, pose), bones).T_world_bone
+        T_fp[pose] = relative_transform(T_w["femur"], T_w["patella"])
         if pose in (ext, flex):
-            T_ft[pose] = relative_transform(T_wf, _pose(ppath, "tibia"))
+            T_ft[pose] = relative_transform(T_w["femur"], T_w["tibia"])
 
     # User overrides are parsed first so that a bad file fails before the slow part.
     user_path = paths.inputs(subject).folder / USER_SELECTIONS

@@ -48,6 +48,7 @@ REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO))
 
 from kneepipe.geometry.fits import cylinder_from_points  # noqa: E402
+from kneepipe.io.artefacts import read_registered_pose  # noqa: E402
 
 try:
     from skspatial.objects import Cylinder
@@ -252,8 +253,7 @@ def _stage_on_poses(cfg, paths, subject: str, which: str):
     else:
         W = {}
         for p in poses:
-            bones = json.loads(paths.registered_pose(subject, p).read_text())["bones"]
-            W[p] = {b: np.asarray(v["T_world_bone"], float) for b, v in bones.items()}
+            W[p] = read_registered_pose(paths.registered_pose(subject, p)).T_world_bone
     ext, flex = stage._calibration_pair(cfg)
     T_fp = {p: invert_transform(W[p]["femur"]) @ W[p]["patella"] for p in poses}
     T_ft = {p: invert_transform(W[p]["femur"]) @ W[p]["tibia"] for p in (ext, flex)}
@@ -320,13 +320,11 @@ def relative_pose_errors(paths, subject: str, poses: list[str]) -> dict[str, tup
     doc = json.loads((paths.inputs(subject).truth_dir / "poses.json").read_text())
     out = {}
     for p in poses:
-        reg = json.loads(paths.registered_pose(subject, p).read_text())["bones"]
+        reg = read_registered_pose(paths.registered_pose(subject, p)).T_world_bone
         row = []
         for bone in ("patella", "tibia"):
             Tt = invert_transform(np.asarray(doc[p]["femur"])) @ np.asarray(doc[p][bone])
-            Tr = invert_transform(np.asarray(reg["femur"]["T_world_bone"])) @ np.asarray(
-                reg[bone]["T_world_bone"]
-            )
+            Tr = invert_transform(reg["femur"]) @ reg[bone]
             E = invert_transform(Tt) @ Tr
             ang = np.degrees(np.arccos(np.clip((np.trace(E[:3, :3]) - 1) / 2, -1.0, 1.0)))
             c = np.asarray(trimesh.load(paths.canonical_mesh(subject, bone)).vertices).mean(0)
