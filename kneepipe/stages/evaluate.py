@@ -31,6 +31,7 @@ import kneepipe
 from kneepipe import qc
 from kneepipe.config import StudyConfig
 from kneepipe.errors import InputError
+from kneepipe.io.artefacts import read_json_artefact
 from kneepipe.io.atomic import write_csv, write_json
 from kneepipe.paths import evaluation_file
 from kneepipe.stats import agreement, anova, posthoc
@@ -382,16 +383,24 @@ def study_qc(cfg, paths, subjects: list[str]) -> qc.Exclusions:
         for pose in cfg.active_poses:
             f = paths.registered_pose(s, pose)
             if f.is_file():
-                findings += qc.register_findings(s, pose, json.loads(f.read_text()))
+                findings += qc.register_findings(
+                    s, pose, read_json_artefact(f, "registered pose", "re-run `kneepipe register`")
+                )
         f = paths.trochlea_fits(s)
         if f.is_file():
-            findings += qc.trochlea_findings(s, json.loads(f.read_text()))
+            findings += qc.trochlea_findings(
+                s, read_json_artefact(f, "trochlea fits", "re-run `kneepipe trochlea`")
+            )
         f = paths.models_file(s)
         if f.is_file():
-            findings += qc.calibrate_findings(s, json.loads(f.read_text()))
+            findings += qc.calibrate_findings(
+                s, read_json_artefact(f, "calibrated models", "re-run `kneepipe calibrate`")
+            )
         f = paths.prediction_checks(s)
         if f.is_file():
-            findings += qc.predict_findings(s, json.loads(f.read_text()))
+            findings += qc.predict_findings(
+                s, read_json_artefact(f, "prediction checks", "re-run `kneepipe predict`")
+            )
     roles = {p: spec.role for p, spec in cfg.poses.items()}
     return qc.decide(findings, roles, cfg.qc.exclude_flagged)
 

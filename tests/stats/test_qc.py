@@ -7,9 +7,11 @@ import sys
 from pathlib import Path
 
 import pandas as pd
+import pytest
 
 from kneepipe import qc
 from kneepipe.config import config_from_dict
+from kneepipe.errors import InputError
 from kneepipe.paths import StudyPaths
 from kneepipe.stages import evaluate, report
 
@@ -148,3 +150,13 @@ def test_a_pose_every_subject_loses_leaves_the_other_poses_with_a_note(tmp_path)
     assert meta["evaluation_poses"] == ["EOS_20", "EOS_60"] and meta["emptied_poses"] == ["EOS_45"]
     report.run(report.settings(cfg), paths, ["S01", "S02", "S03", "S04", "S05"])
     assert "no subject is left at EOS_45" in (paths.report_dir / "table1.md").read_text()
+
+
+def test_a_truncated_artefact_is_an_input_error_naming_the_file(tmp_path) -> None:
+    cfg, paths = _study(tmp_path)
+    pose_file = paths.registered_pose("S02", "EOS_45")
+    pose_file.write_text(pose_file.read_text()[:40])  # a hand-edit gone wrong
+    with pytest.raises(InputError, match="registered pose is not valid JSON") as err:
+        evaluate.run(evaluate.settings(cfg), paths, ["S01", "S02", "S03", "S04", "S05"])
+    assert err.value.path == pose_file
+    assert not (paths.evaluate_dir / "rmse.csv").exists()  # nothing half-written
