@@ -182,7 +182,7 @@ def sample_truth(subject_dir: Path) -> dict:
     subject's files: shape parameters and canonical frames (truth/generation.json), the MRI
     meshes mapped back to the canonical frames, the true poses (truth/poses.json) and the
     exact landmarks (truth/landmarks.json); the constructed medial/lateral splits are those of
-    ``kneepipe.synth._trochlea_truth``.
+    ``kneepipe.synth.cohort._trochlea_truth``.
     """
     import json
 

@@ -241,9 +241,9 @@ def test_same_seed_byte_identical_different_seed_differs(
         assert (cohort / rel).read_bytes() == (again / rel).read_bytes(), rel
     other = tmp_path / "other"
     # the files compared below do not depend on the (slow) trochlea truth: skip it here
-    import kneepipe.synth as synth
+    from kneepipe.synth import cohort as generator
 
-    monkeypatch.setattr(synth, "_trochlea_truth", lambda seated, T: {"skipped": True})
+    monkeypatch.setattr(generator, "_trochlea_truth", lambda seated, T: {"skipped": True})
     generate_cohort(other, 1, SEED + 1, target_faces=TARGET_FACES)
     for rel in (
         "subjects/S01/mri/femur.stl",
