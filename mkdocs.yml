@@ -17,6 +17,7 @@ nav:
   - Reproducible numbers: numerics.md
   - Validation: validation.md
   - Gait calibration study: gait.md
+  - Pedaling knee-model study: pedal.md
   - Export to OpenSim: export.md
   - Benchmark results: results/benchmarks.md
   - Cohort results: results/cohort.md

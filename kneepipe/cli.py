@@ -63,6 +63,16 @@ _subject_option = click.option(
 )
 
 
+def _config_output_option(section: str) -> Callable:
+    """``--output DIR`` of a command driven by a CONFIG file with a ``<section>:`` section."""
+    return click.option(
+        "--output",
+        type=click.Path(file_okay=False, path_type=Path),
+        default=None,
+        help=f"Output folder (default: {section}.output of CONFIG).",
+    )
+
+
 @contextlib.contextmanager
 def _exit_on_error() -> Iterator[None]:
     """A kneepipe error ends the command with its message and its exit code."""
@@ -656,12 +666,7 @@ def synth(
 
 @main.command()
 @click.argument("config", type=click.Path(dir_okay=False, path_type=Path))
-@click.option(
-    "--output",
-    type=click.Path(file_okay=False, path_type=Path),
-    default=None,
-    help="Output folder (default: gait.output of CONFIG).",
-)
+@_config_output_option("gait")
 @click.option("--quiet/--verbose", "quiet", default=None, help="Less or more output.")
 def gait(config: Path, output: Path | None, quiet: bool | None) -> None:
     """Marker-based vs functional hip and knee calibration on a gait trial, on OpenSim.
@@ -683,6 +688,43 @@ def gait(config: Path, output: Path | None, quiet: bool | None) -> None:
             cfg = dataclasses.replace(cfg, output=output)
         res = run_gait_study(cfg, log=(lambda msg: None) if quiet else click.echo)
     click.echo(f"wrote {res.output} ({res.seconds['total']:.1f} s)", err=True)
+
+
+@main.command()
+@click.argument("config", type=click.Path(dir_okay=False, path_type=Path))
+@_config_output_option("pedal")
+@click.option(
+    "--knee",
+    "knees",
+    multiple=True,
+    type=click.Choice(["contact", "fourbar", "pin"]),
+    help="Only this knee model (repeatable; contact, the reference, is always solved).",
+)
+@click.option("--quiet/--verbose", "quiet", default=None, help="Less or more output.")
+def pedal(config: Path, output: Path | None, knees: tuple[str, ...], quiet: bool | None) -> None:
+    """Recumbent pedaling with the contact, four-bar and pin knees, on OpenSim Moco.
+
+    CONFIG is a YAML file with a pedal: section (docs/pedal.md): the generic gait2392 model and
+    the output folder, optionally the seat, crank load and mesh settings. Per knee model one
+    MocoInverse solve of a steady crank cycle; writes the solutions (muscle forces and
+    excitations, pedal forces, joint reaction forces, quadriceps moment arms and MT lengths),
+    the normalised RMS differences against the contact knee beside the paper's, a figure and a
+    summary. Needs OpenSim: pip install 'kneepipe[opensim]'.
+    """
+    import dataclasses
+
+    setup_logging({True: -1, None: 0, False: 1}[quiet])
+    with _exit_on_error():
+        from .pedal.config import load_pedal_config
+        from .pedal.study import run_pedal_study
+
+        cfg = load_pedal_config(config)
+        if output is not None:
+            cfg = dataclasses.replace(cfg, output=output)
+        if knees:
+            cfg = dataclasses.replace(cfg, knees=tuple(dict.fromkeys(("contact", *knees))))
+        res = run_pedal_study(cfg, log=(lambda msg: None) if quiet else click.echo)
+    click.echo(f"wrote {res.output} ({res.seconds:.1f} s)", err=True)
 
 
 @main.command()

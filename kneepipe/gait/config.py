@@ -92,6 +92,20 @@ _INPUT_FILES = (
 )
 
 
+def known_keys(section: str, mapping: dict, fields: dict, probs: list[str]) -> dict[str, Any]:
+    """The entries of a config section whose key is a field; each other key appended to
+    ``probs`` as ``<section>.<key>: unknown key`` with the closest field as a did-you-mean."""
+    values: dict[str, Any] = {}
+    for key, value in mapping.items():
+        if key not in fields:
+            close = difflib.get_close_matches(str(key), list(fields), n=1)
+            hint = f"; did you mean {close[0]!r}?" if close else ""
+            probs.append(f"{section}.{key}: unknown key{hint}")
+            continue
+        values[key] = value
+    return values
+
+
 def gait_config_from_dict(raw: Any, path: Path, check_files: bool = True) -> GaitConfig:
     """Validate a parsed YAML document; raise ConfigError listing every problem."""
     base = path.parent
@@ -102,14 +116,7 @@ def gait_config_from_dict(raw: Any, path: Path, check_files: bool = True) -> Gai
     if not isinstance(sec, dict):
         raise ConfigError(path, ["gait: must be a mapping of keys"])
     fields = {f.name: f for f in dataclasses.fields(GaitConfig)}
-    values: dict[str, Any] = {}
-    for key, value in sec.items():
-        if key not in fields:
-            close = difflib.get_close_matches(str(key), list(fields), n=1)
-            hint = f"; did you mean {close[0]!r}?" if close else ""
-            probs.append(f"gait.{key}: unknown key{hint}")
-            continue
-        values[key] = value
+    values = known_keys("gait", sec, fields, probs)
     for key in _REQUIRED:
         if values.get(key) in (None, ""):
             probs.append(f"gait.{key}: required ({fields[key].metadata['doc']})")

@@ -1,0 +1,102 @@
+"""Normalised RMS differences as the paper defines them, and the pedal config (no OpenSim)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from kneepipe.errors import ConfigError
+from kneepipe.pedal.compare import normalised_rms, paper_outputs
+from kneepipe.pedal.config import load_pedal_config
+from kneepipe.pedal.study import paper_table1, rms_against_reference, rms_markdown
+
+CRANK = np.linspace(0.0, 360.0, 37)  # the last point repeats the first
+
+
+def _curves(scale: float = 1.0, shift: float = 0.0) -> pd.DataFrame:
+    th = np.radians(CRANK)
+    return pd.DataFrame(
+        {
+            "crank_deg": CRANK,
+            "force:VASL": 200.0 * (1.0 + np.sin(th)) * scale,  # peak 400 N
+            "excitation:VASL": 0.5 + 0.1 * np.sin(th) + shift,
+            "jrf:knee_y": -1000.0 * np.cos(th) * scale,  # max |.| 1000 N
+        }
+    )
+
+
+def test_a_constant_offset_gives_its_size_relative_to_the_reference_peak() -> None:
+    ref = _curves()
+    other = ref.copy()
+    other["force:VASL"] += 40.0  # 10 % of the 400 N peak
+    other["jrf:knee_y"] -= 250.0  # 25 % of the 1000 N peak |.|
+    other["excitation:VASL"] += 0.03  # excitations are not normalised: 3 %
+    r = normalised_rms(ref, other).set_index(["kind", "name"])["rms_percent"]
+    assert r[("force", "VASL")] == pytest.approx(10.0)
+    assert r[("jrf", "knee_y")] == pytest.approx(25.0)
+    assert r[("excitation", "VASL")] == pytest.approx(3.0)
+
+
+def test_a_scaled_sinusoid_gives_the_analytic_rms() -> None:
+    # (1.2 - 1) * 1000 cos: RMS over whole periods = 200 / sqrt(2) N, i.e. 14.14 % of 1000 N
+    r = normalised_rms(_curves(), _curves(scale=1.2)).set_index("name")
+    assert r.loc["knee_y", "rms_percent"] == pytest.approx(20.0 / np.sqrt(2.0), rel=1e-12)
+    assert r.loc["knee_y", "normaliser"] == pytest.approx(1000.0)
+
+
+def test_the_reference_against_itself_is_zero_and_other_angles_are_refused() -> None:
+    assert np.all(normalised_rms(_curves(), _curves())["rms"] == 0.0)
+    shifted = _curves()
+    shifted["crank_deg"] += 1.0
+    with pytest.raises(ValueError, match="same crank angles"):
+        normalised_rms(_curves(), shifted)
+
+
+def test_paper_groups_sum_forces_and_average_excitations() -> None:
+    table = pd.DataFrame(
+        {
+            "crank_deg": [0.0, 180.0],
+            **{f"glut_max{i}_r/force": [10.0 * i, 0.0] for i in (1, 2, 3)},
+            **{f"glut_max{i}_r/excitation": [0.1 * i, 0.0] for i in (1, 2, 3)},
+            "jrf_knee_x": [1.0, 2.0],
+            "quad_ma_vas_lat_r": [0.04, 0.05],
+        }
+    )
+    out = paper_outputs(table)
+    assert out["force:GMAX"].tolist() == [60.0, 0.0]
+    assert out["excitation:GMAX"].tolist() == pytest.approx([0.2, 0.0])
+    assert out["jrf:knee_x"].tolist() == [1.0, 2.0]
+    assert out["moment_arm:vas_lat_r"].tolist() == [0.04, 0.05]
+
+
+def test_the_rms_table_sits_beside_the_papers_table_1() -> None:
+    paper = paper_table1()
+    assert len(paper) == 28
+    assert paper.set_index(["kind", "name"]).loc[("jrf", "knee_x"), "pin"] == 22.6
+    rms = rms_against_reference({"contact": _curves(), "pin": _curves(scale=1.1)})
+    row = rms.set_index(["kind", "name"]).loc[("force", "VASL")]
+    assert row["paper_percent"] == 29.7 and row["model"] == "pin"
+    md = rms_markdown(rms)
+    assert "| force VASL |" in md and "(29.7)" in md
+
+
+def test_the_config_reads_resolves_paths_and_reports_every_problem(tmp_path: Path) -> None:
+    cfg_file = tmp_path / "p.yaml"
+    cfg_file.write_text("pedal:\n  model: m.osim\n  output: out\n  knees: [contact, pin]\n")
+    cfg = load_pedal_config(cfg_file)
+    assert cfg.model == tmp_path / "m.osim" and cfg.knees == ("contact", "pin")
+    assert cfg.load().power_w == 250.0 and cfg.seat().crank_length_m == 0.170
+    cfg_file.write_text("pedal:\n  model: m.osim\n  knees: [pin]\n  cadense_rpm: 80\n")
+    with pytest.raises(ConfigError) as err:
+        load_pedal_config(cfg_file)
+    text = str(err.value)
+    assert "pedal.output: required" in text and "did you mean 'cadence_rpm'" in text
+    assert "including contact" in text
+
+
+def test_the_shipped_config_is_valid() -> None:
+    cfg = load_pedal_config(Path(__file__).resolve().parents[2] / "configs" / "pedal-gait2392.yaml")
+    assert cfg.knees == ("contact", "fourbar", "pin") and cfg.mesh_interval_s == 0.02
