@@ -203,9 +203,9 @@ def solve_cycle(
         Gives the cadence (the period).
     settings : SolverSettings, optional
     guess : MocoTrajectory, optional
-        Initial guess, e.g. the solution of another knee model with the same muscles, cadence
-        and mesh (a warm start: MocoInverse with prescribed kinematics and rigid tendons is
-        close to convex, so it changes the iterations, not the optimum).
+        Initial guess (default: Moco's), e.g. the solution of another knee model with the same
+        muscles, cadence and mesh. Whether it saves iterations depends on the problem
+        (docs/pedal.md: it did not for the four-bar knee).
 
     Returns
     -------
