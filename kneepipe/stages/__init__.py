@@ -9,6 +9,9 @@ for a stage that is not built yet, so the CLI and the runner can say so instead 
 from __future__ import annotations
 
 import importlib
+import importlib.util
+import re
+from pathlib import Path
 from types import ModuleType
 
 #: The one list of stages (everything else derives from these three).
@@ -44,5 +47,17 @@ def load_stage(name: str) -> ModuleType | None:
 
 
 def built_stages() -> dict[str, bool]:
-    """Stage name -> whether it is built."""
-    return {name: load_stage(name) is not None for name in STAGE_ORDER}
+    """Stage name -> whether it is built (its module exists and defines ``run``).
+
+    Read from the sources, not by importing them: ``kneepipe validate`` asks, and importing
+    every stage (pingouin, trimesh, pandas) would take seconds.
+    """
+    return {name: _defines_run(f"{__name__}.{_MODULES[name]}") for name in STAGE_ORDER}
+
+
+def _defines_run(module: str) -> bool:
+    spec = importlib.util.find_spec(module)
+    if spec is None or spec.origin is None:
+        return False
+    source = Path(spec.origin).read_text(encoding="utf-8")
+    return re.search(r"^def run\(", source, re.M) is not None

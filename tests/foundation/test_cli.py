@@ -63,3 +63,14 @@ def test_unknown_subject_is_an_error(study_dir: Path) -> None:
     res = CliRunner().invoke(main, ["register", str(study_dir / "study.yaml"), "--subject", "S99"])
     assert res.exit_code == 1
     assert "unknown subject(s) S99" in res.output
+
+
+def test_built_stages_reads_the_sources_as_load_stage_imports_them(monkeypatch) -> None:
+    from kneepipe import stages
+
+    imported = {n: stages.load_stage(n) is not None for n in stages.STAGE_ORDER}
+    assert stages.built_stages() == imported
+    # a stage whose module is missing is reported as not built (validate's note)
+    monkeypatch.setitem(stages._MODULES, "report", "no_such_stage_module")
+    assert stages.built_stages()["report"] is False
+    assert stages.load_stage("report") is None
