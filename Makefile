@@ -42,7 +42,7 @@ lock-upgrade:
 demo: $(STAMP)
 	$(BIN)/kneepipe run configs/sample-study.yaml
 
-## The test suite (what CI runs), slow tests included (about 8 min on 2 cores).
+## The test suite (what CI runs), slow tests included (about 7 min on 2 cores).
 test: $(STAMP)
 	$(BIN)/python -m pytest -q -n 2 --dist loadfile $(PYTEST_ARGS)
 
