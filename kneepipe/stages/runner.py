@@ -414,9 +414,9 @@ def _run_study_locked(
 
 def _write_register_summary(cfg: StudyConfig, paths: StudyPaths, subjects: list[str]) -> None:
     """register/summary.csv across subjects: written once, after every subject chain."""
-    mod = load_stage("register")
-    if mod is not None and hasattr(mod, "write_summary"):
-        mod.write_summary(cfg, paths, subjects)
+    from ..io.register_summary import write_summary
+
+    write_summary(cfg, paths, subjects)
 
 
 def _subjects_for_study(

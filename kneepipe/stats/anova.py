@@ -17,7 +17,6 @@ from collections.abc import Iterator, Sequence
 
 import numpy as np
 import pandas as pd
-import pingouin as pg
 from scipy import stats
 
 from .agreement import _cells, check_tidy, select_measures, select_poses, select_sources
@@ -186,6 +185,8 @@ def _col(frame: pd.DataFrame, *names: str) -> float:
 
 def _pingouin_rm_anova(wide: pd.DataFrame) -> dict:
     """The adapter: run pingouin on one complete-case wide table (subjects x levels)."""
+    import pingouin as pg  # here, not at the top: importing it takes seconds (warm runs)
+
     n, k = wide.shape
     out = dict.fromkeys(_ANOVA_KEYS, np.nan)
     out.update(n=n, n_levels=k, ddof1=k - 1, ddof2=(k - 1) * (n - 1))
