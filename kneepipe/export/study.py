@@ -135,7 +135,7 @@ def plan_subject(
         Missing calibrate / predict / import output, an unknown or undefined model, a curves.csv
         that does not match models.json.
     """
-    from ..io.artefacts import acs_frames, read_landmarks
+    from ..io.artefacts import acs_frames, read_canonical_landmarks
     from ..stages.predict import load_models, undefined_models
 
     models_file = paths.models_file(subject)
@@ -150,7 +150,7 @@ def plan_subject(
                              f"({undefined[m]})", "export another model (--model ID)",
                              f"undefined.{m}")
     models = load_models(models_file, ids)
-    landmarks = read_landmarks(paths, subject)
+    landmarks = read_canonical_landmarks(paths, subject)
     T_facs, T_tacs, T_pacs = acs_frames(landmarks, paths.canonical_landmarks(subject))
     acs = {"femur": T_facs, "tibia": T_tacs, "patella": T_pacs}
     pole = None

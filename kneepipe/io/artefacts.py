@@ -46,7 +46,7 @@ def read_json_artefact(path: Path, what: str, fix: str) -> dict:
         raise InputError(path, f"{what} is not valid JSON ({exc})", fix) from None
 
 
-def read_landmarks(paths: StudyPaths, subject: str) -> dict[str, dict[str, FloatArray]]:
+def read_canonical_landmarks(paths: StudyPaths, subject: str) -> dict[str, dict[str, FloatArray]]:
     """A subject's canonical landmarks (``import/<s>/landmarks.json``).
 
     Returns
@@ -84,7 +84,7 @@ def acs_frames(
     Parameters
     ----------
     landmarks : dict
-        As :func:`read_landmarks` returns.
+        As :func:`read_canonical_landmarks` returns.
     path : Path
         The landmarks file, named in the error.
 
@@ -110,6 +110,23 @@ def acs_frames(
                 f"landmarks.{bone}",
             ) from None
     return frames[0], frames[1], frames[2]
+
+
+def read_acs_frames(paths: StudyPaths, subject: str) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """A subject's three anatomical frames from its canonical landmarks.
+
+    Returns
+    -------
+    T_femur_acs, T_tibia_acs, T_patella_acs : (4, 4) float
+        ACS -> bone mesh frame (mm).
+
+    Raises
+    ------
+    InputError
+        The landmarks file is missing or unusable, or a frame cannot be built.
+    """
+    landmarks = read_canonical_landmarks(paths, subject)
+    return acs_frames(landmarks, paths.canonical_landmarks(subject))
 
 
 @dataclass(frozen=True)

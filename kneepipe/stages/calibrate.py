@@ -29,7 +29,12 @@ import numpy as np
 from ..config import StudyConfig
 from ..errors import InputError
 from ..geometry.transforms import invert_transform
-from ..io.artefacts import acs_frames, read_json_artefact, read_landmarks, read_registered_pose
+from ..io.artefacts import (
+    acs_frames,
+    read_canonical_landmarks,
+    read_json_artefact,
+    read_registered_pose,
+)
 from ..io.atomic import write_json
 from ..io.opensim_knee import read_knee_translation_splines
 from ..kinematics.jcs import tf_flexion_deg
@@ -138,7 +143,7 @@ def calibration_data(
 ) -> tuple[CalibrationData, tuple[str, ...]]:
     """One subject's :class:`CalibrationData` from the stage inputs, and the flagged poses."""
     poses = read_measured_poses(cfg, paths, subject)
-    landmarks = read_landmarks(paths, subject)
+    landmarks = read_canonical_landmarks(paths, subject)
     T_facs, T_tacs, T_pacs = acs_frames(landmarks, paths.canonical_landmarks(subject))
     ext, flex = calibration_pose_pair(cfg)
     data = CalibrationData(

@@ -23,6 +23,7 @@ import pandas as pd
 
 from ..config import StudyConfig
 from ..errors import InputError
+from ..io.artefacts import read_acs_frames
 from ..io.atomic import write_csv, write_json
 from ..io.meshes import read_canonical_surface
 from ..models import KneeModel, model_from_dict
@@ -36,13 +37,7 @@ from ..models.predict import (
 )
 from ..paths import StudyPaths
 from .cache import StageConfig, stage_config
-from .calibrate import (
-    acs_frames,
-    calibration_pose_pair,
-    read_landmarks,
-    read_measured_poses,
-    tf_flexion_deg,
-)
+from .calibrate import calibration_pose_pair, read_measured_poses, tf_flexion_deg
 
 STAGE = "predict"
 PER_SUBJECT = True
@@ -120,8 +115,7 @@ def run(cfg: StudyConfig, paths: StudyPaths, subject: str) -> dict[str, Any]:
     wanted = [m for m in cfg.models.ids if m not in undefined]
     models = load_models(paths.models_file(subject), wanted)
     poses = read_measured_poses(cfg, paths, subject)
-    landmarks = read_landmarks(paths, subject)
-    T_facs, T_tacs, T_pacs = acs_frames(landmarks, paths.canonical_landmarks(subject))
+    T_facs, T_tacs, T_pacs = read_acs_frames(paths, subject)
     th = tf_flexion_deg(poses.T_femur_tibia, T_facs, T_tacs)
     grid = flexion_grid_deg(cfg.models.curve_range_deg, cfg.models.curve_step_deg)
     try:

@@ -85,7 +85,7 @@ from ..geometry.projection import Projection, projection_from_geometry
 from ..geometry.silhouette import SilhouetteMesh, outline_from_mesh
 from ..geometry.transforms import check_transform
 from ..interrupt import checkpoint
-from ..io.artefacts import acs_frames, read_landmarks
+from ..io.artefacts import read_acs_frames
 from ..io.atomic import write_figure, write_json
 from ..io.register_summary import SUMMARY_COLUMNS, write_summary  # noqa: F401 (re-export)
 from ..kinematics.jcs import PF_MEASURES, measures_from_relative_poses, tf_flexion_deg
@@ -458,7 +458,7 @@ def _acs_frames(paths: StudyPaths, subject: str) -> tuple[np.ndarray, np.ndarray
     """(T_femur_acs, T_tibia_acs, T_patella_acs) from the canonical landmarks, or why they
     cannot be built."""
     try:
-        return acs_frames(read_landmarks(paths, subject), paths.canonical_landmarks(subject))
+        return read_acs_frames(paths, subject)
     except InputError as exc:
         return str(exc)
 

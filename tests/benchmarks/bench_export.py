@@ -44,8 +44,8 @@ def main(argv: list[str]) -> int:
     from kneepipe.export.study import export_study
     from kneepipe.export.tables import knee_tables
     from kneepipe.export.verify import load_osim, round_trip
+    from kneepipe.io.artefacts import read_acs_frames
     from kneepipe.models.predict import flexion_grid_deg
-    from kneepipe.stages.calibrate import acs_frames, read_landmarks
     from kneepipe.stages.predict import load_models, undefined_models
 
     cfg, paths = run_study(argv)
@@ -61,7 +61,7 @@ def main(argv: list[str]) -> int:
         undefined = undefined_models(paths.models_file(s))
         ids = [m for m in cfg.models.ids if m not in undefined]
         models = load_models(paths.models_file(s), ids)
-        T_facs, T_tacs, T_pacs = acs_frames(read_landmarks(paths, s), paths.canonical_landmarks(s))
+        T_facs, T_tacs, T_pacs = read_acs_frames(paths, s)
         for m, km in models.items():
             model, state = load_osim(paths.export_model("opensim", s, m, "osim"))
             knots = knee_tables(km, T_facs, T_tacs, T_pacs, grid).tf.knots_deg

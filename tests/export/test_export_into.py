@@ -18,8 +18,8 @@ from kneepipe.errors import InputError
 from kneepipe.export.opensim import _transform_to_numpy
 from kneepipe.export.tables import model_poses
 from kneepipe.export.verify import load_osim, pose_errors
+from kneepipe.io.artefacts import read_acs_frames
 from kneepipe.paths import StudyPaths
-from kneepipe.stages.calibrate import acs_frames, read_landmarks
 from kneepipe.stages.predict import load_models
 
 pytest.importorskip("opensim")
@@ -60,8 +60,7 @@ def _drive(model, state, flexion_deg):
 
 def test_the_knee_and_patella_in_gait2392_follow_kneepipe(into):
     paths, entry, model, state = into
-    T_facs, T_tacs, T_pacs = acs_frames(read_landmarks(paths, "S01"),
-                                        paths.canonical_landmarks("S01"))
+    T_facs, T_tacs, T_pacs = read_acs_frames(paths, "S01")
     km = load_models(paths.models_file("S01"), ["ma-ma"])["ma-ma"]
     P = np.asarray(entry["femur_acs_in_femur_r_m"])
     C = np.asarray(entry["tibia_acs_in_tibia_r_m"])

@@ -19,9 +19,9 @@ from kneepipe.config import load_config
 from kneepipe.export.opensim import COORDINATE, PF_COORDINATE, poses_in_femur
 from kneepipe.export.tables import knee_tables
 from kneepipe.export.verify import load_osim, round_trip
+from kneepipe.io.artefacts import read_acs_frames
 from kneepipe.models.predict import MEASURES, flexion_grid_deg, measures_from_relative_poses
 from kneepipe.paths import StudyPaths
-from kneepipe.stages.calibrate import acs_frames, read_landmarks
 from kneepipe.stages.predict import load_models
 
 pytest.importorskip("opensim")
@@ -38,8 +38,7 @@ def exported(tmp_path_factory):
     assert res.exit_code == 0, res.output
     cfg = load_config(study)
     paths = StudyPaths.from_config(cfg)
-    landmarks = read_landmarks(paths, "S01")
-    acs = acs_frames(landmarks, paths.canonical_landmarks("S01"))
+    acs = read_acs_frames(paths, "S01")
     models = load_models(paths.models_file("S01"), list(PAPER_IDS))
     return cfg, paths, acs, models, res.output
 
