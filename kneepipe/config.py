@@ -270,12 +270,6 @@ class StudyConfig:
     def side_of(self, subject: str) -> str:
         return self.subjects.side_overrides.get(subject, self.subjects.side)
 
-    def section_hash(self, *sections: str) -> str:
-        """SHA-256 of the named raw sections (cache keys: only what a stage reads)."""
-        chosen = {s: _jsonable(getattr(self, s if s != "import" else "import_")) for s in sections}
-        text = json.dumps(chosen, sort_keys=True, default=str)
-        return hashlib.sha256(text.encode()).hexdigest()
-
     def subject_ids(self) -> list[str]:
         """Subject ids in sorted order: the configured list, or every folder under root."""
         if self.subjects.ids is not None:

@@ -7,11 +7,12 @@ raises :class:`UndeclaredSetting` for any other. The settings hash is the hash o
 declared values, so a stage cannot read a setting its cache key does not cover.
 
 The code a stage runs is fingerprinted from source: the stage's module and every kneepipe module
-it imports, transitively (function-level imports included, found in the sources, not by importing
-them), plus the versions of the third-party distributions those modules import and the
-floating-point code path (:mod:`kneepipe.numerics`). An edit to ``kneepipe/models/tf.py`` thus
-re-runs the stages that import it (calibrate, predict, ...) and nothing upstream, and no
-hand-kept version number is needed.
+it imports, transitively (function-level imports included, found in the sources, not by
+importing them; a module loaded by name through importlib is not seen), plus the versions of
+the third-party distributions those modules import and the floating-point code path
+(:mod:`kneepipe.numerics`). An edit to ``kneepipe/models/tf.py`` thus re-runs the stages that
+import it (calibrate, predict, ...) and nothing upstream, and no hand-kept version number is
+needed.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from ..config import StudyConfig, _jsonable
+from . import _MODULES
 
 #: config attributes a stage may read without hashing them: they name the study file in
 #: messages and reports, and moving a study folder must not invalidate its results
@@ -80,12 +82,12 @@ class StageConfig:
                 return member.__get__(self)
         if any(path == r or path.startswith(r + ".") for r in self._reads):
             return _resolve(self._cfg, name)
-        below = [r for r in self._reads if r.startswith(path + ".")]
-        if below:
+        if any(r.startswith(path + ".") for r in self._reads):
             return StageConfig(_resolve(self._cfg, name), self._reads, self._stage, path + ".")
+        module = _MODULES.get(self._stage, self._stage)
         raise UndeclaredSetting(
             f"stage {self._stage!r} read the setting {path!r}, which its READS (its cache key) "
-            f"does not declare: add it to READS in kneepipe/stages/{_module_of(self._stage)}.py"
+            f"does not declare: add it to READS in kneepipe/stages/{module}.py"
         )
 
     def get(self, key: str, default: Any = None) -> Any:
@@ -128,10 +130,6 @@ def _resolve_path(obj: Any, path: str) -> Any:
     for name in path.split("."):
         obj = _resolve(obj, name)
     return obj
-
-
-def _module_of(stage: str) -> str:
-    return "import_" if stage == "import" else stage
 
 
 # ------------------------------------------------------------------------------------------

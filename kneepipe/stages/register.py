@@ -15,7 +15,8 @@ Writes (atomically)
     ``register/<s>/qc/<pose>_<view>.png``
     (every bone's traced outline over its projected outline at the found pose; RMS per bone in
     the title). ``register/summary.csv`` is rewritten from every subject's files by
-    :func:`write_summary` (called by ``kneepipe run`` once every subject is done).
+    :func:`kneepipe.io.register_summary.write_summary` (called by ``kneepipe run`` once every
+    subject is done).
 
 Initial pose per bone (``registration.init``)
     ``file``: the init file must exist and hold the bone (else InputError); register from it
@@ -87,7 +88,6 @@ from ..geometry.transforms import check_transform
 from ..interrupt import checkpoint
 from ..io.artefacts import read_acs_frames
 from ..io.atomic import write_figure, write_json
-from ..io.register_summary import SUMMARY_COLUMNS, write_summary  # noqa: F401 (re-export)
 from ..kinematics.jcs import PF_MEASURES, measures_from_relative_poses, tf_flexion_deg
 from ..log import get_logger
 from ..paths import StudyPaths

@@ -50,6 +50,7 @@ from ..errors import KneepipeError
 from ..interrupt import checkpoint
 from ..io.atomic import make_output_folder, write_json
 from ..io.lock import die_with_parent, study_lock
+from ..io.register_summary import write_summary as write_register_summary
 from ..log import get_logger
 from ..numerics import numerics_report
 from ..paths import StudyPaths
@@ -370,7 +371,7 @@ def _run_study_locked(
                 note(res)
 
     if "register" in subject_stages and not opts.dry_run:
-        _write_register_summary(cfg, paths, cfg.subject_ids())
+        write_register_summary(cfg, paths, cfg.subject_ids())
 
     study_stages = [s for s in opts.stages if s in STUDY_STAGES]
     if study_stages:
@@ -410,13 +411,6 @@ def _run_study_locked(
     if not opts.dry_run:
         write_manifest(cfg, paths)
     return results
-
-
-def _write_register_summary(cfg: StudyConfig, paths: StudyPaths, subjects: list[str]) -> None:
-    """register/summary.csv across subjects: written once, after every subject chain."""
-    from ..io.register_summary import write_summary
-
-    write_summary(cfg, paths, subjects)
 
 
 def _subjects_for_study(

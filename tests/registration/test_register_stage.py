@@ -15,6 +15,7 @@ from kneepipe.config import config_from_dict
 from kneepipe.errors import InputError
 from kneepipe.geometry.mesh import Surface
 from kneepipe.geometry.projection import Projection
+from kneepipe.io.register_summary import write_summary
 from kneepipe.paths import StudyPaths
 from kneepipe.registration.plausibility import contact, plausibility_flags
 from kneepipe.stages import register
@@ -124,7 +125,7 @@ def test_register_stage_end_to_end(tmp_path: Path, subject_data: dict) -> None:
             )
     for out in register.outputs(cfg, paths, "S01"):
         assert out.is_file(), out
-    register.write_summary(cfg, paths, ["S01"])  # kneepipe run does this after every subject
+    write_summary(cfg, paths, ["S01"])  # kneepipe run does this after every subject
     rows = list(csv.DictReader(paths.register_summary.open()))
     flagged_rows = {f"{r['pose']}/{r['bone']}" for r in rows if r["flagged"] == "True"}
     assert len(rows) == 6 and flagged_rows == implausible
