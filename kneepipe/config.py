@@ -37,6 +37,8 @@ TF_MODELS = ("hinge", "ma", "int", "fha", "fhas", "mfha", "sara", "delp")
 PF_MODELS = ("hinge", "ma", "fha", "fhas", "ma5")
 PAPER_MODELS = ("hinge-hinge", "hinge-ma", "ma-hinge", "ma-ma", "int-hinge", "int-ma")
 SIDES = ("right", "left")
+#: ``trochlea.facet_rule`` choices (kneepipe.trochlea.axes.FACET_RULES; a test checks they agree).
+FACET_RULES = ("free", "free-bounded", "efc-constrained", "efc-constrained-bounded")
 
 
 # --------------------------------------------------------------------------------------------
@@ -162,6 +164,11 @@ class TrochleaSettings:
     axis_sd_warn_deg: float = _f(5.0, "warn when the fitted axis direction SD exceeds this (deg)")
     hinge_poses: str = _f(
         "all", "poses whose patellar contact forms the PF hinge surface: all | calibration"
+    )
+    facet_rule: str = _f(
+        "free",
+        "how the EFC/FFC trochlear facets are fitted: free | free-bounded | efc-constrained | "
+        "efc-constrained-bounded (docs/method.md, 'Trochlear facet rule')",
     )
 
 
@@ -710,6 +717,12 @@ def _check_values(
     if trochlea.hinge_poses not in ("all", "calibration"):
         probs.add(
             "trochlea.hinge_poses", f"expected all or calibration, got {trochlea.hinge_poses!r}"
+        )
+    if trochlea.facet_rule not in FACET_RULES:
+        probs.add(
+            "trochlea.facet_rule",
+            f"expected one of {' | '.join(FACET_RULES)}, got {trochlea.facet_rule!r}"
+            + _did_you_mean(str(trochlea.facet_rule), list(FACET_RULES)),
         )
     if reg.init not in ("auto", "file"):
         probs.add("registration.init", f"expected auto or file, got {reg.init!r}")

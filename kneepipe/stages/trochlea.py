@@ -433,7 +433,7 @@ def select_and_fit(
             robust=st.robust,
             min_points=st.min_points,
             axis_sd_warn_deg=st.axis_sd_warn_deg,
-            **fit_policy(name),
+            **fit_policy(name, st.facet_rule),
         )
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", FitWarning)

@@ -278,6 +278,7 @@ def trochlea_truth(
     flexion_pose: str = "EOS_90",
     spacing_mm: float = DENSE_SPACING_MM,
     ml_midpoint: FloatArray | None = None,
+    facet_rule: str = "free",
 ) -> tuple[dict, dict, dict]:
     """Truth hinge, EFC, FFC and condylar axes (module docstring, steps 1-5), femur frame.
 
@@ -301,6 +302,9 @@ def trochlea_truth(
     ml_midpoint : (3,) float, optional
         Epicondyle midpoint (mm): the point of the epicondylar axis of the condylar arc window
         (step 3); without it no window is applied.
+    facet_rule : str
+        The fit rule of the facets (:data:`kneepipe.trochlea.axes.FACET_RULES`; the stage's
+        ``trochlea.facet_rule``): a truth is comparable only with a stage run under the same rule.
 
     Returns
     -------
@@ -383,7 +387,7 @@ def trochlea_truth(
                     robust=True,
                     min_points=MIN_PATCH_VERTICES,
                     max_angle_to_ml_deg=MAX_ANGLE_TO_ML_DEG,
-                    **fit_policy(name),
+                    **fit_policy(name, facet_rule),
                 )
             c = fit.cylinder
             sph = sphere_from_points(pts[sel])

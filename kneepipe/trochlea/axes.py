@@ -103,6 +103,14 @@ the subjects missing 2 deg or 1 mm: free 1.93 / 1.29, 13 of 20; constrained 1.25
 extension facets (efc) did not help (development: 11 vs 13 of 20 missing), nor did a degree-1
 radius profile (a cone) for either.
 
+Facet rules (``trochlea.facet_rule``, :data:`FACET_RULES`). The default ``free`` is the rule
+above: the hinge and EFC facets take the paper's free cylinder unless it is implausible.
+``efc-constrained`` fits the EFC facets ML-constrained as the FFC facets are, and the
+``-bounded`` rules bound the ML-constrained EFC and FFC radii at 60 mm (a flat patch then gets
+the flattest plausible profile's centre). They are kept for ablation: measured on the
+100-subject cohort, the free rule gives the most accurate EFC axes and the smallest errors of
+the PF moving-axis models (docs/method.md, "Trochlear facet rule").
+
 Why not a sphere for the distal condyles (tf_extension)? A sphere centre is also well posed
 on a small patch, and the distal condyle is nearly spherical. But (1) the joint axes are lines
 through two centres of SAGITTAL curvature (the paper's cylinders; the TF moving-axis model
@@ -360,16 +368,50 @@ def _constrained(
     return min(fits, key=lambda t: (t[0], t[1]))[2]
 
 
-#: Axes whose facets always use the ML-constrained fit. tf_extension and tf_flexion: the distal
-#: condyles facing the plateau at extension and the posterior condyles facing it at flexion are
-#: nearly spherical patches (sagittal and coronal radii alike), on which a free cylinder axis is
-#: ill-posed by geometry even when the fit looks plausible (on the sample cohort the free
-#: tf_flexion axes swung 40-45 deg from ML between true and registered poses). ffc: the distal
-#: trochlea the patella faces at 90 deg flexion is where the facets widen into the condyles,
-#: and its free cylinder trades axis tilt against radius (module docstring, "Flexion facets").
+#: Axes whose facets always use the ML-constrained fit, under every rule. tf_extension and
+#: tf_flexion: the distal condyles facing the plateau at extension and the posterior condyles
+#: facing it at flexion are nearly spherical patches (sagittal and coronal radii alike), on which
+#: a free cylinder axis is ill-posed by geometry even when the fit looks plausible (on the sample
+#: cohort the free tf_flexion axes swung 40-45 deg from ML between true and registered poses).
+#: ffc: the distal trochlea the patella faces at 90 deg flexion is where the facets widen into
+#: the condyles, and its free cylinder trades axis tilt against radius (module docstring,
+#: "Flexion facets").
 ML_CONSTRAINED_AXES: tuple[str, ...] = ("ffc", "tf_extension", "tf_flexion")
-#: Axes whose ML-constrained fits bound the radius at ``RADIUS_RANGE_MM[1]``.
-BOUNDED_RADIUS_AXES: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class FacetRule:
+    """How the trochlear facets of the PF axes are fitted (``trochlea.facet_rule``).
+
+    Attributes
+    ----------
+    ml_constrained : tuple of str
+        Axes fitted with the ML-constrained fit whatever their free fit gives, in addition to
+        :data:`ML_CONSTRAINED_AXES`.
+    bounded_radius : tuple of str
+        Axes whose ML-constrained fits bound the radius at ``RADIUS_RANGE_MM[1]``.
+    """
+
+    ml_constrained: tuple[str, ...] = ()
+    bounded_radius: tuple[str, ...] = ()
+
+
+#: The facet rules a study can choose (docs/method.md, "Trochlear facet rule"). ``free``: the
+#: hinge and EFC facets take the free cylinder unless it is implausible (the rule of releases up
+#: to 0.1); ``efc-constrained``: the EFC facets are ML-constrained as the FFC facets are;
+#: ``..-bounded``: the ML-constrained EFC and FFC radii are bounded at 60 mm.
+FACET_RULES: dict[str, FacetRule] = {
+    "free": FacetRule(),
+    "free-bounded": FacetRule(bounded_radius=("efc", "ffc")),
+    "efc-constrained": FacetRule(ml_constrained=("efc",)),
+    "efc-constrained-bounded": FacetRule(
+        ml_constrained=("efc",), bounded_radius=("efc", "ffc")
+    ),
+}
+#: The default ``trochlea.facet_rule``.
+DEFAULT_FACET_RULE = "free"
+
+
 #: Axes whose implausible free fits fall back to the ML-constrained fit: all of them, with
 #: per-axis limits (:data:`FALLBACK_LIMITS`).
 FALLBACK_AXES: tuple[str, ...] = ("hinge", "efc", "ffc", "tf_extension", "tf_flexion")
@@ -390,23 +432,33 @@ FALLBACK_LIMITS: dict[str, dict[str, object]] = {
 }
 
 
-def fit_policy(surface: str) -> dict[str, object]:
+def fit_policy(surface: str, rule: str = DEFAULT_FACET_RULE) -> dict[str, object]:
     """``fit_facet`` options for a surface name such as ``'tf_flexion_medial'``.
 
     One policy for the trochlea stage and the synthetic truth (kneepipe.synth.truth), so that
     the truth differs from the pipeline only by selection and registration.
+
+    Parameters
+    ----------
+    surface : str
+        Surface (``"<axis>_medial"`` / ``"<axis>_lateral"``) or axis name.
+    rule : str
+        A key of :data:`FACET_RULES` (``trochlea.facet_rule``).
     """
+    if rule not in FACET_RULES:
+        raise ValueError(f"unknown facet rule {rule!r}; choose one of {sorted(FACET_RULES)}")
+    chosen = FACET_RULES[rule]
     axis = surface.rpartition("_")[0] if surface.endswith(("_medial", "_lateral")) else surface
     kind = "condylar" if axis.startswith("tf_") else "trochlear"
     return {
-        "ml_constrained": axis in ML_CONSTRAINED_AXES,
+        "ml_constrained": axis in ML_CONSTRAINED_AXES or axis in chosen.ml_constrained,
         "fallback": axis in FALLBACK_AXES,
         "fallback_limits": FALLBACK_LIMITS[kind],
         "constrained_max_normal_tilt_deg": (
             CONDYLAR_MAX_NORMAL_TILT_DEG if kind == "condylar" else None
         ),
         "constrained_max_radius_mm": (
-            RADIUS_RANGE_MM[1] if axis in BOUNDED_RADIUS_AXES else None
+            RADIUS_RANGE_MM[1] if axis in chosen.bounded_radius else None
         ),
     }
 

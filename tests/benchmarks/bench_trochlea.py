@@ -175,8 +175,9 @@ def real_knee() -> None:
         row(name, F.vertices[ids], F.vertex_normals[ids], repeat=3)
 
 
-def sample_truth(subject_dir: Path) -> dict:
-    """Truth axes of a written synthetic subject, recomputed (femur mesh frame, mm).
+def sample_truth(subject_dir: Path, facet_rule: str = "free") -> dict:
+    """Truth axes of a written synthetic subject, recomputed (femur mesh frame, mm), under the
+    facet fit rule ``facet_rule`` (``trochlea.facet_rule``).
 
     Rebuilds the generator's inputs of :func:`kneepipe.synth.truth.trochlea_truth` from the
     subject's files: shape parameters and canonical frames (truth/generation.json), the MRI
@@ -224,6 +225,7 @@ def sample_truth(subject_dir: Path) -> dict:
         lambda P: (P[:, 2] * np.cos(tilt) + P[:, 1] * np.sin(tilt) * 0.3) / sc < sh.groove_z,
         lambda P: P[:, 2] / sc < 0.5 * sh.groove_z,
         ml_midpoint=0.5 * (lm["lateral_epicondyle"] + lm["medial_epicondyle"]),
+        facet_rule=facet_rule,
     )
     T = T_mri["femur"]
     return {

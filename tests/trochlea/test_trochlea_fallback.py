@@ -166,6 +166,42 @@ def test_flexion_facets_and_condyles_are_ml_constrained_the_rest_free():
     }
 
 
+@pytest.mark.parametrize(
+    ("rule", "constrained", "bounded"),
+    [
+        ("free", {"ffc"}, set()),
+        ("free-bounded", {"ffc"}, {"efc", "ffc"}),
+        ("efc-constrained", {"efc", "ffc"}, set()),
+        ("efc-constrained-bounded", {"efc", "ffc"}, {"efc", "ffc"}),
+    ],
+)
+def test_facet_rules_change_only_the_trochlear_extension_and_flexion_fits(
+    rule, constrained, bounded
+):
+    for axis in ("hinge", "efc", "ffc", "tf_extension", "tf_flexion"):
+        policy = fit_policy(f"{axis}_lateral", rule)
+        condylar = axis.startswith("tf_")
+        assert policy["ml_constrained"] == (condylar or axis in constrained), (rule, axis)
+        expected = RADIUS_RANGE_MM[1] if axis in bounded else None
+        assert policy["constrained_max_radius_mm"] == expected, (rule, axis)
+    assert fit_policy("efc_medial") == fit_policy("efc_medial", "free")  # the default
+
+
+def test_config_facet_rules_are_the_fit_rules_and_a_typo_is_named():
+    from kneepipe.config import FACET_RULES as CONFIG_RULES
+    from kneepipe.config import config_from_dict
+    from kneepipe.errors import ConfigError
+    from kneepipe.trochlea.axes import DEFAULT_FACET_RULE, FACET_RULES
+
+    assert set(CONFIG_RULES) == set(FACET_RULES)
+    base = {"study": "t", "subjects": {"root": "s"}, "output": "o"}
+    assert config_from_dict(base, check_files=False).trochlea.facet_rule == DEFAULT_FACET_RULE
+    with pytest.raises(ConfigError, match=r"trochlea\.facet_rule.*did you mean 'efc-constrained'"):
+        config_from_dict({**base, "trochlea": {"facet_rule": "efc-constraind"}}, check_files=False)
+    with pytest.raises(ValueError, match="unknown facet rule"):
+        fit_policy("efc_medial", "sphere")
+
+
 def _profile_patch(curvature_change, n=1500, seed=3):
     """A sagittal strip about the z (ML) axis whose radius is 35 mm at the crown and changes
     by ``curvature_change`` mm per rad^2 away from it (0: a cylinder); exact normals, and the

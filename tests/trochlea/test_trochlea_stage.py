@@ -18,13 +18,13 @@ from kneepipe.stages import trochlea as stage
 SUBJECT = "S01"
 
 
-def _write_subject(knee, tmp_path, *, poses=None):
+def _write_subject(knee, tmp_path, *, poses=None, facet_rule="free"):
     cfg = config_from_dict(
         {
             "study": "t",
             "subjects": {"root": str(tmp_path / "subjects")},
             "output": str(tmp_path / "out"),
-            "trochlea": {"gap_margin_mm": 1.5},
+            "trochlea": {"gap_margin_mm": 1.5, "facet_rule": facet_rule},
         },
         check_files=False,
     )
@@ -105,6 +105,19 @@ def test_stage_contract_and_outputs(knee, tmp_path):
     assert sel["surfaces"]["efc_medial"]["info"]["EOS_0"]["gap_margin_mm"] == 1.5
     png = paths.trochlea_qc(SUBJECT).read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_the_facet_rule_reaches_the_fits_and_the_cache_key(knee, tmp_path):
+    cfg, paths = _write_subject(knee, tmp_path, facet_rule="efc-constrained-bounded")
+    default, _ = _write_subject(knee, tmp_path / "default")
+    assert stage.settings(cfg).hash() != stage.settings(default).hash()
+    stage.run(stage.settings(cfg), paths, SUBJECT)
+    fits = json.loads(paths.trochlea_fits(SUBJECT).read_text())
+    for name, surf in fits["surfaces"].items():
+        free = name.startswith("hinge")
+        assert surf["fit"] == ("free" if free else "ml_constrained"), name
+        # the knee's facets are cylinders about the epicondylar axis: every rule recovers them
+        assert surf["radius"] == pytest.approx(20.0 if name.endswith("medial") else 24.0, abs=1e-3)
 
 
 def test_user_selection_overrides(knee, knee_selections, tmp_path):
