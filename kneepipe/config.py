@@ -1,9 +1,14 @@
 """The study config: YAML (``yaml.safe_load`` only) -> one typed, validated :class:`StudyConfig`.
 
-The schema below is both the defaults and the documentation (the README's study.yaml reference is
-written from it). :func:`load_config` reports EVERY problem at once, each with the file, the key
-path and what was expected, and raises :class:`~kneepipe.errors.ConfigError`. Relative paths
-resolve against the folder of the config file.
+The schema below is both the defaults and the documentation (docs/config.md is written from it):
+one pydantic model per section, that is per stage, each strict (``"5"`` is not a number, ``1`` is
+not ``true``), forbidding unknown keys and read-only, with the choices (``Literal``) and ranges
+(``gt``, ``ge``, ``lt``) on the fields themselves and the checks that tie fields together in the
+model they belong to. :func:`load_config` reports EVERY problem at once, each with the file, the
+key path and what was expected: pydantic's errors are rewritten into kneepipe's messages
+(:func:`_problem_of`), an unknown key gets a did-you-mean and a key that kneepipe no longer reads
+the migration hint of :data:`REMOVED_KEYS`; then it raises :class:`~kneepipe.errors.ConfigError`.
+Relative paths resolve against the folder of the config file.
 
 Example
 -------
@@ -14,100 +19,346 @@ Example
 
 from __future__ import annotations
 
-import dataclasses
 import difflib
 import hashlib
 import json
 import re
-from dataclasses import dataclass, field
+import types
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, ClassVar, Literal, Union, get_args, get_origin
 
 import yaml
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    ValidationError,
+    ValidationInfo,
+    ValidatorFunctionWrapHandler,
+    WrapValidator,
+    model_validator,
+)
+from pydantic.fields import FieldInfo
+from pydantic_core import InitErrorDetails, PydanticCustomError
 
 from .errors import ConfigError
 
-BONES = ("femur", "tibia", "patella")
-VIEWS = ("frontal", "lateral")
-PROJECTIONS = ("eos", "pinhole", "parallel")
-POSE_ROLES = ("calibration", "evaluation", "ignore")
+Bone = Literal["femur", "tibia", "patella"]
+View = Literal["frontal", "lateral"]
+Projection = Literal["eos", "pinhole", "parallel"]
+PoseRole = Literal["calibration", "evaluation", "ignore"]
+Side = Literal["right", "left"]
+BONES: tuple[str, ...] = get_args(Bone)
+VIEWS: tuple[str, ...] = get_args(View)
+PROJECTIONS: tuple[str, ...] = get_args(Projection)
+POSE_ROLES: tuple[str, ...] = get_args(PoseRole)
+SIDES: tuple[str, ...] = get_args(Side)
 #: Model names models.ids accepts (the kneepipe.models registry; a test checks they agree). The
 #: paper's six are the default; the functional models of issue 21 are opt-in.
 TF_MODELS = ("hinge", "ma", "int", "fha", "fhas", "mfha", "sara", "delp")
 PF_MODELS = ("hinge", "ma", "fha", "fhas", "ma5")
 PAPER_MODELS = ("hinge-hinge", "hinge-ma", "ma-hinge", "ma-ma", "int-hinge", "int-ma")
-SIDES = ("right", "left")
+
+#: Keys kneepipe no longer reads: dotted key path -> what to write instead. A study file that
+#: still has one is refused with this hint (not silently ignored). Add a row whenever a key is
+#: renamed or removed, e.g. ``"registration.max_iter": "renamed in 0.2: write
+#: registration.max_iterations"``. No key has been renamed or removed yet.
+REMOVED_KEYS: dict[str, str] = {}
 
 
 # --------------------------------------------------------------------------------------------
-# Schema: one dataclass per section. ``doc`` metadata feeds the README reference and --help.
+# Schema: one model per section. The description feeds docs/config.md; the hints feed messages.
 # --------------------------------------------------------------------------------------------
-def _f(default: Any = dataclasses.MISSING, doc: str = "", **kw: Any) -> Any:
-    if default is dataclasses.MISSING and "default_factory" not in kw:
-        return field(metadata={"doc": doc}, **kw)
-    if "default_factory" in kw:
-        return field(metadata={"doc": doc}, **kw)
-    return field(default=default, metadata={"doc": doc}, **kw)
+def _f(
+    default: Any = ...,
+    doc: str = "",
+    *,
+    missing: str = "",
+    expect: str = "",
+    key: str = "",
+    **kw: Any,
+) -> Any:
+    """A schema field: its default (``...``: required), documentation and message hints.
+
+    Parameters
+    ----------
+    default : object
+        The default value; ``...`` makes the key required.
+    doc : str
+        What the key means (a row of docs/config.md).
+    missing : str
+        What to write when a required key is missing.
+    expect : str
+        What a value out of range should be ("0 < alpha < 1"), instead of the constraint's text.
+    key : str
+        What a key of this mapping names ("bone") in an "unknown ..." message.
+    **kw
+        Further :func:`pydantic.Field` arguments (``default_factory``, ``gt``, ``ge``, ``lt``).
+    """
+    hints = {f"x-{k}": v for k, v in (("missing", missing), ("expect", expect), ("key", key)) if v}
+    if "default_factory" not in kw:
+        kw["default"] = default
+    return Field(description=doc, json_schema_extra=hints or None, **kw)
 
 
-@dataclass(frozen=True)
-class ViewGeometry:
+def _invalid(*problems: tuple[str, str]) -> PydanticCustomError:
+    """A validation error in kneepipe's words: (key below the failing value, message) pairs."""
+    return PydanticCustomError(
+        "kneepipe",
+        "{message}",
+        {"message": "; ".join(m for _, m in problems), "problems": problems},
+    )
+
+
+def _details(err: Any) -> InitErrorDetails:
+    """An error of ``ValidationError.errors()`` as it can be raised again."""
+    kind = err["type"]
+    if kind == "kneepipe":
+        kind = PydanticCustomError("kneepipe", "{message}", err["ctx"])
+    return InitErrorDetails(type=kind, loc=tuple(err["loc"]), input=err["input"],
+                            ctx=err.get("ctx", {}))  # fmt: skip
+
+
+def _resolve(base: Path, value: str) -> Path:
+    p = Path(value).expanduser()
+    return (p if p.is_absolute() else base / p).resolve()
+
+
+def _in_study(what: str, as_str: bool = False) -> BeforeValidator:
+    """A path given relative to the study file's folder (the validation context's ``base``)."""
+
+    def resolve(value: Any, info: ValidationInfo) -> Any:
+        if isinstance(value, Path):
+            return str(value) if as_str else value
+        if not isinstance(value, str):
+            raise _invalid(("", f"expected {what} string, got {value!r}"))
+        path = _resolve((info.context or {}).get("base", Path.cwd()), value)
+        return str(path) if as_str else path
+
+    return BeforeValidator(resolve)
+
+
+def _list_as_tuple(value: Any) -> Any:
+    return tuple(value) if isinstance(value, list) else value
+
+
+class _Section(BaseModel):
+    """Base of the schema models: strict types, unknown keys refused, read-only once built."""
+
+    model_config = ConfigDict(strict=True, extra="forbid", frozen=True)
+    #: what the keys of this section name, in an "unknown ..." message
+    KEY_NOUN: ClassVar[str] = "key"
+
+    def _together(self) -> list[tuple[str, str]]:
+        """Problems that involve several fields: (key in the section, message) pairs."""
+        return []
+
+    @model_validator(mode="wrap")
+    @classmethod
+    def _check_together(cls, data: Any, handler: ValidatorFunctionWrapHandler) -> Any:
+        """Validate, then check the fields together; when some fields fail, check the others
+        with the defaults in their place, so that one pass reports every problem."""
+        found: list[InitErrorDetails] = []
+        try:
+            model = handler(data)
+        except ValidationError as exc:
+            found = [_details(e) for e in exc.errors()]
+            failed = {e["loc"][0] for e in exc.errors() if e["loc"]}
+            model = None
+            if isinstance(data, dict) and failed:
+                try:
+                    model = handler({k: v for k, v in data.items() if k not in failed})
+                except ValidationError:
+                    pass
+        if model is not None:
+            for key, message in model._together():
+                found.append(InitErrorDetails(type=_invalid((key, message)), loc=(), input=data))
+        if found:
+            raise ValidationError.from_exception_data(cls.__name__, found)
+        return model
+
+
+class ViewGeometry(_Section):
     """Imaging geometry of one view (EOS defaults as published: frontal 987/1300 mm)."""
 
-    projection: str = _f("eos", "eos (slot scanner) | pinhole (cone beam) | parallel")
+    projection: Projection = _f("eos", "eos (slot scanner) | pinhole (cone beam) | parallel")
     source_isocentre_mm: float = _f(987.0, "source-to-isocentre distance f (mm)")
     source_detector_mm: float = _f(1300.0, "source-to-detector distance D (mm)")
-    pixel_mm: float = _f(0.179, "detector pixel size referred to the isocentre plane (mm)")
-
-
-@dataclass(frozen=True)
-class ImagingConfig:
-    frontal: ViewGeometry = _f(
-        default_factory=lambda: ViewGeometry(source_isocentre_mm=987.0),
-        doc="frontal view: source at (-f, 0, z) looking along +x",
+    pixel_mm: float = _f(
+        0.179,
+        "detector pixel size referred to the isocentre plane (mm)",
+        gt=0,
+        expect="a positive pixel size",
     )
-    lateral: ViewGeometry = _f(
-        default_factory=lambda: ViewGeometry(source_isocentre_mm=918.0),
+
+    def _together(self) -> list[tuple[str, str]]:
+        if 0 < self.source_isocentre_mm < self.source_detector_mm:
+            return []
+        return [
+            (
+                "",
+                "need 0 < source_isocentre_mm < source_detector_mm "
+                f"(got {self.source_isocentre_mm} and {self.source_detector_mm})",
+            )
+        ]
+
+
+class LateralViewGeometry(ViewGeometry):
+    """The lateral view: the same keys, its own source-to-isocentre default (918 mm)."""
+
+    source_isocentre_mm: float = _f(918.0, "source-to-isocentre distance f (mm)")
+
+
+class ImagingConfig(_Section):
+    """``imaging``: the geometry of the two views (read by import and register)."""
+
+    KEY_NOUN: ClassVar[str] = "view"
+
+    frontal: ViewGeometry = _f(
+        default_factory=ViewGeometry, doc="frontal view: source at (-f, 0, z) looking along +x"
+    )
+    lateral: LateralViewGeometry = _f(
+        default_factory=LateralViewGeometry,
         doc="lateral view: source at (0, -f, z) looking along +y",
     )
 
 
-@dataclass(frozen=True)
-class PoseSpec:
-    role: str = _f("evaluation", "calibration | evaluation | ignore")
+class PoseSpec(_Section):
+    """One entry of ``poses``: what the pose is for and its nominal TF flexion."""
+
+    role: PoseRole = _f(
+        doc="calibration | evaluation | ignore",
+        missing=f"give a role ({' | '.join(POSE_ROLES)})",
+    )
     nominal_flexion_deg: float = _f(
-        0.0, "nominal TF flexion of the pose (deg); models use the measured one"
+        doc="nominal TF flexion of the pose (deg); models use the measured one",
+        missing="give the nominal TF flexion in degrees",
     )
 
 
 def _default_poses() -> dict[str, PoseSpec]:
     return {
-        "EOS_0": PoseSpec("calibration", 0.0),
-        "EOS_20": PoseSpec("evaluation", 20.0),
-        "EOS_45": PoseSpec("evaluation", 45.0),
-        "EOS_60": PoseSpec("evaluation", 60.0),
-        "EOS_90": PoseSpec("calibration", 90.0),
+        "EOS_0": PoseSpec(role="calibration", nominal_flexion_deg=0.0),
+        "EOS_20": PoseSpec(role="evaluation", nominal_flexion_deg=20.0),
+        "EOS_45": PoseSpec(role="evaluation", nominal_flexion_deg=45.0),
+        "EOS_60": PoseSpec(role="evaluation", nominal_flexion_deg=60.0),
+        "EOS_90": PoseSpec(role="calibration", nominal_flexion_deg=90.0),
     }
 
 
-@dataclass(frozen=True)
-class SubjectsConfig:
-    root: Path = _f(doc="folder holding one folder per subject (input layout: README)")
-    ids: tuple[str, ...] | None = _f(
+def _two_calibration_poses(poses: Any) -> None:
+    """The moving-axis models are calibrated on exactly two poses (counted in the raw mapping,
+    so that the count is reported together with a bad pose entry)."""
+    if not isinstance(poses, dict):
+        return
+    roles = [s.role if isinstance(s, PoseSpec) else s.get("role") for s in poses.values()
+             if isinstance(s, (PoseSpec, dict))]  # fmt: skip
+    n_cal = roles.count("calibration")
+    if n_cal == 0:
+        raise _invalid(
+            ("", "no calibration pose: mark the extension and flexion poses 'role: calibration'")
+        )
+    if n_cal != 2:
+        raise _invalid(
+            ("", f"the paper's moving-axis models need exactly 2 calibration poses, got {n_cal}")
+        )
+
+
+def _also(check: Callable[[Any], None]) -> WrapValidator:
+    """Run ``check`` on the raw value beside the type's own validation, keeping the errors of
+    both (an after-validator would not run once an item fails)."""
+
+    def validate(value: Any, handler: ValidatorFunctionWrapHandler) -> Any:
+        found: list[InitErrorDetails] = []
+        result = None
+        try:
+            result = handler(value)
+        except ValidationError as exc:
+            found = [_details(e) for e in exc.errors()]
+        try:
+            check(value)
+        except PydanticCustomError as err:
+            found.append(InitErrorDetails(type=err, loc=(), input=value))
+        if found:
+            raise ValidationError.from_exception_data("study.yaml", found)
+        return result
+
+    return WrapValidator(validate)
+
+
+#: Longest subject id (characters): ids are folder names (a file system allows 255 bytes).
+MAX_ID_LENGTH = 64
+_PLAIN_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*")
+
+
+def is_plain_id(name: str) -> bool:
+    """A subject id that is safe as one path component (see ``subjects.ids``)."""
+    return bool(_PLAIN_ID.fullmatch(name)) and len(name) <= MAX_ID_LENGTH and ".." not in name
+
+
+def _subject_ids(value: Any) -> tuple[str, ...] | None:
+    """``subjects.ids``: 'all' (or nothing) -> None, else the listed ids, each once, plain."""
+    if value is None or value == "all":
+        return None
+    if not (isinstance(value, list) and all(isinstance(x, (str, int)) for x in value)):
+        raise _invalid(("", f"expected 'all' or a list of subject ids, got {value!r}"))
+    ids = tuple(str(x) for x in value)
+    problems: list[tuple[str, str]] = []
+    seen: set[str] = set()
+    for s in ids:
+        if s in seen:
+            problems.append(("", f"duplicate subject id '{s}': list each subject once"))
+        seen.add(s)
+        if not is_plain_id(s):
+            problems.append(
+                (
+                    "",
+                    f"subject id {s!r} is not a plain folder name: an id names a folder under "
+                    "subjects.root and under the output folder, so it may hold letters, digits, "
+                    f"'.', '_' and '-', start with a letter or digit, and be at most "
+                    f"{MAX_ID_LENGTH} characters (no '/', '..' or spaces)",
+                )
+            )
+    if problems:
+        raise _invalid(*problems)
+    return ids
+
+
+class SubjectsConfig(_Section):
+    """``subjects``: where the subject folders are, which to use, and their knee side."""
+
+    root: Annotated[Path, _in_study("a folder path")] = _f(
+        doc="folder holding one folder per subject (input layout: README)",
+        missing="give the folder that holds one folder per subject",
+    )
+    ids: Annotated[tuple[str, ...] | None, BeforeValidator(_subject_ids)] = _f(
         None, "subject ids to use; omit or 'all' for every folder under root"
     )
-    side: str = _f("right", "default knee side: right | left")
-    side_overrides: dict[str, str] = _f(
-        default_factory=dict, doc="per-subject side, e.g. {S03: left}"
+    side: Side = _f("right", "default knee side: right | left")
+    side_overrides: Annotated[
+        dict[str, Side], BeforeValidator(lambda v: {} if v is None else v)
+    ] = _f(default_factory=dict, doc="per-subject side, e.g. {S03: left}")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _root_alone(cls, data: Any) -> Any:
+        """``subjects: <folder>`` is short for ``subjects: {root: <folder>}``."""
+        return {"root": data} if isinstance(data, str) else data
+
+
+class ImportSettings(_Section):
+    """``import``: the import stage's settings."""
+
+    outline_spacing_mm: float = _f(
+        0.5, "arc spacing of resampled EOS outlines (mm)", gt=0, expect="a positive spacing"
     )
-
-
-@dataclass(frozen=True)
-class ImportSettings:
-    outline_spacing_mm: float = _f(0.5, "arc spacing of resampled EOS outlines (mm)")
-    label_map: dict[str, int] = _f(
+    label_map: dict[Bone, int] = _f(
         default_factory=lambda: {"femur": 1, "tibia": 2, "patella": 3},
         doc="bone -> label value in MRI label volumes",
+        key="bone",
     )
     smoothing_iterations: int = _f(
         0, "Taubin (volume-preserving) smoothing passes for label-volume surfaces"
@@ -123,26 +374,41 @@ class ImportSettings:
     )
 
 
-@dataclass(frozen=True)
-class RegistrationSettings:
-    max_iterations: int = _f(60, "Levenberg-Marquardt iterations per bone and pose")
-    tolerance_mm: float = _f(1e-2, "stop when the pose update moves the bone less than this (mm)")
-    robust_scale_mm: float = _f(1.0, "Huber scale of the point-to-outline residuals (mm)")
-    flag_rms_mm: float = _f(1.0, "flag a registration whose RMS outline distance exceeds this (mm)")
-    init: str = _f("auto", "auto | file (the subject folder's init/<pose>.json must then exist)")
-    n_starts: int = _f(24, "orientations tried by the automatic initialisation")
+class RegistrationSettings(_Section):
+    """``registration``: the register stage's settings."""
+
+    max_iterations: int = _f(60, "Levenberg-Marquardt iterations per bone and pose", gt=0)
+    tolerance_mm: float = _f(
+        1e-2, "stop when the pose update moves the bone less than this (mm)", gt=0
+    )
+    robust_scale_mm: float = _f(1.0, "Huber scale of the point-to-outline residuals (mm)", gt=0)
+    flag_rms_mm: float = _f(
+        1.0, "flag a registration whose RMS outline distance exceeds this (mm)", gt=0
+    )
+    init: Literal["auto", "file"] = _f(
+        "auto", "auto | file (the subject folder's init/<pose>.json must then exist)"
+    )
+    n_starts: int = _f(24, "orientations tried by the automatic initialisation", gt=0)
     qc_figures: bool = _f(True, "write QC overlay PNGs")
     point_spacing_mm: float = _f(
-        1.0, "arc spacing of the traced-outline points matched to the projected outline (mm)"
+        1.0,
+        "arc spacing of the traced-outline points matched to the projected outline (mm)",
+        gt=0,
     )
     outline_error_correlation_mm: float = _f(
         0.0,
         "FIXED Gaussian correlation length along the traced arc of the outline error model; the "
         "residuals are whitened with it (generalised least squares) throughout. 0 = no fixed "
         "model (see estimate_outline_error) (mm)",
+        ge=0,
+        expect="a length >= 0 (0 = off)",
     )
     outline_error_correlated_fraction: float = _f(
-        0.75, "share of the outline error variance that is correlated (0 to < 1; with a length > 0)"
+        0.75,
+        "share of the outline error variance that is correlated (0 to < 1; with a length > 0)",
+        ge=0,
+        lt=1,
+        expect="0 <= fraction < 1",
     )
     estimate_outline_error: bool = _f(
         True,
@@ -152,61 +418,111 @@ class RegistrationSettings:
     )
 
 
-@dataclass(frozen=True)
-class TrochleaSettings:
+class TrochleaSettings(_Section):
+    """``trochlea``: the trochlea stage's settings (its selection constants are still module
+    constants in kneepipe/trochlea/selection.py and kneepipe/stages/trochlea.py)."""
+
     gap_margin_mm: float = _f(
         2.5, "select femoral vertices within (smallest gap + margin) of the facing bone (mm)"
     )
     min_points: int = _f(30, "fewest points a facet patch may have")
     robust: bool = _f(True, "down-weight outliers (Huber) in the cylinder fits")
     axis_sd_warn_deg: float = _f(5.0, "warn when the fitted axis direction SD exceeds this (deg)")
-    hinge_poses: str = _f(
+    hinge_poses: Literal["all", "calibration"] = _f(
         "all", "poses whose patellar contact forms the PF hinge surface: all | calibration"
     )
 
 
-@dataclass(frozen=True)
-class KinematicsSettings:
-    pf_translations: str = _f(
+class KinematicsSettings(_Section):
+    """``kinematics``: how the six PF measures are computed (register, predict)."""
+
+    pf_translations: Literal["jcs", "femur"] = _f(
         "jcs",
         "jcs: ml/ap/si along the JCS axes e1/e2/e3 (paper Fig. 1) | femur: along the "
         "femur ACS z/x/y (the reading that reproduces the paper's published AP/SI magnitudes)",
     )
 
 
-@dataclass(frozen=True)
-class ModelSettings:
-    ids: tuple[str, ...] = _f(
+def _did_you_mean(key: str, options: list[str] | tuple[str, ...]) -> str:
+    close = difflib.get_close_matches(key, options, n=1, cutoff=0.6)
+    return f" (did you mean '{close[0]}'?)" if close else f" (known keys: {', '.join(options)})"
+
+
+def _known_model(model_id: str) -> str:
+    tf, _, pf = model_id.partition("-")
+    if tf not in TF_MODELS or pf not in PF_MODELS:
+        raise _invalid(
+            (
+                "",
+                f"unknown model '{model_id}': use '<tf>-<pf>' with tf in {'|'.join(TF_MODELS)} "
+                f"and pf in {'|'.join(PF_MODELS)}" + _did_you_mean(model_id, PAPER_MODELS),
+            )
+        )
+    return model_id
+
+
+class ModelSettings(_Section):
+    """``models``: which knee models calibrate and predict build, and their curves."""
+
+    ids: Annotated[
+        tuple[Annotated[str, AfterValidator(_known_model)], ...],
+        BeforeValidator(lambda v: (v,) if isinstance(v, str) else _list_as_tuple(v)),
+    ] = _f(
         PAPER_MODELS,
         "models to build, '<tf>-<pf>' (tf: hinge|ma|int|fha|fhas|mfha|sara|delp; "
         "pf: hinge|ma|fha|fhas|ma5; docs/method.md 'More knee models')",
+        expect="a list of model ids",
     )
-    moving_axis_offset: str = _f(
+    moving_axis_offset: Literal["interpolate", "fixed"] = _f(
         "interpolate", "interpolate (exact at 0 and 90) | fixed (exact at 0 only)"
     )
-    curve_range_deg: tuple[float, float] = _f(
-        (-10.0, 120.0), "TF flexion range of predict/curves.csv (deg)"
+    curve_range_deg: Annotated[tuple[float, float], BeforeValidator(_list_as_tuple)] = _f(
+        (-10.0, 120.0),
+        "TF flexion range of predict/curves.csv (deg)",
+        expect="a list of two numbers [low, high]",
     )
-    curve_step_deg: float = _f(1.0, "TF flexion step of predict/curves.csv (deg)")
-    opensim_knee: str | None = _f(
+    curve_step_deg: float = _f(
+        1.0, "TF flexion step of predict/curves.csv (deg)", gt=0, expect="a positive step"
+    )
+    opensim_knee: Annotated[str, _in_study("a file path", as_str=True)] | None = _f(
         None,
         "OpenSim model whose knee_r translation curves the 'delp' TF model uses (e.g. "
         "gait2392_thelen2003muscle.osim; read at calibration, never copied; relative to "
         "study.yaml)",
     )
 
+    def _together(self) -> list[tuple[str, str]]:
+        problems = []
+        lo, hi = self.curve_range_deg
+        if not lo < hi:
+            problems.append(
+                ("curve_range_deg", f"expected [low, high] with low < high, got {[lo, hi]}")
+            )
+        if self.opensim_knee is None and any(m.partition("-")[0] == "delp" for m in self.ids):
+            problems.append(
+                (
+                    "opensim_knee",
+                    "the 'delp' TF model needs an OpenSim model's knee curves: set "
+                    "models.opensim_knee to e.g. "
+                    "../shared/opensim-models/models/gait2392_thelen2003muscle.osim",
+                )
+            )
+        return problems
 
-@dataclass(frozen=True)
-class StatsSettings:
-    alpha: float = _f(0.05, "family-wise significance level")
+
+class StatsSettings(_Section):
+    """``stats``: the evaluate stage's statistics."""
+
+    alpha: float = _f(0.05, "family-wise significance level", gt=0, lt=1, expect="0 < alpha < 1")
     family: int = _f(
-        18, "number of ANOVAs in the family (Bonferroni divisor: 6 measures x 3 poses)"
+        18, "number of ANOVAs in the family (Bonferroni divisor: 6 measures x 3 poses)", gt=0
     )
     reference: str = _f("EOS", "source the models are compared with")
 
 
-@dataclass(frozen=True)
-class QCSettings:
+class QCSettings(_Section):
+    """``qc``: what flagged results do to the statistics (evaluate)."""
+
     exclude_flagged: bool = _f(
         True,
         "flagged registrations leave the statistics: at an evaluation pose that subject's pose, "
@@ -215,26 +531,39 @@ class QCSettings:
     )
 
 
-@dataclass(frozen=True)
-class ExecutorSettings:
-    kind: str = _f("local", "local (process pool) | dask (dask.distributed cluster)")
-    workers: int | None = _f(None, "worker processes (default: number of cores)")
+class ExecutorSettings(_Section):
+    """``executor``: how ``kneepipe run`` executes its units (not in any cache key)."""
+
+    kind: Literal["local", "dask"] = _f(
+        "local", "local (process pool) | dask (dask.distributed cluster)"
+    )
+    workers: Annotated[int, Field(gt=0)] | None = _f(
+        None, "worker processes (default: number of cores)"
+    )
     scheduler: str | None = _f(None, "dask scheduler address, e.g. tcp://host:8786 (kind: dask)")
 
 
-@dataclass(frozen=True)
-class StudyConfig:
-    """A validated study. Build it with :func:`load_config` (or :func:`config_from_dict`)."""
+class StudySettings(_Section):
+    """The keys of a study.yaml (what :func:`config_from_dict` validates)."""
 
-    study: str = _f(doc="study name (used in reports)")
-    subjects: SubjectsConfig = _f(doc="where the subject folders are")
-    output: Path = _f(doc="output folder (must not be inside an input folder)")
+    study: str = _f(
+        doc="study name (used in reports)",
+        missing="give the study a name, e.g. 'study: lunge2019'",
+    )
+    subjects: SubjectsConfig = _f(
+        doc="where the subject folders are",
+        missing="give 'subjects: {root: <folder with one folder per subject>}'",
+    )
+    output: Annotated[Path, _in_study("a folder path")] = _f(
+        doc="output folder (must not be inside an input folder)",
+        missing="give an output folder, e.g. 'output: ../out/lunge2019'",
+    )
     imaging: ImagingConfig = _f(default_factory=ImagingConfig, doc="geometry per view")
-    poses: dict[str, PoseSpec] = _f(
+    poses: Annotated[dict[str, PoseSpec], _also(_two_calibration_poses)] = _f(
         default_factory=_default_poses, doc="pose name -> role and nominal flexion"
     )
     import_: ImportSettings = _f(
-        default_factory=ImportSettings, doc="import stage settings (key: import)"
+        default_factory=ImportSettings, doc="import stage settings (key: import)", alias="import"
     )
     registration: RegistrationSettings = _f(
         default_factory=RegistrationSettings, doc="register stage"
@@ -249,8 +578,15 @@ class StudyConfig:
     executor: ExecutorSettings = _f(
         default_factory=ExecutorSettings, doc="how kneepipe run executes units"
     )
-    config_path: Path | None = field(default=None, compare=False)
-    raw: dict = field(default_factory=dict, compare=False, repr=False)
+
+
+class StudyConfig(StudySettings):
+    """A validated study. Build it with :func:`load_config` (or :func:`config_from_dict`)."""
+
+    model_config = ConfigDict(validate_by_name=True)
+
+    config_path: Path | None = None
+    raw: dict = Field(default_factory=dict, repr=False)
 
     # ---- derived views -------------------------------------------------------------------
     @property
@@ -274,15 +610,19 @@ class StudyConfig:
         """Subject ids in sorted order: the configured list, or every folder under root."""
         if self.subjects.ids is not None:
             return list(self.subjects.ids)
-        root = self.subjects.root
-        if not root.is_dir():
-            return []
-        return sorted(p.name for p in root.iterdir() if p.is_dir() and not p.name.startswith("."))
+        return _subject_folders(self.subjects.root)
+
+
+def _subject_folders(root: Path) -> list[str]:
+    if not root.is_dir():
+        return []
+    return sorted(p.name for p in root.iterdir() if p.is_dir() and not p.name.startswith("."))
 
 
 def _jsonable(obj: Any) -> Any:
-    if dataclasses.is_dataclass(obj):
-        return {f.name: _jsonable(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    """Plain JSON types of a config value (models as dicts of their fields, by field name)."""
+    if isinstance(obj, BaseModel):
+        return {name: _jsonable(getattr(obj, name)) for name in type(obj).model_fields}
     if isinstance(obj, dict):
         return {str(k): _jsonable(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
@@ -293,11 +633,8 @@ def _jsonable(obj: Any) -> Any:
 
 
 # --------------------------------------------------------------------------------------------
-# Validation
+# Validation: pydantic checks the document; its errors become kneepipe's messages here
 # --------------------------------------------------------------------------------------------
-_SECTION_KEY = {"import": "import_"}  # YAML key -> dataclass field where a keyword clashes
-
-
 class _Problems:
     def __init__(self, path: Path) -> None:
         self.path = path
@@ -307,118 +644,107 @@ class _Problems:
         self.items.append(f"{self.path}: {key}: {message}")
 
 
-def _did_you_mean(key: str, options: list[str]) -> str:
-    close = difflib.get_close_matches(key, options, n=1, cutoff=0.6)
-    return f" (did you mean '{close[0]}'?)" if close else f" (known keys: {', '.join(options)})"
+def _key(loc: tuple[int | str, ...]) -> str:
+    """Dotted key path of a pydantic error location (list positions as ``[i]``)."""
+    out = ""
+    for part in loc:
+        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
+    return out
 
 
-def _yaml_keys(cls: type) -> list[str]:
-    inv = {v: k for k, v in _SECTION_KEY.items()}
-    return [
-        inv.get(f.name, f.name)
-        for f in dataclasses.fields(cls)
-        if f.name not in ("config_path", "raw")
-    ]
+def _unwrapped(tp: Any) -> Any:
+    """``tp`` without ``Annotated`` and ``None`` alternatives."""
+    while True:
+        origin = get_origin(tp)
+        if origin is Annotated:
+            tp = get_args(tp)[0]
+        elif origin in (Union, types.UnionType):
+            tp = next(a for a in get_args(tp) if a is not type(None))
+        else:
+            return tp
 
 
-def _check_type(value: Any, kind: str, key: str, probs: _Problems) -> Any:
-    """Coerce/validate a scalar; records a problem and returns None when it does not fit."""
-    if kind == "float":
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            probs.add(key, f"expected a number, got {type(value).__name__} {value!r}")
-            return None
-        return float(value)
-    if kind == "int":
-        if isinstance(value, bool) or not isinstance(value, int):
-            probs.add(key, f"expected an integer, got {type(value).__name__} {value!r}")
-            return None
-        return value
-    if kind == "str":
-        if not isinstance(value, str):
-            probs.add(key, f"expected a string, got {type(value).__name__} {value!r}")
-            return None
-        return value
-    if kind == "bool":
-        if not isinstance(value, bool):
-            probs.add(key, f"expected true or false, got {value!r}")
-            return None
-        return value
-    raise AssertionError(kind)  # pragma: no cover - schema bug
+def _schema_at(loc: tuple[int | str, ...]) -> tuple[Any, FieldInfo | None]:
+    """(type, innermost model field) that the value at ``loc`` of a study.yaml is checked as."""
+    tp: Any = StudySettings
+    info: FieldInfo | None = None
+    for part in loc:
+        tp = _unwrapped(tp)
+        if isinstance(tp, type) and issubclass(tp, BaseModel):
+            name = next((n for n, f in tp.model_fields.items() if (f.alias or n) == part), None)
+            if name is None:
+                return None, info
+            info = tp.model_fields[name]
+            tp = info.annotation
+        elif get_origin(tp) is dict:
+            tp = get_args(tp)[1]
+        elif get_origin(tp) is tuple:
+            tp = get_args(tp)[0]
+        else:
+            return None, info
+    return _unwrapped(tp), info
 
 
-def _build_simple(cls: type, raw: Any, key: str, probs: _Problems, **overrides: Any) -> Any:
-    """Build a flat dataclass of scalars from a mapping, recording every problem."""
-    base = cls(**overrides) if overrides else cls()
-    if raw is None:
-        return base
-    if not isinstance(raw, dict):
-        probs.add(key, f"expected a mapping, got {type(raw).__name__}")
-        return base
-    known = _yaml_keys(cls)
-    values: dict[str, Any] = {}
-    for k, v in raw.items():
-        if k not in known:
-            probs.add(f"{key}.{k}", "unknown key" + _did_you_mean(str(k), known))
-            continue
-        fdef = next(f for f in dataclasses.fields(cls) if f.name == k)
-        default = getattr(base, k)
-        kind = _kind_of(fdef, default)
-        if v is None and _optional(fdef):
-            values[k] = None
-            continue
-        if kind in ("float", "int", "str", "bool"):
-            got = _check_type(v, kind, f"{key}.{k}", probs)
-            if got is not None:
-                values[k] = got
-        elif kind == "pair":
-            if not (
-                isinstance(v, list) and len(v) == 2 and all(isinstance(x, (int, float)) for x in v)
-            ):
-                probs.add(f"{key}.{k}", f"expected a list of two numbers, got {v!r}")
-            else:
-                values[k] = (float(v[0]), float(v[1]))
-        elif kind == "strtuple":
-            if isinstance(v, str):
-                v = [v]
-            if not (isinstance(v, list) and all(isinstance(x, str) for x in v)):
-                probs.add(f"{key}.{k}", f"expected a list of strings, got {v!r}")
-            else:
-                values[k] = tuple(v)
-        elif kind == "intmap":
-            if not (
-                isinstance(v, dict)
-                and all(isinstance(x, int) and not isinstance(x, bool) for x in v.values())
-            ):
-                probs.add(f"{key}.{k}", f"expected a mapping of names to integers, got {v!r}")
-            else:
-                values[k] = {str(a): int(b) for a, b in v.items()}
-    return dataclasses.replace(base, **values)
+def _bound(kind: str, ctx: dict[str, Any], annotation: Any) -> str:
+    """A constraint in words: gt 0 on an int -> 'a positive integer'."""
+    number = "integer" if annotation is int else "number"
+    op, bound = {"greater_than": (">", "gt"), "greater_than_equal": (">=", "ge"),
+                 "less_than": ("<", "lt"), "less_than_equal": ("<=", "le")}[kind]  # fmt: skip
+    if op == ">" and ctx[bound] == 0:
+        return f"a positive {number}"
+    return f"a{'n' if number == 'integer' else ''} {number} {op} {ctx[bound]}"
 
 
-def _optional(fdef: dataclasses.Field) -> bool:
-    return "None" in str(fdef.type)
+_EXPECTED = {"float_type": "a number", "int_type": "an integer", "string_type": "a string"}
+_LIST_ERRORS = ("tuple_type", "list_type", "too_short", "too_long")
+_BOUND_ERRORS = ("greater_than", "greater_than_equal", "less_than", "less_than_equal")
 
 
-def _kind_of(fdef: dataclasses.Field, default: Any) -> str:
-    t = str(fdef.type)
-    if t.startswith("tuple[float, float]"):
-        return "pair"
-    if t.startswith("tuple[str"):
-        return "strtuple"
-    if t.startswith("dict[str, int]"):
-        return "intmap"
-    if t.startswith("bool"):
-        return "bool"
-    if t.startswith("int"):
-        return "int"
-    if t.startswith("float"):
-        return "float"
-    return "str"
-
-
-def _resolve(base: Path, value: str) -> Path:
-    p = Path(value).expanduser()
-    return (p if p.is_absolute() else base / p).resolve()
+def _problem_of(err: dict[str, Any]) -> list[tuple[str, str]]:
+    """(key, message) pairs for one pydantic error, in kneepipe's words."""
+    loc, kind, value = tuple(err["loc"]), err["type"], err.get("input")
+    ctx = err.get("ctx") or {}
+    key = _key(loc)
+    if kind == "kneepipe":
+        return [(_key(loc + ((sub,) if sub else ())), msg) for sub, msg in ctx["problems"]]
+    if kind == "extra_forbidden":
+        if key in REMOVED_KEYS:
+            return [(key, REMOVED_KEYS[key])]
+        model, _ = _schema_at(loc[:-1])
+        if not (isinstance(model, type) and issubclass(model, _Section)):
+            return [(key, "unknown key")]
+        known = [f.alias or n for n, f in model.model_fields.items()]
+        return [(key, f"unknown {model.KEY_NOUN}" + _did_you_mean(str(loc[-1]), known))]
+    if loc and loc[-1] == "[key]":  # a mapping key that is not one of its choices
+        loc = loc[:-1]
+        _, info = _schema_at(loc[:-1])
+        noun = ((info.json_schema_extra if info else None) or {}).get("x-key", "key")
+        choices = re.findall(r"'([^']*)'", ctx.get("expected", ""))
+        return [(_key(loc), f"unknown {noun}" + _did_you_mean(str(loc[-1]), choices))]
+    if kind == "missing" and loc and isinstance(loc[-1], int):  # a list that is too short
+        loc, kind = loc[:-1], "too_short"
+        key = _key(loc)
+    annotation, info = _schema_at(loc)
+    hints: dict[str, Any] = (info.json_schema_extra if info else None) or {}  # type: ignore[assignment]
+    if kind in _EXPECTED:
+        return [(key, f"expected {_EXPECTED[kind]}, got {type(value).__name__} {value!r}")]
+    if kind == "bool_type":
+        return [(key, f"expected true or false, got {value!r}")]
+    if kind == "literal_error":
+        choices = re.findall(r"'([^']*)'", ctx.get("expected", ""))
+        want = " or ".join(choices) if len(choices) == 2 else "one of " + ", ".join(choices)
+        return [(key, f"expected {want}, got {value!r}")]
+    if kind in _BOUND_ERRORS:
+        return [(key, f"expected {hints.get('x-expect') or _bound(kind, ctx, annotation)}, "
+                      f"got {value!r}")]  # fmt: skip
+    if kind in ("model_type", "dict_type"):
+        return [(key, f"expected a mapping, got {type(value).__name__} {value!r}")]
+    if kind in _LIST_ERRORS:
+        shown = list(value) if isinstance(value, tuple) else value
+        return [(key, f"expected {hints.get('x-expect') or 'a list'}, got {shown!r}")]
+    if kind == "missing":
+        return [(key, "missing" + (f": {hints['x-missing']}" if "x-missing" in hints else ""))]
+    return [(key, err["msg"])]
 
 
 def config_from_dict(
@@ -434,6 +760,16 @@ def config_from_dict(
         The config file (relative paths resolve against its folder; named in every message).
     check_files : bool
         Also check that folders exist (subject folders, output not inside inputs).
+
+    Returns
+    -------
+    StudyConfig
+        The validated study (read-only).
+
+    Raises
+    ------
+    ConfigError
+        With every problem found, each ``<file>: <key>: <what is wrong>``.
     """
     path = Path(path)
     probs = _Problems(path)
@@ -442,317 +778,60 @@ def config_from_dict(
         raise ConfigError(
             path, [f"{path}: expected a YAML mapping at the top level, got {type(raw).__name__}"]
         )
-
-    known_top = _yaml_keys(StudyConfig)
-    for k in raw:
-        if k not in known_top:
-            probs.add(str(k), "unknown key" + _did_you_mean(str(k), known_top))
-
-    study = raw.get("study")
-    if study is None:
-        probs.add("study", "missing: give the study a name, e.g. 'study: lunge2019'")
-        study = "study"
-    elif not isinstance(study, str):
-        probs.add("study", f"expected a string, got {study!r}")
-        study = str(study)
-
-    subjects = _parse_subjects(raw.get("subjects"), base, probs)
-    output = raw.get("output")
-    if output is None:
-        probs.add("output", "missing: give an output folder, e.g. 'output: ../out/lunge2019'")
-        output_path = base / "kneepipe-output"
-    elif not isinstance(output, str):
-        probs.add("output", f"expected a folder path string, got {output!r}")
-        output_path = base / "kneepipe-output"
-    else:
-        output_path = _resolve(base, output)
-
-    imaging = _parse_imaging(raw.get("imaging"), probs)
-    poses = _parse_poses(raw.get("poses"), probs)
-    import_ = _build_simple(ImportSettings, raw.get("import"), "import", probs)
-    registration = _build_simple(
-        RegistrationSettings, raw.get("registration"), "registration", probs
-    )
-    trochlea = _build_simple(TrochleaSettings, raw.get("trochlea"), "trochlea", probs)
-    kinematics = _build_simple(KinematicsSettings, raw.get("kinematics"), "kinematics", probs)
-    if kinematics.pf_translations not in ("jcs", "femur"):
-        probs.add(
-            "kinematics.pf_translations",
-            f"expected jcs or femur, got {kinematics.pf_translations!r}",
-        )
-    models = _build_simple(ModelSettings, raw.get("models"), "models", probs)
-    if models.opensim_knee is not None:
-        models = dataclasses.replace(
-            models, opensim_knee=str(_resolve(base, models.opensim_knee))
-        )
-    stats = _build_simple(StatsSettings, raw.get("stats"), "stats", probs)
-    qc = _build_simple(QCSettings, raw.get("qc"), "qc", probs)
-    executor = _build_simple(ExecutorSettings, raw.get("executor"), "executor", probs)
-
-    _check_values(probs, registration, trochlea, models, stats, executor, import_)
-    cfg = StudyConfig(
-        study=study,
-        subjects=subjects,
-        output=output_path,
-        imaging=imaging,
-        poses=poses,
-        import_=import_,
-        registration=registration,
-        trochlea=trochlea,
-        kinematics=kinematics,
-        models=models,
-        stats=stats,
-        qc=qc,
-        executor=executor,
+    doc = {k: v for k, v in raw.items() if v is not None}  # 'key:' with no value: the default
+    settings: StudySettings | None = None
+    try:
+        settings = StudySettings.model_validate(doc, context={"base": base})
+    except ValidationError as exc:
+        for err in exc.errors(include_url=False):
+            for key, message in _problem_of(err):
+                probs.add(key, message)
+    if check_files:
+        if settings is not None:
+            _check_files(settings.subjects.root, settings.subjects.ids, settings.output, probs)
+        else:
+            _check_files(*_locations(doc, base), probs)
+    if probs.items:
+        raise ConfigError(path, probs.items)
+    assert settings is not None
+    return StudyConfig.model_construct(
+        **{name: getattr(settings, name) for name in StudySettings.model_fields},
         config_path=path if path.name != "<study.yaml>" else None,
         raw=raw,
     )
-    if check_files:
-        _check_files(cfg, probs)
-    if probs.items:
-        raise ConfigError(path, probs.items)
-    return cfg
 
 
-#: Longest subject id (characters): ids are folder names (a file system allows 255 bytes).
-MAX_ID_LENGTH = 64
-_PLAIN_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*")
+def _locations(doc: dict, base: Path) -> tuple[Path | None, tuple[str, ...] | None, Path | None]:
+    """Subjects root, ids and output of a document that failed validation, where readable
+    (the file checks still run, so that one pass lists every problem)."""
+    subjects = doc.get("subjects")
+    subjects = {"root": subjects} if isinstance(subjects, str) else subjects
+    subjects = subjects if isinstance(subjects, dict) else {}
+    root = subjects.get("root")
+    ids = subjects.get("ids")
+    output = doc.get("output")
+    return (
+        _resolve(base, root) if isinstance(root, str) else None,
+        tuple(str(s) for s in ids) if isinstance(ids, list) else None,
+        _resolve(base, output) if isinstance(output, str) else None,
+    )
 
 
-def is_plain_id(name: str) -> bool:
-    """A subject id that is safe as one path component (see ``subjects.ids``)."""
-    return bool(_PLAIN_ID.fullmatch(name)) and len(name) <= MAX_ID_LENGTH and ".." not in name
-
-
-def _parse_subjects(raw: Any, base: Path, probs: _Problems) -> SubjectsConfig:
-    if raw is None:
-        probs.add(
-            "subjects", "missing: give 'subjects: {root: <folder with one folder per subject>}'"
-        )
-        return SubjectsConfig(root=base)
-    if isinstance(raw, str):
-        raw = {"root": raw}
-    if not isinstance(raw, dict):
-        probs.add("subjects", f"expected a mapping with 'root' (and optional 'ids'), got {raw!r}")
-        return SubjectsConfig(root=base)
-    known = _yaml_keys(SubjectsConfig)
-    for k in raw:
-        if k not in known:
-            probs.add(f"subjects.{k}", "unknown key" + _did_you_mean(str(k), known))
-    root_raw = raw.get("root")
-    if not isinstance(root_raw, str):
-        probs.add("subjects.root", f"expected a folder path string, got {root_raw!r}")
-        root = base
-    else:
-        root = _resolve(base, root_raw)
-    ids_raw = raw.get("ids", "all")
-    ids: tuple[str, ...] | None
-    if ids_raw in (None, "all"):
-        ids = None
-    elif isinstance(ids_raw, list) and all(isinstance(x, (str, int)) for x in ids_raw):
-        ids = tuple(str(x) for x in ids_raw)
-        seen: set[str] = set()
-        for s in ids:
-            if s in seen:
-                probs.add("subjects.ids", f"duplicate subject id '{s}': list each subject once")
-            seen.add(s)
-            if not is_plain_id(s):
-                probs.add(
-                    "subjects.ids",
-                    f"subject id {s!r} is not a plain folder name: an id names a folder under "
-                    "subjects.root and under the output folder, so it may hold letters, digits, "
-                    f"'.', '_' and '-', start with a letter or digit, and be at most "
-                    f"{MAX_ID_LENGTH} characters (no '/', '..' or spaces)",
-                )
-    else:
-        probs.add("subjects.ids", f"expected 'all' or a list of subject ids, got {ids_raw!r}")
-        ids = None
-    side = raw.get("side", "right")
-    if side not in SIDES:
-        probs.add("subjects.side", f"expected right or left, got {side!r}")
-        side = "right"
-    overrides_raw = raw.get("side_overrides", {}) or {}
-    overrides: dict[str, str] = {}
-    if not isinstance(overrides_raw, dict):
-        probs.add(
-            "subjects.side_overrides",
-            f"expected a mapping subject -> right|left, got {overrides_raw!r}",
-        )
-    else:
-        for sid, sd in overrides_raw.items():
-            if sd not in SIDES:
-                probs.add(f"subjects.side_overrides.{sid}", f"expected right or left, got {sd!r}")
-            else:
-                overrides[str(sid)] = sd
-    return SubjectsConfig(root=root, ids=ids, side=side, side_overrides=overrides)
-
-
-def _parse_imaging(raw: Any, probs: _Problems) -> ImagingConfig:
-    default = ImagingConfig()
-    if raw is None:
-        return default
-    if not isinstance(raw, dict):
-        probs.add("imaging", f"expected a mapping with 'frontal' and 'lateral', got {raw!r}")
-        return default
-    views = {}
-    for k in raw:
-        if k not in VIEWS:
-            probs.add(f"imaging.{k}", "unknown view" + _did_you_mean(str(k), list(VIEWS)))
-    for view in VIEWS:
-        base_view: ViewGeometry = getattr(default, view)
-        geo = _build_simple(
-            ViewGeometry,
-            raw.get(view),
-            f"imaging.{view}",
-            probs,
-            source_isocentre_mm=base_view.source_isocentre_mm,
-        )
-        if geo.projection not in PROJECTIONS:
-            probs.add(
-                f"imaging.{view}.projection",
-                f"expected one of {', '.join(PROJECTIONS)}, got {geo.projection!r}",
-            )
-        if geo.source_isocentre_mm <= 0 or geo.source_detector_mm <= geo.source_isocentre_mm:
-            probs.add(
-                f"imaging.{view}",
-                "need 0 < source_isocentre_mm < source_detector_mm "
-                f"(got {geo.source_isocentre_mm} and {geo.source_detector_mm})",
-            )
-        if geo.pixel_mm <= 0:
-            probs.add(
-                f"imaging.{view}.pixel_mm", f"expected a positive pixel size, got {geo.pixel_mm}"
-            )
-        views[view] = geo
-    return ImagingConfig(**views)
-
-
-def _parse_poses(raw: Any, probs: _Problems) -> dict[str, PoseSpec]:
-    if raw is None:
-        return _default_poses()
-    if not isinstance(raw, dict) or not raw:
-        probs.add(
-            "poses", f"expected a mapping pose name -> {{role, nominal_flexion_deg}}, got {raw!r}"
-        )
-        return _default_poses()
-    poses: dict[str, PoseSpec] = {}
-    for name, spec in raw.items():
-        key = f"poses.{name}"
-        if not isinstance(spec, dict):
-            probs.add(
-                key, f"expected a mapping with 'role' and 'nominal_flexion_deg', got {spec!r}"
-            )
-            continue
-        if "role" not in spec:
-            probs.add(f"{key}.role", f"missing: give a role ({' | '.join(POSE_ROLES)})")
-        pose = _build_simple(PoseSpec, spec, key, probs)
-        if pose.role not in POSE_ROLES:
-            probs.add(f"{key}.role", f"expected one of {', '.join(POSE_ROLES)}, got {pose.role!r}")
-        if "nominal_flexion_deg" not in spec:
-            probs.add(
-                f"{key}.nominal_flexion_deg", "missing: give the nominal TF flexion in degrees"
-            )
-        poses[str(name)] = pose
-    n_cal = sum(p.role == "calibration" for p in poses.values())
-    if n_cal == 0:
-        probs.add(
-            "poses", "no calibration pose: mark the extension and flexion poses 'role: calibration'"
-        )
-    elif n_cal != 2:
-        probs.add(
-            "poses", f"the paper's moving-axis models need exactly 2 calibration poses, got {n_cal}"
-        )
-    return poses
-
-
-def _check_values(
-    probs: _Problems,
-    reg: RegistrationSettings,
-    trochlea: TrochleaSettings,
-    models: ModelSettings,
-    stats: StatsSettings,
-    executor: ExecutorSettings,
-    imp: ImportSettings,
+def _check_files(
+    root: Path | None, ids: tuple[str, ...] | None, out: Path | None, probs: _Problems
 ) -> None:
-    for mid in models.ids:
-        tf, _, pf = mid.partition("-")
-        if tf not in TF_MODELS or pf not in PF_MODELS:
-            probs.add(
-                "models.ids",
-                f"unknown model '{mid}': use '<tf>-<pf>' with tf in "
-                f"{'|'.join(TF_MODELS)} and pf in {'|'.join(PF_MODELS)}"
-                + _did_you_mean(mid, list(PAPER_MODELS)),
-            )
-    if models.opensim_knee is None and any(m.partition("-")[0] == "delp" for m in models.ids):
-        probs.add(
-            "models.opensim_knee",
-            "the 'delp' TF model needs an OpenSim model's knee curves: set models.opensim_knee "
-            "to e.g. ../shared/opensim-models/models/gait2392_thelen2003muscle.osim",
-        )
-    if models.moving_axis_offset not in ("interpolate", "fixed"):
-        probs.add(
-            "models.moving_axis_offset",
-            f"expected interpolate or fixed, got {models.moving_axis_offset!r}",
-        )
-    lo, hi = models.curve_range_deg
-    if not lo < hi or models.curve_step_deg <= 0:
-        probs.add(
-            "models.curve_range_deg",
-            f"expected [low, high] with low < high and a positive step, got {[lo, hi]}",
-        )
-    if not 0 < stats.alpha < 1:
-        probs.add("stats.alpha", f"expected 0 < alpha < 1, got {stats.alpha}")
-    if stats.family < 1:
-        probs.add("stats.family", f"expected a positive integer, got {stats.family}")
-    if executor.kind not in ("local", "dask"):
-        probs.add("executor.kind", f"expected local or dask, got {executor.kind!r}")
-    if executor.workers is not None and executor.workers < 1:
-        probs.add("executor.workers", f"expected a positive integer, got {executor.workers}")
-    if trochlea.hinge_poses not in ("all", "calibration"):
-        probs.add(
-            "trochlea.hinge_poses", f"expected all or calibration, got {trochlea.hinge_poses!r}"
-        )
-    if reg.init not in ("auto", "file"):
-        probs.add("registration.init", f"expected auto or file, got {reg.init!r}")
-    if reg.max_iterations < 1:
-        probs.add(
-            "registration.max_iterations", f"expected a positive integer, got {reg.max_iterations}"
-        )
-    for key in ("tolerance_mm", "robust_scale_mm", "flag_rms_mm", "point_spacing_mm"):
-        if not getattr(reg, key) > 0:
-            probs.add(f"registration.{key}", f"expected a positive number, got {getattr(reg, key)}")
-    if reg.n_starts < 1:
-        probs.add("registration.n_starts", f"expected a positive integer, got {reg.n_starts}")
-    if not reg.outline_error_correlation_mm >= 0:
-        probs.add(
-            "registration.outline_error_correlation_mm",
-            f"expected a length >= 0 (0 = off), got {reg.outline_error_correlation_mm}",
-        )
-    if not 0 <= reg.outline_error_correlated_fraction < 1:
-        probs.add(
-            "registration.outline_error_correlated_fraction",
-            f"expected 0 <= fraction < 1, got {reg.outline_error_correlated_fraction}",
-        )
-    if imp.outline_spacing_mm <= 0:
-        probs.add(
-            "import.outline_spacing_mm",
-            f"expected a positive spacing, got {imp.outline_spacing_mm}",
-        )
-    for bone in imp.label_map:
-        if bone not in BONES:
-            probs.add(f"import.label_map.{bone}", "unknown bone" + _did_you_mean(bone, list(BONES)))
-
-
-def _check_files(cfg: StudyConfig, probs: _Problems) -> None:
-    root = cfg.subjects.root
+    if root is None:
+        return
     if not root.is_dir():
         probs.add("subjects.root", f"folder {root} does not exist")
-    elif cfg.subjects.ids is not None:
-        for sid in cfg.subjects.ids:
+    elif ids is not None:
+        for sid in ids:
             if not (root / sid).is_dir():
                 probs.add("subjects.ids", f"subject folder {root / sid} does not exist")
-    elif not cfg.subject_ids():
+    elif not _subject_folders(root):
         probs.add("subjects.root", f"folder {root} holds no subject folders")
-    out = cfg.output
+    if out is None:
+        return
     for inp in [root]:
         if out == inp or inp in out.parents:
             probs.add(
@@ -826,30 +905,30 @@ def config_hash(cfg: StudyConfig) -> str:
 
 
 def schema_reference() -> list[tuple[str, str, str]]:
-    """(key path, default, description) rows for the README's study.yaml reference."""
+    """(key path, default, description) rows of the study.yaml reference (docs/config.md).
+
+    Returns
+    -------
+    list of (str, str, str)
+        One row per key, sections expanded (``registration.max_iterations``); the default is
+        ``"required"`` or the ``repr`` of its JSON value.
+    """
     rows: list[tuple[str, str, str]] = []
 
-    def walk(cls: type, prefix: str, inst: Any) -> None:
-        inv = {v: k for k, v in _SECTION_KEY.items()}
-        for f in dataclasses.fields(cls):
-            if f.name in ("config_path", "raw"):
-                continue
-            key = f"{prefix}{inv.get(f.name, f.name)}"
-            val = getattr(inst, f.name, None) if inst is not None else None
-            if dataclasses.is_dataclass(val):
-                walk(type(val), key + ".", val)
+    def walk(model: BaseModel, prefix: str) -> None:
+        for name, info in type(model).model_fields.items():
+            key = f"{prefix}{info.alias or name}"
+            value = getattr(model, name)
+            if isinstance(value, BaseModel):
+                walk(value, key + ".")
             else:
-                shown = (
-                    "required"
-                    if val is None
-                    and f.default is dataclasses.MISSING
-                    and "default_factory" not in repr(f)
-                    else repr(_jsonable(val))
-                )
-                rows.append((key, shown, f.metadata.get("doc", "")))
+                shown = "required" if info.is_required() else repr(_jsonable(value))
+                rows.append((key, shown, info.description or ""))
 
-    example = StudyConfig(study="", subjects=SubjectsConfig(root=Path(".")), output=Path("."))
-    walk(StudyConfig, "", example)
+    example = StudySettings.model_construct(
+        study="", subjects=SubjectsConfig.model_construct(root=Path(".")), output=Path(".")
+    )
+    walk(example, "")
     return rows
 
 
@@ -862,7 +941,9 @@ def reference_markdown() -> str:
         "",
         "Relative paths resolve against the folder of the study file. `kneepipe validate "
         "study.yaml` reports every problem at once (unknown keys with a did-you-mean, wrong "
-        "types, values out of range, missing inputs).",
+        'types, values out of range, missing inputs). Values are not coerced: `"5"` is not a '
+        "number, `1` is not `true`; a whole number is read as a float where a float is expected. "
+        "A key that kneepipe no longer reads is refused with what to write instead.",
         "",
         "| key | default | meaning |",
         "|---|---|---|",

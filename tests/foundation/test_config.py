@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import get_args
 
 import pytest
 import yaml
@@ -103,7 +104,7 @@ def test_wrong_types_and_values(study_dir: Path) -> None:
     assert "study: expected a string" in text
     assert "imaging.frontal.projection: expected one of eos, pinhole, parallel" in text
     assert "imaging.frontal: need 0 < source_isocentre_mm < source_detector_mm" in text
-    assert "models.ids: unknown model 'hinge-sliding'" in text
+    assert "models.ids[1]: unknown model 'hinge-sliding'" in text  # the list position
     assert "executor.kind: expected local or dask" in text
 
 
@@ -160,3 +161,163 @@ def test_schema_reference_documents_every_section() -> None:
     ):
         assert key in keys
     assert all(doc for _, _, doc in schema_reference())
+
+
+# ---- the typed schema (issue 26, item 4): each kind of field, and the messages it gives ----
+BASE = {"study": "t", "subjects": {"root": "subjects"}, "output": "out"}
+
+
+def with_sections(study_dir: Path, **sections) -> list[str]:
+    """The problems of the study_dir study with ``sections`` added (``import_`` -> import)."""
+    doc = {**BASE, **{k.rstrip("_"): v for k, v in sections.items()}}
+    return problems(write(study_dir / "s.yaml", doc))
+
+
+def test_a_literal_field_names_its_choices(study_dir: Path) -> None:
+    (msg,) = with_sections(study_dir, registration={"init": "manual"})
+    assert msg.endswith("registration.init: expected auto or file, got 'manual'")
+    (msg,) = with_sections(study_dir, imaging={"lateral": {"projection": 3}})
+    assert msg.endswith("imaging.lateral.projection: expected one of eos, pinhole, parallel, got 3")
+    (msg,) = with_sections(
+        study_dir,
+        poses={
+            "A": {"role": "calib", "nominal_flexion_deg": 0},
+            "B": {"role": "calibration", "nominal_flexion_deg": 90},
+            "C": {"role": "calibration", "nominal_flexion_deg": 45},
+        },
+    )
+    assert "poses.A.role: expected one of calibration, evaluation, ignore, got 'calib'" in msg
+
+
+def test_a_list_of_numbers_names_the_item_that_is_not_one(study_dir: Path) -> None:
+    (msg,) = with_sections(study_dir, models={"curve_range_deg": [0, "ninety"]})
+    assert msg.endswith("models.curve_range_deg[1]: expected a number, got str 'ninety'")
+    (msg,) = with_sections(study_dir, models={"curve_range_deg": [0]})
+    assert msg.endswith("expected a list of two numbers [low, high], got [0]")
+    (msg,) = with_sections(study_dir, models={"curve_range_deg": [90, 0]})
+    assert msg.endswith(
+        "models.curve_range_deg: expected [low, high] with low < high, got [90.0, 0.0]"
+    )
+    cfg = load_config(
+        write(study_dir / "ok.yaml", {**BASE, "models": {"curve_range_deg": [0, 90]}})
+    )
+    assert cfg.models.curve_range_deg == (0.0, 90.0)
+    assert all(type(x) is float for x in cfg.models.curve_range_deg)  # 0 read as 0.0
+
+
+def test_optional_fields_take_null_or_their_type(study_dir: Path) -> None:
+    cfg = load_config(
+        write(
+            study_dir / "ok.yaml",
+            {
+                **BASE,
+                "executor": {"workers": None},
+                "import": {"mask_pixel_mm": 0.2},
+                "models": {"opensim_knee": "models/knee.osim"},
+            },
+        )
+    )
+    assert cfg.executor.workers is None and cfg.import_.mask_pixel_mm == 0.2
+    assert cfg.models.opensim_knee == str((study_dir / "models" / "knee.osim").resolve())
+    assert load_config(study_dir / "study.yaml").models.opensim_knee is None
+    msgs = with_sections(study_dir, executor={"workers": "two"}, import_={"mask_pixel_mm": "x"})
+    text = "\n".join(msgs)
+    assert "executor.workers: expected an integer, got str 'two'" in text
+    assert "import.mask_pixel_mm: expected a number, got str 'x'" in text
+    (msg,) = with_sections(study_dir, executor={"workers": 0})
+    assert msg.endswith("executor.workers: expected a positive integer, got 0")
+
+
+def test_values_are_not_coerced(study_dir: Path) -> None:
+    text = "\n".join(
+        with_sections(
+            study_dir,
+            registration={"max_iterations": True, "qc_figures": 1, "tolerance_mm": "0.01"},
+            stats={"family": 18.0},
+        )
+    )
+    assert "registration.max_iterations: expected an integer, got bool True" in text
+    assert "registration.qc_figures: expected true or false, got 1" in text
+    assert "registration.tolerance_mm: expected a number, got str '0.01'" in text
+    assert "stats.family: expected an integer, got float 18.0" in text
+
+
+def test_a_removed_key_gives_its_migration_hint(study_dir: Path, monkeypatch) -> None:
+    from kneepipe import config
+
+    monkeypatch.setitem(
+        config.REMOVED_KEYS,
+        "registration.max_iter",
+        "renamed in 0.2: write registration.max_iterations",
+    )
+    monkeypatch.setitem(config.REMOVED_KEYS, "cache", "removed in 0.2: results are always cached")
+    doc = {**BASE, "registration": {"max_iter": 10}, "cache": True}
+    text = "\n".join(problems(write(study_dir / "s.yaml", doc)))
+    assert "registration.max_iter: renamed in 0.2: write registration.max_iterations" in text
+    assert "cache: removed in 0.2: results are always cached" in text
+    assert "did you mean" not in text
+
+
+def test_unknown_keys_views_and_bones_suggest_the_known_ones(study_dir: Path) -> None:
+    text = "\n".join(
+        with_sections(
+            study_dir,
+            trochlea={"gap_margin": 2.0, "zzz": 1},
+            imaging={"frontl": {}},
+            import_={"label_map": {"tibai": 2}},
+        )
+    )
+    assert "trochlea.gap_margin: unknown key (did you mean 'gap_margin_mm'?)" in text
+    assert "trochlea.zzz: unknown key (known keys: gap_margin_mm, min_points, robust" in text
+    assert "imaging.frontl: unknown view (did you mean 'frontal'?)" in text
+    assert "import.label_map.tibai: unknown bone (did you mean 'tibia'?)" in text
+
+
+def test_every_problem_is_reported_in_one_pass(study_dir: Path) -> None:
+    doc = {
+        "study": "t",
+        "subjects": {"root": "subjects", "ids": ["S01", "S07"], "side": "up"},
+        "output": "out",
+        "imaging": {"frontal": {"projection": "fan", "source_isocentre_mm": 1400}},
+        "registration": {"init": "manual", "n_starts": 0},
+        "models": {"ids": ["delp-ma"], "curve_range_deg": [0, "x"]},
+        "stats": {"alpha": 1.5, "refrence": "EOS"},
+        "executor": {"kind": "slurm"},
+    }
+    msgs = problems(write(study_dir / "s.yaml", doc))
+    keys = sorted(m.split(": ")[1] for m in msgs)
+    assert all(m.startswith(f"{study_dir / 's.yaml'}: ") for m in msgs)
+    assert keys == sorted(
+        [
+            "subjects.side",
+            "subjects.ids",  # S07's folder does not exist: the file checks ran too
+            "imaging.frontal.projection",
+            "imaging.frontal",  # f >= D, checked although the projection failed
+            "registration.init",
+            "registration.n_starts",
+            "models.curve_range_deg[1]",
+            "models.opensim_knee",  # delp needs it, checked although the range failed
+            "stats.alpha",
+            "stats.refrence",
+            "executor.kind",
+        ]
+    )
+    text = "\n".join(msgs)
+    assert "stats.alpha: expected 0 < alpha < 1, got 1.5" in text
+    assert "registration.n_starts: expected a positive integer, got 0" in text
+    assert "subjects.ids: subject folder" in text and "S07 does not exist" in text
+
+
+def test_the_config_is_read_only(study_dir: Path) -> None:
+    cfg = load_config(study_dir / "study.yaml")
+    with pytest.raises(ValueError, match="frozen"):
+        cfg.registration.max_iterations = 3  # type: ignore[misc]
+
+
+def test_the_pf_translation_choices_are_those_the_kinematics_accept() -> None:
+    # one list in two places: the config's Literal (the message) and jcs (direct API callers)
+    from kneepipe.config import KinematicsSettings
+    from kneepipe.kinematics.jcs import PF_TRANSLATIONS
+
+    field = KinematicsSettings.model_fields["pf_translations"]
+    assert get_args(field.annotation) == PF_TRANSLATIONS

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import csv
-import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -137,7 +136,7 @@ def test_one_view_missing_is_flagged(tmp_path: Path, subject_data: dict) -> None
     del outlines["EOS_0"]["frontal"]["tibia"]
     del outlines["EOS_0"]["lateral"]["tibia"]
     cfg, paths = _study(tmp_path, subject_data, outlines, qc_figures=False)
-    cfg = dataclasses.replace(cfg, poses={"EOS_0": cfg.poses["EOS_0"]})
+    cfg = cfg.model_copy(update={"poses": {"EOS_0": cfg.poses["EOS_0"]}})
     register.run(register.settings(cfg), paths, "S01")
     doc = json.loads(paths.registered_pose("S01", "EOS_0").read_text())
     pat = doc["bones"]["patella"]
@@ -149,7 +148,7 @@ def test_one_view_missing_is_flagged(tmp_path: Path, subject_data: dict) -> None
 
 def test_high_residual_is_flagged_and_init_file_used(tmp_path: Path, subject_data: dict) -> None:
     cfg, paths = _study(tmp_path, subject_data, flag_rms_mm=0.001, init="file", qc_figures=False)
-    cfg = dataclasses.replace(cfg, poses={"EOS_0": cfg.poses["EOS_0"]})
+    cfg = cfg.model_copy(update={"poses": {"EOS_0": cfg.poses["EOS_0"]}})
     init = paths.inputs("S01").init_pose("EOS_0")
     init.parent.mkdir(parents=True)
     init.write_text(

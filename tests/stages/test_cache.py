@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import json
 import pickle
 from pathlib import Path
 
 import pytest
 
-from kneepipe.config import config_from_dict
+from kneepipe.config import PAPER_MODELS, config_from_dict
 from kneepipe.stages import SUBJECT_STAGES, load_stage
 from kneepipe.stages.cache import (
     UndeclaredSetting,
@@ -59,6 +60,24 @@ def test_a_view_survives_pickling_for_the_process_pool(cfg) -> None:
     view = stage_config(cfg, ("poses",), "trochlea")
     back = pickle.loads(pickle.dumps(view))
     assert back.hash() == view.hash() and back.active_poses == view.active_poses
+
+
+def test_the_hashed_values_are_plain_json_and_an_integer_hashes_as_its_float(tmp_path) -> None:
+    # the settings models hash through kneepipe.config._jsonable: field names as keys, tuples
+    # as lists, and a whole number given for a float read as that float (so 1000 and 1000.0
+    # give one cache key)
+    reads = ("imaging", "import_", "models.ids")
+    whole = stage_config(_with(tmp_path, imaging={"frontal": {"source_isocentre_mm": 1000}}),
+                         reads, "import")  # fmt: skip
+    real = stage_config(_with(tmp_path, imaging={"frontal": {"source_isocentre_mm": 1000.0}}),
+                        reads, "import")  # fmt: skip
+    assert whole.hash() == real.hash()
+    values = whole.values()
+    assert json.loads(json.dumps(values)) == values
+    assert values["imaging"]["frontal"]["source_isocentre_mm"] == 1000.0
+    assert values["imaging"]["lateral"]["source_isocentre_mm"] == 918.0
+    assert values["import_"]["label_map"] == {"femur": 1, "tibia": 2, "patella": 3}
+    assert values["models.ids"] == list(PAPER_MODELS)
 
 
 def test_every_stage_reads_only_what_it_declares(cfg) -> None:
