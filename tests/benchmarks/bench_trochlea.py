@@ -175,9 +175,10 @@ def real_knee() -> None:
         row(name, F.vertices[ids], F.vertex_normals[ids], repeat=3)
 
 
-def sample_truth(subject_dir: Path, facet_rule: str = "free") -> dict:
+def sample_truth(subject_dir: Path, facet_rule: str = "free", poses: dict | None = None) -> dict:
     """Truth axes of a written synthetic subject, recomputed (femur mesh frame, mm), under the
-    facet fit rule ``facet_rule`` (``trochlea.facet_rule``).
+    facet fit rule ``facet_rule`` (``trochlea.facet_rule``); ``poses`` (``{pose: {bone: (4, 4)
+    world <- mesh}}``, e.g. registered ones) replace truth/poses.json.
 
     Rebuilds the generator's inputs of :func:`kneepipe.synth.truth.trochlea_truth` from the
     subject's files: shape parameters and canonical frames (truth/generation.json), the MRI
@@ -200,7 +201,8 @@ def sample_truth(subject_dir: Path, facet_rule: str = "free") -> dict:
         m = trimesh.load(subject_dir / "mri" / f"{b}.stl")
         v = trimesh.transform_points(m.vertices, invert_transform(T_mri[b]))
         mesh[b] = trimesh.Trimesh(v, m.faces, process=False)
-    poses = json.loads((subject_dir / "truth" / "poses.json").read_text())
+    if poses is None:
+        poses = json.loads((subject_dir / "truth" / "poses.json").read_text())
     Tc = {p: {b: np.asarray(d[b], float) @ T_mri[b] for b in d} for p, d in poses.items()}
     T_fp = {p: invert_transform(d["femur"]) @ d["patella"] for p, d in Tc.items()}
     T_ft = {p: invert_transform(Tc[p]["femur"]) @ Tc[p]["tibia"] for p in ("EOS_0", "EOS_90")}

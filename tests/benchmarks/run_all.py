@@ -38,6 +38,7 @@ BENCHES: list[tuple[str, list[str]]] = [
     ("bench_trochlea.py", []),
     ("bench_truth_errors.py", []),
     ("bench_trochlea_stage.py", []),
+    ("bench_facet_rules.py", []),
     ("bench_conclusions.py", []),
     ("bench_registration_qc.py", []),
     ("bench_numerical_stability.py", []),
@@ -51,6 +52,7 @@ COHORT_BENCHES: list[tuple[str, list[str]]] = [
     ("bench_truth_errors.py", []),
     ("bench_registration_qc.py", []),
     ("bench_trochlea.py", ["--study-fits"]),
+    ("bench_facet_rules.py", []),
     ("bench_conclusions.py", []),
 ]
 START, END = "<!-- figures:start", "<!-- figures:end -->"
