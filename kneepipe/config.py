@@ -33,7 +33,7 @@ PROJECTIONS = ("eos", "pinhole", "parallel")
 POSE_ROLES = ("calibration", "evaluation", "ignore")
 #: Model names models.ids accepts (the kneepipe.models registry; a test checks they agree). The
 #: paper's six are the default; the functional models of issue 21 are opt-in.
-TF_MODELS = ("hinge", "ma", "int", "fha", "fhas", "mfha", "sara", "delp")
+TF_MODELS = ("hinge", "ma", "int", "fha", "fhas", "mfha", "sara", "delp", "fourbar")
 PF_MODELS = ("hinge", "ma", "fha", "fhas", "ma5")
 PAPER_MODELS = ("hinge-hinge", "hinge-ma", "ma-hinge", "ma-ma", "int-hinge", "int-ma")
 SIDES = ("right", "left")
@@ -178,7 +178,7 @@ class KinematicsSettings:
 class ModelSettings:
     ids: tuple[str, ...] = _f(
         PAPER_MODELS,
-        "models to build, '<tf>-<pf>' (tf: hinge|ma|int|fha|fhas|mfha|sara|delp; "
+        "models to build, '<tf>-<pf>' (tf: hinge|ma|int|fha|fhas|mfha|sara|delp|fourbar; "
         "pf: hinge|ma|fha|fhas|ma5; docs/method.md 'More knee models')",
     )
     moving_axis_offset: str = _f(

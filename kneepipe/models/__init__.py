@@ -191,6 +191,7 @@ def leave_one_out_model_ids(model_ids: Iterable[str]) -> list[str]:
 
 # Register the paper's models (import after the registry exists).
 from .coupled import TFCoupledTranslation  # noqa: E402
+from .fourbar import TFFourBar, TFFourBarLeaveOneOut  # noqa: E402
 from .helical import (  # noqa: E402
     PFHelicalHinge,
     PFSlidingHelicalHinge,
@@ -215,6 +216,7 @@ register_tf_model("fhas")(TFSlidingHelicalHinge)
 register_tf_model("mfha")(TFMeanHelicalHinge)
 register_tf_model("sara")(TFSaraHinge)
 register_tf_model("delp")(TFCoupledTranslation)
+register_tf_model("fourbar")(TFFourBarLeaveOneOut)
 register_pf_model("fha")(PFHelicalHinge)
 register_pf_model("fhas")(PFSlidingHelicalHinge)
 register_pf_model("ma5")(PFMovingAxisAllPoses)
@@ -235,6 +237,8 @@ __all__ = [
     "PFSlidingHelicalHinge",
     "TFCoupledTranslation",
     "TFFlexionUnreachable",
+    "TFFourBar",
+    "TFFourBarLeaveOneOut",
     "TFHelicalHinge",
     "TFHinge",
     "TFInterpolated",

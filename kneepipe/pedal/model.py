@@ -43,7 +43,7 @@ from typing import Any
 import numpy as np
 
 from ..gait.osim_models import require_opensim
-from .fourbar import DEFAULT_FOURBAR, FourBarGeometry, fourbar_translation_curves
+from ..models.fourbar import DEFAULT_FOURBAR, FourBarGeometry, fourbar_translation_curves
 
 SIDES = ("r", "l")
 #: gait2392 leg muscles kept per side (names without ``_<side>``): 39 of its 43, without the
@@ -141,7 +141,7 @@ class KneeSpec:
     kind : str
         ``contact`` (gait2392's Yamaguchi-Zajac / Delp translations, as in the file), ``pin``
         (a revolute about the epicondylar axis, no translation) or ``fourbar``
-        (:mod:`kneepipe.pedal.fourbar`), or ``coupling`` (``translation_m`` given).
+        (:mod:`kneepipe.models.fourbar`), or ``coupling`` (``translation_m`` given).
     centre_in_femur_m : (3,) float
         Pin axis / four-bar knee-frame origin in femur_<s> (m); default the gait2392
         epicondyle midpoint.

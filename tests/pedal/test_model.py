@@ -96,7 +96,7 @@ def test_the_pin_knee_turns_about_the_epicondylar_axis(osim, models) -> None:
 
 
 def test_the_fourbar_knee_in_opensim_follows_the_linkage(osim, models) -> None:
-    from kneepipe.pedal.fourbar import DEFAULT_FOURBAR, fourbar_pose
+    from kneepipe.models.fourbar import DEFAULT_FOURBAR, fourbar_pose
     from kneepipe.pedal.model import EPICONDYLE_MIDPOINT_M
 
     model = models[1]["fourbar"]

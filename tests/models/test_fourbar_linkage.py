@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from kneepipe.pedal.fourbar import (
+from kneepipe.models.fourbar import (
     DEFAULT_FOURBAR,
     FourBarGeometry,
     fourbar_pose,
