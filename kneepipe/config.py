@@ -194,6 +194,11 @@ class ModelSettings:
         "gait2392_thelen2003muscle.osim; read at calibration, never copied; relative to "
         "study.yaml)",
     )
+    coupling_sd: float = _f(
+        0.0,
+        "k of the +/-k SD variant of the 'delp' TF model's translation curves (SD = 26 % of "
+        "each curve's excursion from full extension; docs/method.md); 0 = the curves as given",
+    )
 
 
 @dataclass(frozen=True)

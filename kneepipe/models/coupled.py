@@ -24,6 +24,17 @@ kneepipe's ``delp`` transplants that motion onto the subject:
   exactly, and the JCS flexion equals the driving flexion exactly (a rotation about the femoral
   ML axis by ``theta - theta_0``; adduction and internal rotation keep their EOS_0 values).
 
+The ``±k SD`` variant (``coupling_sd=k``, study.yaml ``models.coupling_sd``; the 001 paper's
+sensitivity study varied the contact knee's coupled translations within the spread of Nisell's
+contact data): OpenSim's curves carry no SD, so the SD of each translation curve ``c`` (tx, ty)
+at knee angle ``q`` is taken as a stated fraction of its excursion from full extension,
+``SD_c(q) = f |c(q) - c(0)|`` with ``f`` = :data:`COUPLING_SD_FRACTION` = 0.26, sized so that
+with gait2392's curves the +/-2 SD variants move the generic tibia origin by 7.9 mm RMS over
+0-120 deg, the difference 001 reports for its +/-2 SD variants. The variant is
+``c_k(q) = c(q) + k f (c(q) - c(0))`` (the excursion scaled by ``1 + k f``; the sign of ``k``
+follows the excursion's), then scaled and anchored on EOS_0 like the curves themselves:
+EOS_0 and the driving flexion stay exact, ``k = 0`` is the model as given.
+
 The spline knots come from the user's OpenSim model file at calibration (the calibrate stage
 reads ``models.opensim_knee`` with :func:`kneepipe.io.opensim_knee.read_knee_translation_splines`);
 nothing of the model is stored in kneepipe, only in the study's models.json. OpenSim evaluates a
@@ -135,6 +146,10 @@ class FmmSpline:
         return np.where(t < self.x[0], below, np.where(t > self.x[-1], above, inside))
 
 
+#: SD of a coupling curve as a fraction of its excursion from full extension (module docstring).
+COUPLING_SD_FRACTION = 0.26
+
+
 def _rz(q: FloatArray) -> FloatArray:
     c, s = np.cos(q), np.sin(q)
     R = np.zeros((q.shape[0], 3, 3))
@@ -157,6 +172,10 @@ class TFCoupledTranslation(TFModel):
         The measured tibia at the reference (extension) pose, femur mesh frame, mm.
     theta_ref_deg : float
         Its measured TF flexion (deg).
+    coupling_sd : float
+        ``k`` of the ``±k SD`` variant of the translation curves (0: as given).
+    sd_fraction : float
+        SD as a fraction of a curve's excursion from full extension.
     """
 
     name = "delp"
@@ -169,8 +188,14 @@ class TFCoupledTranslation(TFModel):
         T_femur_frame: ArrayLike,
         T_femur_tibia_ref: ArrayLike,
         theta_ref_deg: float,
+        coupling_sd: float = 0.0,
+        sd_fraction: float = COUPLING_SD_FRACTION,
     ) -> None:
         self.tx, self.ty = tx, ty
+        self.coupling_sd = float(coupling_sd)
+        self.sd_fraction = float(sd_fraction)
+        if not np.isfinite(self.coupling_sd):
+            raise ValueError(f"coupling_sd must be finite, got {coupling_sd!r}")
         self.scale = float(scale)
         self.F = check_transform(T_femur_frame, "T_femur_frame")
         self.T_ref = check_transform(T_femur_tibia_ref, "T_femur_tibia_ref")
@@ -183,8 +208,10 @@ class TFCoupledTranslation(TFModel):
         q = -np.deg2rad(np.atleast_1d(np.asarray(tf_flexion_deg, dtype=float)))
         G = np.zeros((q.shape[0], 4, 4))
         G[:, :3, :3] = _rz(q)
-        G[:, 0, 3] = 1e3 * self.scale * self.tx(q)
-        G[:, 1, 3] = 1e3 * self.scale * self.ty(q)
+        g = self.coupling_sd * self.sd_fraction  # the +/-k SD variant (module docstring)
+        for row, curve in ((0, self.tx), (1, self.ty)):
+            c = curve(q)
+            G[:, row, 3] = 1e3 * self.scale * (c + g * (c - curve(0.0)))
         G[:, 3, 3] = 1.0
         return G
 
@@ -197,6 +224,7 @@ class TFCoupledTranslation(TFModel):
         data: CalibrationData,
         *,
         knee_splines: dict[str, Any] | None = None,
+        coupling_sd: float = 0.0,
         **options: Any,
     ) -> TFCoupledTranslation:
         """Build from the femur landmarks, the extension pose and the generic splines.
@@ -207,6 +235,8 @@ class TFCoupledTranslation(TFModel):
         knee_splines : dict, keyword-only
             ``{"tx": (x, y), "ty": (x, y)}``: knots (rad) and values (m) of the generic model's
             knee translation curves (the calibrate stage reads them from ``models.opensim_knee``).
+        coupling_sd : float, keyword-only
+            ``k`` of the ``±k SD`` variant of the curves (module docstring; 0: as given).
 
         Raises
         ------
@@ -230,7 +260,7 @@ class TFCoupledTranslation(TFModel):
         F[:3, 3] = hip
         i = data.i_ext
         return cls(tx, ty, float(np.linalg.norm(hip - mid)) / L_generic, F,
-                   data.T_femur_tibia[i], data.tf_flexion_deg[i])
+                   data.T_femur_tibia[i], data.tf_flexion_deg[i], coupling_sd)
 
     def params(self) -> dict[str, Any]:
         return {
@@ -242,6 +272,8 @@ class TFCoupledTranslation(TFModel):
             "T_femur_frame": self.F.tolist(),
             "T_femur_tibia_ref": self.T_ref.tolist(),
             "theta_ref_deg": self.theta_ref_deg,
+            "coupling_sd": self.coupling_sd,
+            "sd_fraction": self.sd_fraction,
         }
 
     @classmethod
@@ -250,5 +282,6 @@ class TFCoupledTranslation(TFModel):
             FmmSpline(params["tx_knots_rad"], params["tx_m"]),
             FmmSpline(params["ty_knots_rad"], params["ty_m"]),
             params["scale"], params["T_femur_frame"], params["T_femur_tibia_ref"],
-            params["theta_ref_deg"],
+            params["theta_ref_deg"], params.get("coupling_sd", 0.0),
+            params.get("sd_fraction", COUPLING_SD_FRACTION),
         )

@@ -53,12 +53,14 @@ AXIS_NAMES = ("hinge", "efc", "ffc", "tf_extension", "tf_flexion")
 
 
 #: The config fields this stage reads (its cache key; kneepipe.stages.cache).
-READS = ("models.ids", "models.moving_axis_offset", "models.opensim_knee", "poses")
+READS = (
+    "models.ids", "models.moving_axis_offset", "models.opensim_knee", "models.coupling_sd", "poses"
+)
 
 
 def settings(cfg: StudyConfig) -> StageConfig:
     """The part of the study config this stage reads: model ids, offset mode, the OpenSim
-    knee of the ``delp`` model, poses and their roles."""
+    knee of the ``delp`` model and its ``±k SD`` variant, poses and their roles."""
     return stage_config(cfg, READS, STAGE)
 
 
@@ -197,6 +199,7 @@ def run(cfg: StudyConfig, paths: StudyPaths, subject: str) -> dict[str, Any]:
     extra: dict[str, Any] = {}
     if _uses_opensim_knee(cfg) and cfg.models.opensim_knee:
         extra["knee_splines"] = read_knee_translation_splines(cfg.models.opensim_knee)
+        extra["coupling_sd"] = cfg.models.coupling_sd
     try:
         models, undefined = build_available_models(
             cfg.models.ids, data, moving_axis_offset=cfg.models.moving_axis_offset, **extra

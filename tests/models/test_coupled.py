@@ -152,3 +152,79 @@ def test_config_needs_and_resolves_the_opensim_model(tmp_path):
     raw["models"]["opensim_knee"] = "models/gait.osim"
     cfg = config_from_dict(raw, tmp_path / "study.yaml", check_files=False)
     assert cfg.models.opensim_knee == str((tmp_path / "models" / "gait.osim").resolve())
+
+
+# ---- the +/-k SD variant of the coupling curves -------------------------------------------------
+def test_the_k_sd_variant_scales_the_curves_excursion_and_keeps_eos_0_and_flexion(subject):
+    from kneepipe.models.coupled import COUPLING_SD_FRACTION, TFCoupledTranslation
+
+    data, _ = subject
+    base = TFCoupledTranslation.calibrate(data, knee_splines=SPLINES)
+    G0 = base.generic_pose(GRID)
+    for k in (-2.0, -0.5, 1.0, 2.0):
+        var = TFCoupledTranslation.calibrate(data, knee_splines=SPLINES, coupling_sd=k)
+        G = var.generic_pose(GRID)
+        g = 1.0 + k * COUPLING_SD_FRACTION
+        for row, name in ((0, "tx"), (1, "ty")):
+            c0 = 1e3 * base.scale * FmmSpline(*SPLINES[name])(0.0)[0]
+            np.testing.assert_allclose(G[:, row, 3] - c0, g * (G0[:, row, 3] - c0), atol=1e-9)
+        np.testing.assert_array_equal(G[:, :3, :3], G0[:, :3, :3])
+        T = var.pose(GRID)
+        i = data.i_ext
+        np.testing.assert_allclose(var.pose(data.tf_flexion_deg[i : i + 1])[0],
+                                   data.T_femur_tibia[i], atol=1e-9)
+        eye = np.broadcast_to(np.eye(4), T.shape)
+        flex = tf_measures_from_poses(eye, T, data.T_femur_acs, data.T_tibia_acs)[:, 0]
+        np.testing.assert_allclose(flex, GRID, atol=1e-9)
+        assert not np.allclose(T, base.pose(GRID), atol=1e-3)
+    # linear in k: the +k and -k variants lie symmetrically about the model as given
+    plus = TFCoupledTranslation.calibrate(data, knee_splines=SPLINES, coupling_sd=2.0).pose(GRID)
+    minus = TFCoupledTranslation.calibrate(data, knee_splines=SPLINES, coupling_sd=-2.0).pose(GRID)
+    np.testing.assert_allclose(0.5 * (plus + minus)[:, :3, 3], base.pose(GRID)[:, :3, 3],
+                               atol=1e-9)
+    zero = TFCoupledTranslation.calibrate(data, knee_splines=SPLINES, coupling_sd=0.0)
+    np.testing.assert_array_equal(zero.pose(GRID), base.pose(GRID))
+
+
+def test_the_k_sd_variant_round_trips_through_models_json(subject):
+    from kneepipe.models.coupled import TFCoupledTranslation
+
+    data, _ = subject
+    var = TFCoupledTranslation.calibrate(data, knee_splines=SPLINES, coupling_sd=-1.5)
+    back = model_from_dict(json.loads(json.dumps(var.to_dict())))
+    np.testing.assert_array_equal(back.pose(GRID), var.pose(GRID))
+    assert back.coupling_sd == -1.5
+    old = var.to_dict()
+    del old["params"]["coupling_sd"], old["params"]["sd_fraction"]  # a models.json of before
+    np.testing.assert_array_equal(model_from_dict(old).pose(GRID),
+                                  TFCoupledTranslation.calibrate(
+                                      data, knee_splines=SPLINES).pose(GRID))
+    with pytest.raises(ValueError, match="coupling_sd"):
+        TFCoupledTranslation.calibrate(data, knee_splines=SPLINES, coupling_sd=float("nan"))
+
+
+@pytest.mark.skipif(not GAIT2392.is_file(), reason="../shared/opensim-models not available")
+def test_two_sd_move_the_generic_gait2392_tibia_origin_by_the_papers_7_9_mm():
+    # 001: the +/-2 SD contact-knee variants moved the tibia origin by 7.9 mm RMS; the SD
+    # fraction is sized for that over 0-120 deg (docs/method.md)
+    from kneepipe.models.coupled import COUPLING_SD_FRACTION
+
+    sp = read_knee_translation_splines(GAIT2392)
+    th = np.arange(0.0, 120.001, 1.0)
+    q = -np.deg2rad(th)
+    e = 1e3 * np.stack([FmmSpline(*sp[c])(q) - FmmSpline(*sp[c])(0.0) for c in ("tx", "ty")], 1)
+    rms = 2.0 * COUPLING_SD_FRACTION * np.sqrt(np.mean(np.sum(e**2, axis=1)))
+    assert abs(rms - 7.9) < 0.05
+
+
+def test_config_passes_coupling_sd_to_the_delp_model(tmp_path):
+    osim = write_osim(tmp_path / "knee.osim")
+    cfg = config_from_dict(
+        {"study": "t", "subjects": {"root": str(tmp_path)}, "output": str(tmp_path / "o"),
+         "models": {"ids": ["delp-ma"], "opensim_knee": str(osim), "coupling_sd": 2.0}},
+        tmp_path / "study.yaml", check_files=False,
+    )
+    assert cfg.models.coupling_sd == 2.0
+    from kneepipe.stages.calibrate import READS
+
+    assert "models.coupling_sd" in READS
