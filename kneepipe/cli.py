@@ -731,9 +731,10 @@ def pedal(config: Path, output: Path | None, knees: tuple[str, ...], quiet: bool
 @click.option(
     "--format",
     "fmt",
-    type=click.Choice(["opensim"]),
+    type=click.Choice(["opensim", "coupling"]),
     required=True,
-    help="Output format: opensim (.osim models with the subject's meshes).",
+    help="Output format: opensim (.osim models with the subject's meshes) or coupling (each TF "
+    "model as the gait study's knee_coupling CSV, docs/gait.md).",
 )
 @click.option(
     "--model",
@@ -765,7 +766,9 @@ def export(
     landmarks; writes export/opensim/<s>/<s>_<model>.osim (femur, tibia and patella bodies; the
     TF and PF joints as CustomJoints on one coordinate, knee_flexion_r = TF flexion), the meshes
     beside them (<bone>.stl, metres) and export.json. Needs OpenSim: pip install
-    'kneepipe[opensim]'. Nothing is written unless every input is usable.
+    'kneepipe[opensim]'. With --format coupling: export/coupling/<s>/<s>_<model>.csv, the TF
+    model as the gait study's knee_coupling table (no OpenSim needed). Nothing is written
+    unless every input is usable.
     """
     setup_logging(-1 if quiet else 0)
     with _exit_on_error():

@@ -31,7 +31,7 @@ from ..models.predict import MEASURES, flexion_grid_deg, measures_from_relative_
 from ..paths import StudyPaths
 from .tables import KneeTables, bone_poses_from_table, knee_tables, model_breakpoints_deg
 
-FORMATS = ("opensim",)
+FORMATS = ("opensim", "coupling")
 #: Largest difference (mm, deg) between curves.csv and the exported tables at the knots before
 #: curves.csv is called out of date.
 CURVES_TOL = 1e-6
@@ -176,8 +176,9 @@ def plan_subject(
                              "export another model (--model ID)", f"tf|pf of {m}") from None
         _check_against_curves(subject, m, tables, curves, grid, acs,
                               cfg.kinematics.pf_translations, paths.subject_curves(subject))
+        suffix = "csv" if fmt == "coupling" else "osim"
         planned.append(ModelExport(subject, m, km, tables,
-                                   paths.export_model(fmt, subject, m, "osim")))
+                                   paths.export_model(fmt, subject, m, suffix)))
     return SubjectExport(subject, planned, meshes, acs, paths.export_dir(fmt, subject), pole,
                          _side(paths.import_report(subject)))
 
@@ -276,6 +277,38 @@ def _write_subject(
     return res
 
 
+def _write_couplings(plans: list[SubjectExport], t0: float) -> ExportResult:
+    """``export/coupling/<s>/<s>_<model>.csv``: each TF model as a gait knee_coupling CSV."""
+    from .coupling import (
+        COUPLING_COLUMNS,
+        coupling_rows,
+        knee_coupling_from_table,
+        mirrored_coupling,
+    )
+
+    out = ExportResult()
+    for plan in plans:
+        for me in plan.models:
+            try:
+                right = knee_coupling_from_table(
+                    me.tables.tf, source=f"kneepipe {me.subject} {me.model_id}")
+            except ValueError as exc:
+                raise InputError(me.path, f"model {me.model_id!r}: {exc}",
+                                 "include 0 deg in models.curve_range_deg",
+                                 "models.curve_range_deg") from None
+            rows = coupling_rows(right, "r") + coupling_rows(mirrored_coupling(right), "l")
+            frame = pd.DataFrame(rows, columns=list(COUPLING_COLUMNS))
+            with atomic_path(me.path) as tmp:
+                frame.to_csv(tmp, index=False, float_format="%.9g")
+            out.files.append(me.path)
+            lo, hi = float(right.flexion_deg[0]), float(right.flexion_deg[-1])
+            out.models.append({"subject": me.subject, "side": plan.side, "model": me.model_id,
+                               "file": me.path.name, "range_deg": [lo, hi],
+                               "knots": len(right.flexion_deg), "gaps_deg": me.tables.gaps_deg})
+    out.seconds = time.perf_counter() - t0
+    return out
+
+
 def _merged_entries(path: Path, entries: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """This export's model entries, after those of an earlier export.json whose models were not
     exported again and whose files are still there (one export.json describes the folder)."""
@@ -325,7 +358,10 @@ def export_study(
     Parameters
     ----------
     cfg : StudyConfig
-    fmt : {"opensim"}
+    fmt : {"opensim", "coupling"}
+        ``coupling``: per subject and model, the TF model as the gait study's knee_coupling
+        CSV (:mod:`kneepipe.export.coupling`; rows for both sides, the left mirrored; no
+        OpenSim needed, no meshes written).
     model_ids : sequence of str
         Models to export (empty: every defined model of ``models.ids``).
     subjects : sequence of str
@@ -354,6 +390,8 @@ def export_study(
                             f"{', '.join(known) or 'no subjects'}")
     paths = StudyPaths.from_config(cfg)
     plans = [plan_subject(cfg, paths, s, model_ids, fmt, into) for s in (subjects or known)]
+    if fmt == "coupling":
+        return _write_couplings(plans, t0)
     require_opensim()
     generic = None
     if into is not None:
