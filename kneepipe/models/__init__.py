@@ -4,8 +4,8 @@ A paper model id is ``<tf>-<pf>`` (``hinge-hinge``, ``hinge-ma``, ``ma-hinge``, 
 ``int-hinge``, ``int-ma``). TF and PF models are registered separately by name, so a new model type
 plugs in with one decorator and no change to the stages::
 
-    @register_tf_model("fourbar")
-    class TFFourBar(TFModel):
+    @register_tf_model("contact")
+    class TFContactPath(TFModel):
         @classmethod
         def calibrate(cls, data, **options): ...
         def pose(self, tf_flexion_deg): ...          # (n,) deg -> (n, 4, 4) T_femur_tibia
@@ -13,7 +13,8 @@ plugs in with one decorator and no change to the stages::
         @classmethod
         def from_params(cls, params): ...
 
-and ``models.ids: [fourbar-ma]`` in study.yaml then builds it.
+and ``models.ids: [contact-ma]`` in study.yaml then builds it (``fourbar``,
+:mod:`kneepipe.models.fourbar`, is built that way).
 
 Examples
 --------

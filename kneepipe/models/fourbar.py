@@ -232,6 +232,8 @@ def fourbar_translation_curves(geometry: FourBarGeometry, theta_deg: ArrayLike) 
 FOURBAR_CROSSING_MARGIN_MM = 2.0
 #: Shortest femoral and tibial links as fractions of the prior's (:func:`fit_fourbar_attachments`).
 FOURBAR_MIN_LINK_FRACTION = 0.25
+#: Cap on the optimiser's function evaluations.
+FOURBAR_MAX_NFEV = 3000
 #: Weight of the validity penalties against the data residuals (both mm).
 _VALIDITY_WEIGHT = 10.0
 
@@ -244,6 +246,13 @@ def _data_residuals_batch(
     R, Cp, _ = _closure_batch(V, th)
     model = np.einsum("nij,j->ni", R, p_ref)[None] + Cp - np.einsum("nij,bj->bni", R, V[:, 2])
     return (model - p[None]).reshape(V.shape[0], -1)
+
+
+def _smooth_hinge(z: FloatArray, tau: float = 0.5) -> FloatArray:
+    """``max(0, z)`` with the kink rounded over ``0 < z < tau`` (mm): 0 for ``z <= 0``,
+    ``z^2 / (2 tau)`` up to ``tau``, then ``z - tau / 2`` (continuous slope, so Gauss-Newton
+    converges on an active penalty; exactly zero where the linkage is valid)."""
+    return np.where(z <= 0.0, 0.0, np.where(z < tau, z * z / (2.0 * tau), z - 0.5 * tau))
 
 
 def _validity_residuals_batch(X: FloatArray, th: FloatArray, margin: float,
@@ -262,9 +271,9 @@ def _validity_residuals_batch(X: FloatArray, th: FloatArray, margin: float,
     r = _cross_2d(BA, u) / den * L_w  # mm along the PCL from B to the crossing
     out = [np.sqrt(np.maximum(-h2, 0.0))]
     for q, L in ((s, L_u), (r, L_w)):
-        out += [np.maximum(0.0, margin - q), np.maximum(0.0, q - (L - margin))]
-    links = [np.maximum(0.0, min_links[0] - np.linalg.norm(A - B, axis=1))[:, None],
-             np.maximum(0.0, min_links[1] - np.linalg.norm(C - D, axis=1))[:, None]]
+        out += [_smooth_hinge(margin - q), _smooth_hinge(q - (L - margin))]
+    links = [_smooth_hinge(min_links[0] - np.linalg.norm(A - B, axis=1))[:, None],
+             _smooth_hinge(min_links[1] - np.linalg.norm(C - D, axis=1))[:, None]]
     return np.concatenate(out + links, axis=1)
 
 
@@ -323,7 +332,8 @@ def fourbar_validity_residuals(
         Per flexion: ``sqrt(max(-h2, 0))`` (the closure deficit, mm); per flexion, four
         one-sided penalties ``max(0, margin - s)``, ``max(0, s - (L - margin))`` for the
         crossing point's distance ``s`` along the ACL (length ``L``) and along the PCL; then
-        ``max(0, min_link - link)`` for the femoral and the tibial link.
+        ``max(0, min_link - link)`` for the femoral and the tibial link (each ``max`` with its
+        kink rounded over 0.5 mm, :func:`_smooth_hinge`).
     """
     th = np.atleast_1d(np.asarray(theta_deg, dtype=float))
     return _validity_residuals_batch(
@@ -367,7 +377,8 @@ def fit_fourbar_attachments(
 ) -> FourBarFit:
     """Least-squares attachments of a crossed four-bar, Tikhonov-regularised towards a prior.
 
-    Minimises ``sum_k |p_model(theta_k) - p_k|^2 + weight^2 |x - x_prior|^2`` (mm^2) over the
+    Minimises ``sum_k |p_model(theta_k) - p_k|^2 + weight^2 |x - x_prior|^2`` (mm^2), plus the
+    validity penalties (:func:`fourbar_validity_residuals`, weight 10), over the
     eight attachment coordinates ``x`` with :func:`scipy.optimize.least_squares` (TRF), starting
     from ``x0`` (default: the prior).
 
@@ -431,7 +442,7 @@ def fit_fourbar_attachments(
 
     start = x_prior if x0 is None else np.asarray(x0, dtype=float).reshape(8)
     sol = least_squares(lambda x: batch(x[None])[0], start, jac=jac, method="trf",
-                        xtol=1e-10, ftol=1e-10, gtol=1e-10, max_nfev=200)
+                        xtol=1e-10, ftol=1e-10, gtol=1e-10, max_nfev=FOURBAR_MAX_NFEV)
     m = th.shape[0]
     J = sol.jac[: 2 * m]
     sv = np.zeros(8)
@@ -473,24 +484,49 @@ def _planar_lift(R2: FloatArray, t2: FloatArray) -> FloatArray:
     return P
 
 
-def fourbar_prior(data: CalibrationData) -> FourBarGeometry:
+def finite_centre_2d(R2: FloatArray, p_from: FloatArray, p_to: FloatArray) -> FloatArray:
+    """(2,) float: the fixed point of the planar motion ``p -> R2 p + t`` taking ``p_from`` to
+    ``p_to`` (both (2,), any unit; ``R2`` (2, 2) must not be the identity)."""
+    return np.linalg.solve(np.eye(2) - R2, p_to - R2 @ p_from)
+
+
+def fourbar_prior(data: CalibrationData, placement: str = "centre") -> FourBarGeometry:
     """The prior geometry of one subject (knee frame ``K`` = femur ACS, mm, at EOS_0).
 
     :data:`DEFAULT_FOURBAR` (m) in mm, scaled by ``s = W / FOURBAR_REFERENCE_WIDTH_MM`` with
     ``W`` the subject's epicondylar width (femur landmarks, mm), and posed at the measured
     extension flexion ``theta_0`` by its own kinematics (the tibial attachments move with the
-    generic tibia from 0 deg to ``theta_0``).
+    generic tibia from 0 deg to ``theta_0``). ``placement``:
+
+    - ``'centre'`` (default): the whole linkage translated so that its finite centre of rotation
+      between the measured flexions of the two calibration poses (EOS_0, EOS_90) is the
+      subject's (of the tibia ACS origin's motion between those poses, femur ACS x-y): the
+      generic shape, placed where the subject's knee turns. Uses the calibration poses only.
+    - ``'epicondyles'``: as the generic model has it, about the epicondyle midpoint.
     """
+    if placement not in ("centre", "epicondyles"):
+        raise ValueError(f"placement must be 'centre' or 'epicondyles', got {placement!r}")
     width = float(np.linalg.norm(data.landmark("femur", "lateral_epicondyle")
                                  - data.landmark("femur", "medial_epicondyle")))
     s = 1e3 * width / FOURBAR_REFERENCE_WIDTH_MM
     A, B, C, D = (s * q for q in DEFAULT_FOURBAR.points())
     generic = FourBarGeometry(tuple(A), tuple(B), tuple(C), tuple(D))  # type: ignore[arg-type]
-    R, t = fourbar_pose(generic, [data.tf_flexion_deg[data.i_ext]])
+    i0, i1 = data.i_ext, data.i_flex
+    th0, th1 = float(data.tf_flexion_deg[i0]), float(data.tf_flexion_deg[i1])
+    R, t = fourbar_pose(generic, [th0, th1])
     C0, D0 = R[0] @ C + t[0], R[0] @ D + t[0]
-    return FourBarGeometry(tuple(A), tuple(B), tuple(C0), tuple(D0),  # type: ignore[arg-type]
+    v = np.zeros(2)
+    if placement == "centre":
+        pts = tibia_points_in_knee_frame(data)[:, :2]
+        R01 = R[1] @ R[0].T  # the rotation from th0 to th1, Rz(-(th1 - th0))
+        subject = finite_centre_2d(R01, pts[i0], pts[i1])
+        p = np.zeros(2)  # any point of the generic tibia: its path gives the generic's centre
+        generic_c = finite_centre_2d(R01, R[0] @ p + t[0], R[1] @ p + t[1])
+        v = subject - generic_c
+    return FourBarGeometry(*(tuple(q + v) for q in (A, B, C0, D0)),  # type: ignore[arg-type]
                            source=f"DEFAULT_FOURBAR x {s / 1e3:.4f} (epicondylar width "
-                           f"{width:.1f} mm / {FOURBAR_REFERENCE_WIDTH_MM:g} mm)")
+                           f"{width:.1f} mm / {FOURBAR_REFERENCE_WIDTH_MM:g} mm), placed by "
+                           f"{placement} (shift {v[0]:.2f}, {v[1]:.2f} mm)")
 
 
 def tibia_points_in_knee_frame(data: CalibrationData) -> FloatArray:
@@ -569,7 +605,7 @@ class TFFourBar(TFModel):
     @classmethod
     def calibrate(
         cls, data: CalibrationData, *, fourbar_prior_weight: float = FOURBAR_PRIOR_WEIGHT,
-        **options: Any,
+        fourbar_prior_placement: str = "centre", **options: Any,
     ) -> TFFourBar:
         """Fit the attachments to every pose of ``data`` (the extension pose is the reference).
 
@@ -581,6 +617,8 @@ class TFFourBar(TFModel):
             pose other than the extension pose.
         fourbar_prior_weight : float, keyword-only
             Prior weight (:func:`fit_fourbar_attachments`).
+        fourbar_prior_placement : {'centre', 'epicondyles'}, keyword-only
+            Where the prior linkage sits (:func:`fourbar_prior`).
 
         Raises
         ------
@@ -588,7 +626,7 @@ class TFFourBar(TFModel):
             If the fitted linkage does not close, or is not crossed, over
             :data:`FOURBAR_CHECK_RANGE_DEG`.
         """
-        prior = fourbar_prior(data)
+        prior = fourbar_prior(data, fourbar_prior_placement)
         pts = tibia_points_in_knee_frame(data)[:, :2]
         i0 = data.i_ext
         others = [i for i in range(len(data.pose_names)) if i != i0]

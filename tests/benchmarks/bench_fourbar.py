@@ -12,7 +12,8 @@ the pipeline), the tibia pose of every pose perturbed by registration-like noise
 0.3 deg per axis, fixed seed) before calibration, and the errors taken against the noise-free
 truth. Printed:
 
-1. the prior-weight sweep of ``fourbar``: leave-one-pose-out error of the tibia ACS origin
+1. the prior sweep of ``fourbar`` (placement x weight): leave-one-pose-out error of the tibia
+   ACS origin
    (3-D, mm) at the evaluation poses, pooled RMS, and the number of subjects whose fitted
    linkage is undefined (does not close or cross over -10..120 deg);
 2. identifiability: the singular values (mm per mm) of the data Jacobian at the chosen weight,
@@ -48,7 +49,8 @@ from kneepipe.models.fourbar import FOURBAR_PRIOR_WEIGHT
 from kneepipe.models.synthetic import synthetic_subject
 
 POSES = ("EOS_0", "EOS_20", "EOS_45", "EOS_60", "EOS_90")
-WEIGHTS = (0.0, 0.01, 0.03, 0.1, 0.3, 1.0, 3.0, 1e3)
+WEIGHTS = (0.0, 0.003, 0.01, 0.03, 0.1, 0.3, 1.0, 1e3)
+PLACEMENTS = ("centre", "epicondyles")
 TF_IDS = ("hinge", "fha", "fhas", "mfha", "int", "delp", "fourbar")
 GAIT2392 = (Path(__file__).resolve().parents[3] / "shared" / "opensim-models" / "models"
             / "gait2392_thelen2003muscle.osim")
@@ -110,26 +112,28 @@ def loo_errors(model, data: CalibrationData, T_true: np.ndarray) -> tuple[np.nda
     return np.array(meas), np.array(orig)
 
 
-def weight_sweep(subjects, label: str) -> dict[float, float]:
+def weight_sweep(subjects, label: str) -> dict[tuple[str, float], float]:
     print(f"\nfourbar prior-weight sweep ({label}, {len(subjects)} subjects): leave-one-pose-out "
           "tibia-origin error at the evaluation poses")
-    print("  weight    RMS 3-D (mm)   median (mm)   max (mm)   data RMS all-poses fit (mm)  "
-          "undefined")
+    print("  prior placed  weight    RMS 3-D (mm)   median (mm)   max (mm)   data RMS all-poses "
+          "fit (mm)  undefined")
     out = {}
-    for w in WEIGHTS:
+    for placement, w in ((p, w) for p in PLACEMENTS for w in WEIGHTS):
         errs, fit_rms, bad = [], [], 0
         for data, T_true in subjects:
             try:
-                m = build_tf_model("fourbar", data, fourbar_prior_weight=w)
+                m = build_tf_model("fourbar", data, fourbar_prior_weight=w,
+                                   fourbar_prior_placement=placement)
             except ModelError:
                 bad += 1
                 continue
             errs.append(np.linalg.norm(loo_errors(m, data, T_true)[1], axis=1))
             fit_rms.append(m.full.rms_mm)
         e = np.concatenate(errs) if errs else np.array([np.nan])
-        out[w] = float(np.sqrt(np.mean(e**2)))
-        print(f"  {w:8g}  {out[w]:10.2f}    {np.median(e):10.2f}   {e.max():8.2f}   "
-              f"{np.median(fit_rms) if fit_rms else np.nan:12.2f}              {bad}")
+        out[placement, w] = rms = float(np.sqrt(np.mean(e**2)))
+        print(f"  {placement:12s} {w:7g}  {rms:10.2f}    {np.median(e):10.2f}   {e.max():8.2f}   "
+              f"{np.median(fit_rms) if fit_rms else np.nan:12.2f}                   {bad}",
+              flush=True)
     return out
 
 

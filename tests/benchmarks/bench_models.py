@@ -69,7 +69,8 @@ from kneepipe.models.synthetic import synthetic_subject
 
 PAPER_IDS = ("hinge-hinge", "hinge-ma", "ma-hinge", "ma-ma", "int-hinge", "int-ma")
 #: The issue-21 functional models (docs/method.md "More knee models"), each TF and PF part once.
-NEW_IDS = ("fha-fha", "fhas-fhas", "mfha-ma5", "sara-ma5", "int-fha", "int-fhas", "int-ma5")
+NEW_IDS = ("fha-fha", "fhas-fhas", "mfha-ma5", "sara-ma5", "int-fha", "int-fhas", "int-ma5",
+           "fourbar-ma", "fourbar-ma5")
 GAIT2392 = (Path(__file__).resolve().parents[3] / "shared" / "opensim-models" / "models"
             / "gait2392_thelen2003muscle.osim")
 if GAIT2392.is_file():  # the Delp knee reads the user's OpenSim file; skipped without it

@@ -23,10 +23,12 @@ from kneepipe.models.base import CalibrationData
 from kneepipe.models.fourbar import (
     DEFAULT_FOURBAR,
     FourBarGeometry,
+    finite_centre_2d,
     fit_fourbar_attachments,
     fourbar_pose,
     fourbar_prior,
     fourbar_validity_residuals,
+    tibia_points_in_knee_frame,
 )
 from kneepipe.models.synthetic import synthetic_subject
 from kneepipe.models.tf import tf_flexion_deg_from_pose
@@ -152,13 +154,31 @@ def test_an_open_linkage_is_refused_and_the_fit_keeps_the_crossed_branch():
 # ---- the prior -------------------------------------------------------------------------------
 def test_the_prior_is_the_default_geometry_scaled_by_the_epicondylar_width():
     data, _ = _fourbar_subject(0)  # epicondyles 84 mm apart
-    prior = fourbar_prior(data)
+    prior = fourbar_prior(data, "epicondyles")
     s = 84.0 / 80.0
     np.testing.assert_allclose(prior.acl_femur, 1e3 * s * np.asarray(DEFAULT_FOURBAR.acl_femur))
     np.testing.assert_allclose(prior.lengths()["acl"], 1e3 * s * DEFAULT_FOURBAR.lengths()["acl"])
+    # placed at the subject's centre of rotation: the same linkage, translated
+    placed = fourbar_prior(data)
+    shift = placed.as_vector() - prior.as_vector()
+    np.testing.assert_allclose(shift.reshape(4, 2), np.broadcast_to(shift[:2], (4, 2)), atol=1e-9)
     # a very large weight returns the prior itself
     tf = TFFourBar.calibrate(data, fourbar_prior_weight=1e6)
-    np.testing.assert_allclose(tf.geometry.as_vector(), prior.as_vector(), atol=1e-3)
+    np.testing.assert_allclose(tf.geometry.as_vector(), placed.as_vector(), atol=1e-3)
+    with pytest.raises(ValueError, match="placement"):
+        fourbar_prior(data, "knee")
+
+
+def test_the_placed_prior_turns_about_the_subjects_centre_between_the_calibration_poses():
+    data, _ = synthetic_subject(3)
+    prior = fourbar_prior(data)
+    pts = tibia_points_in_knee_frame(data)[:, :2]
+    i0, i1 = data.i_ext, data.i_flex
+    R, t = fourbar_pose(prior, data.tf_flexion_deg[[i0, i1]] - data.tf_flexion_deg[i0])
+    moved = R[1] @ pts[i0] + t[1]  # the EOS_0 tibia origin carried by the prior to EOS_90
+    c_subject = finite_centre_2d(R[1], pts[i0], pts[i1])
+    c_prior = finite_centre_2d(R[1], pts[i0], moved)
+    np.testing.assert_allclose(c_prior, c_subject, atol=1e-9)
 
 
 def test_the_prior_weight_trades_data_fit_for_closeness_to_the_prior():
