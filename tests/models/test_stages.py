@@ -263,3 +263,36 @@ def test_delp_model_reads_the_users_opensim_file_at_calibration(study, tmp_path)
     predict.run(cfg, paths, "S01")
     kin = pd.read_csv(paths.subject_kinematics("S01"), keep_default_na=False)
     assert (kin["source"] == "delp-ma").sum() == 5 * 12
+
+
+def test_fourbar_and_the_delp_sd_variant_through_calibrate_and_predict(study, tmp_path):
+    """fourbar: leave-one-out fits in models.json and in predict; models.coupling_sd reaches the
+    delp model through the stage's declared settings; the paper's rows are unchanged."""
+    from test_coupled import write_osim
+
+    _, paths = study
+    paper_cfg = _config(tmp_path)
+    calibrate.run(paper_cfg, paths, "S01")
+    predict.run(paper_cfg, paths, "S01")
+    paper_kin = pd.read_csv(paths.subject_kinematics("S01"), keep_default_na=False)
+    osim = write_osim(tmp_path / "toy.osim")
+    raw = {"study": "t", "subjects": {"root": str(tmp_path / "subjects")},
+           "output": str(tmp_path / "out"),
+           "models": {"ids": [*PAPER_IDS, "fourbar-ma", "delp-ma"], "opensim_knee": str(osim),
+                      "coupling_sd": 2.0}}
+    cfg = config_from_dict(raw, tmp_path / "study.yaml", check_files=False)
+    view = calibrate.settings(cfg)
+    assert view.values()["models.coupling_sd"] == 2.0
+    summary = calibrate.run(view, paths, "S01")
+    assert summary["models"] == [*PAPER_IDS, "fourbar-ma", "delp-ma"]
+    doc = json.loads(paths.models_file("S01").read_text())
+    assert set(doc["tf"]["fourbar"]["params"]["leave_one_out"]) == {"EOS_20", "EOS_45", "EOS_60"}
+    assert doc["tf"]["delp"]["params"]["coupling_sd"] == 2.0
+    psum = predict.run(cfg, paths, "S01")
+    assert psum["leave_one_out"] == {"fourbar-ma": ["EOS_20", "EOS_45", "EOS_60"]}
+    kin = pd.read_csv(paths.subject_kinematics("S01"), keep_default_na=False)
+    pd.testing.assert_frame_equal(
+        kin[kin["source"].isin(["EOS", *PAPER_IDS])].reset_index(drop=True), paper_kin,
+        check_exact=True,
+    )
+    assert (kin["source"] == "fourbar-ma").sum() == 5 * 12
