@@ -37,7 +37,8 @@ coordinates of O'Connor et al. (1989) / van Dijk (1983), which the companion pap
 available here (research/joint-models.md 4.4, "[unconfirmed]"). It is a plausible adult geometry
 (ACL 41 mm, PCL 31 mm, femoral link 20 mm, tibial link 30 mm; femoral link about 33 deg to the
 tibial plateau in extension) placed about the gait2392 epicondylar midpoint. The TF model uses it,
-scaled by the subject's epicondylar width, only as the prior of its fit.
+scaled by the subject's epicondylar width and placed at the subject's centre of rotation, only as
+the prior of its fit (docs/method.md "The crossed four-bar TF model").
 """
 
 from __future__ import annotations
@@ -516,6 +517,11 @@ def fourbar_prior(data: CalibrationData, placement: str = "centre") -> FourBarGe
     R, t = fourbar_pose(generic, [th0, th1])
     C0, D0 = R[0] @ C + t[0], R[0] @ D + t[0]
     v = np.zeros(2)
+    if placement == "centre" and abs(th1 - th0) < 5.0:
+        raise ModelError(
+            f"TF model 'fourbar': the calibration poses differ by {abs(th1 - th0):.1f} deg of "
+            "flexion, too little to place the prior at the knee's centre of rotation"
+        )
     if placement == "centre":
         pts = tibia_points_in_knee_frame(data)[:, :2]
         R01 = R[1] @ R[0].T  # the rotation from th0 to th1, Rz(-(th1 - th0))

@@ -258,3 +258,10 @@ def test_pose_is_relative_to_the_femur_mesh_frame():
     a = TFFourBar.calibrate(data).pose(th)
     b = TFFourBar.calibrate(moved).pose(th)
     np.testing.assert_allclose(invert_transform(G) @ b, a, atol=1e-6)
+
+
+def test_calibration_poses_too_close_in_flexion_cannot_place_the_prior():
+    data, _ = _fourbar_subject(4, flexions=[2.0, 21.0, 44.0, 62.0, 5.0])
+    with pytest.raises(ModelError, match="too little"):
+        fourbar_prior(data)
+    fourbar_prior(data, "epicondyles")  # the unplaced prior needs no centre
