@@ -22,6 +22,8 @@ from kneepipe.config import StudyConfig, load_config  # noqa: E402
 from kneepipe.paths import StudyPaths  # noqa: E402
 
 PF = ["ml", "ap", "si", "flexion", "rotation", "tilt"]
+TF = ["tf_flexion", "tf_adduction", "tf_internal_rotation", "tf_medial", "tf_anterior",
+      "tf_proximal"]
 
 
 def run_study(argv: list[str]) -> tuple[StudyConfig, StudyPaths]:
@@ -36,25 +38,33 @@ def run_study(argv: list[str]) -> tuple[StudyConfig, StudyPaths]:
     return cfg, StudyPaths.from_config(cfg)
 
 
+def rmse_table(kin: pd.DataFrame, truth: pd.DataFrame, poses, measures) -> pd.DataFrame:
+    """RMSE of every source against the truth per measure, pooled over subjects and ``poses``."""
+    keys = ["subject", "pose", "measure"]
+    both = kin[kin["pose"].isin(poses) & kin["measure"].isin(measures)].merge(
+        truth[[*keys, "value"]], on=keys, suffixes=("", "_truth")
+    )
+    both["error"] = both["value"] - both["value_truth"]
+    table = both.groupby(["source", "measure"])["error"].apply(lambda e: (e**2).mean() ** 0.5)
+    table = table.unstack()[measures]
+    table["n_subjects"] = both.groupby("source")["subject"].nunique()
+    return table
+
+
 def main() -> None:
     cfg, paths = run_study(sys.argv)
     kin = pd.read_csv(paths.kinematics)
     truth = pd.concat(
         [pd.read_csv(paths.inputs(s).truth_dir / "kinematics.csv") for s in kin["subject"].unique()]
     )
-    keys = ["subject", "pose", "measure"]
-    both = kin[kin["pose"].isin(cfg.evaluation_poses) & kin["measure"].isin(PF)].merge(
-        truth[[*keys, "value"]], on=keys, suffixes=("", "_truth")
-    )
-    both["error"] = both["value"] - both["value_truth"]
-    table = both.groupby(["source", "measure"])["error"].apply(lambda e: (e**2).mean() ** 0.5)
-    table = table.unstack()[PF]
-    table["n_subjects"] = both.groupby("source")["subject"].nunique()
+    table = rmse_table(kin, truth, cfg.evaluation_poses, PF)
     print(
         f"RMSE against the synthetic truth at {', '.join(cfg.evaluation_poses)} "
         f"(mm, deg; pooled over subjects and poses; {cfg.study}):"
     )
     print(table.round(2).to_string())
+    print("TF measures (the TF model's tibia; EOS = the registered tibia):")
+    print(rmse_table(kin, truth, cfg.evaluation_poses, TF).round(2).to_string())
     if "EOS" in table.index:
         e = table.loc["EOS"]
         print(
