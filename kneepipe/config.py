@@ -61,7 +61,7 @@ SIDES: tuple[str, ...] = get_args(Side)
 FACET_RULES: tuple[str, ...] = get_args(FacetRule)
 #: Model names models.ids accepts (the kneepipe.models registry; a test checks they agree). The
 #: paper's six are the default; the functional models of issue 21 are opt-in.
-TF_MODELS = ("hinge", "ma", "int", "fha", "fhas", "mfha", "sara", "delp")
+TF_MODELS = ("hinge", "ma", "int", "fha", "fhas", "mfha", "sara", "delp", "fourbar")
 PF_MODELS = ("hinge", "ma", "fha", "fhas", "ma5")
 PAPER_MODELS = ("hinge-hinge", "hinge-ma", "ma-hinge", "ma-ma", "int-hinge", "int-ma")
 
@@ -477,7 +477,7 @@ class ModelSettings(_Section):
         BeforeValidator(lambda v: (v,) if isinstance(v, str) else _list_as_tuple(v)),
     ] = _f(
         PAPER_MODELS,
-        "models to build, '<tf>-<pf>' (tf: hinge|ma|int|fha|fhas|mfha|sara|delp; "
+        "models to build, '<tf>-<pf>' (tf: hinge|ma|int|fha|fhas|mfha|sara|delp|fourbar; "
         "pf: hinge|ma|fha|fhas|ma5; docs/method.md 'More knee models')",
         expect="a list of model ids",
     )
@@ -497,6 +497,11 @@ class ModelSettings(_Section):
         "OpenSim model whose knee_r translation curves the 'delp' TF model uses (e.g. "
         "gait2392_thelen2003muscle.osim; read at calibration, never copied; relative to "
         "study.yaml)",
+    )
+    coupling_sd: float = _f(
+        0.0,
+        "k of the +/-k SD variant of the 'delp' TF model's translation curves (SD = 26 % of "
+        "each curve's excursion from full extension; docs/method.md); 0 = the curves as given",
     )
 
     def _together(self) -> list[tuple[str, str]]:

@@ -4,8 +4,8 @@ A paper model id is ``<tf>-<pf>`` (``hinge-hinge``, ``hinge-ma``, ``ma-hinge``, 
 ``int-hinge``, ``int-ma``). TF and PF models are registered separately by name, so a new model type
 plugs in with one decorator and no change to the stages::
 
-    @register_tf_model("fourbar")
-    class TFFourBar(TFModel):
+    @register_tf_model("contact")
+    class TFContactPath(TFModel):
         @classmethod
         def calibrate(cls, data, **options): ...
         def pose(self, tf_flexion_deg): ...          # (n,) deg -> (n, 4, 4) T_femur_tibia
@@ -13,7 +13,8 @@ plugs in with one decorator and no change to the stages::
         @classmethod
         def from_params(cls, params): ...
 
-and ``models.ids: [fourbar-ma]`` in study.yaml then builds it.
+and ``models.ids: [contact-ma]`` in study.yaml then builds it (``fourbar``,
+:mod:`kneepipe.models.fourbar`, is built that way).
 
 Examples
 --------
@@ -191,6 +192,7 @@ def leave_one_out_model_ids(model_ids: Iterable[str]) -> list[str]:
 
 # Register the paper's models (import after the registry exists).
 from .coupled import TFCoupledTranslation  # noqa: E402
+from .fourbar import TFFourBar, TFFourBarLeaveOneOut  # noqa: E402
 from .helical import (  # noqa: E402
     PFHelicalHinge,
     PFSlidingHelicalHinge,
@@ -215,6 +217,7 @@ register_tf_model("fhas")(TFSlidingHelicalHinge)
 register_tf_model("mfha")(TFMeanHelicalHinge)
 register_tf_model("sara")(TFSaraHinge)
 register_tf_model("delp")(TFCoupledTranslation)
+register_tf_model("fourbar")(TFFourBarLeaveOneOut)
 register_pf_model("fha")(PFHelicalHinge)
 register_pf_model("fhas")(PFSlidingHelicalHinge)
 register_pf_model("ma5")(PFMovingAxisAllPoses)
@@ -235,6 +238,8 @@ __all__ = [
     "PFSlidingHelicalHinge",
     "TFCoupledTranslation",
     "TFFlexionUnreachable",
+    "TFFourBar",
+    "TFFourBarLeaveOneOut",
     "TFHelicalHinge",
     "TFHinge",
     "TFInterpolated",
