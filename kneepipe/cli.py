@@ -731,10 +731,11 @@ def pedal(config: Path, output: Path | None, knees: tuple[str, ...], quiet: bool
 @click.option(
     "--format",
     "fmt",
-    type=click.Choice(["opensim", "coupling"]),
+    type=click.Choice(["opensim", "coupling", "anybody"]),
     required=True,
-    help="Output format: opensim (.osim models with the subject's meshes) or coupling (each TF "
-    "model as the gait study's knee_coupling CSV, docs/gait.md).",
+    help="Output format: opensim (.osim models with the subject's meshes), coupling (each TF "
+    "model as the gait study's knee_coupling CSV, docs/gait.md) or anybody (the TF and PF "
+    "joints as AnyScript text, not runnable as is: docs/export.md).",
 )
 @click.option(
     "--model",
@@ -767,8 +768,10 @@ def export(
     TF and PF joints as CustomJoints on one coordinate, knee_flexion_r = TF flexion), the meshes
     beside them (<bone>.stl, metres) and export.json. Needs OpenSim: pip install
     'kneepipe[opensim]'. With --format coupling: export/coupling/<s>/<s>_<model>.csv, the TF
-    model as the gait study's knee_coupling table (no OpenSim needed). Nothing is written
-    unless every input is usable.
+    model as the gait study's knee_coupling table (no OpenSim needed). With --format anybody:
+    export/anybody/<s>/<s>_<model>.any, the TF and PF joints as AnyScript (AMMR-style kinematic
+    measures driven by interpolation functions of the knee flexion angle; frame names to be
+    mapped to the user's AnyBody model). Nothing is written unless every input is usable.
     """
     setup_logging(-1 if quiet else 0)
     with _exit_on_error():

@@ -1,4 +1,5 @@
-"""``kneepipe export``: a study's calibrated knee models as OpenSim models (docs/export.md).
+"""``kneepipe export``: a study's calibrated knee models as OpenSim models, gait knee couplings
+or AnyScript joints (docs/export.md).
 
 Reads, per subject, ``calibrate/<s>/models.json`` (the models, rebuilt by
 :func:`kneepipe.stages.predict.load_models`), ``predict/<s>/curves.csv`` (the curve grid each
@@ -25,13 +26,15 @@ import pandas as pd
 from .. import __version__
 from ..config import BONES, StudyConfig
 from ..errors import InputError
-from ..io.atomic import atomic_path, write_bytes, write_json
+from ..io.atomic import atomic_path, write_bytes, write_json, write_text
 from ..models import KneeModel
 from ..models.predict import MEASURES, flexion_grid_deg, measures_from_relative_poses
 from ..paths import StudyPaths
 from .tables import KneeTables, bone_poses_from_table, knee_tables, model_breakpoints_deg
 
-FORMATS = ("opensim", "coupling")
+FORMATS = ("opensim", "coupling", "anybody")
+#: File suffix of the per-model file of each format.
+SUFFIXES = {"opensim": "osim", "coupling": "csv", "anybody": "any"}
 #: Largest difference (mm, deg) between curves.csv and the exported tables at the knots before
 #: curves.csv is called out of date.
 CURVES_TOL = 1e-6
@@ -176,9 +179,8 @@ def plan_subject(
                              "export another model (--model ID)", f"tf|pf of {m}") from None
         _check_against_curves(subject, m, tables, curves, grid, acs,
                               cfg.kinematics.pf_translations, paths.subject_curves(subject))
-        suffix = "csv" if fmt == "coupling" else "osim"
         planned.append(ModelExport(subject, m, km, tables,
-                                   paths.export_model(fmt, subject, m, suffix)))
+                                   paths.export_model(fmt, subject, m, SUFFIXES[fmt])))
     return SubjectExport(subject, planned, meshes, acs, paths.export_dir(fmt, subject), pole,
                          _side(paths.import_report(subject)))
 
@@ -309,6 +311,24 @@ def _write_couplings(plans: list[SubjectExport], t0: float) -> ExportResult:
     return out
 
 
+def _write_anyscripts(plans: list[SubjectExport], t0: float) -> ExportResult:
+    """``export/anybody/<s>/<s>_<model>.any``: each model's TF and PF joints as AnyScript."""
+    from .anybody import anyscript_text
+
+    out = ExportResult()
+    for plan in plans:
+        for me in plan.models:
+            text = anyscript_text(me.tables, me.subject, me.model_id, plan.side,
+                                  f"kneepipe {__version__}")
+            out.files.append(write_text(me.path, text))
+            out.models.append({"subject": me.subject, "side": plan.side, "model": me.model_id,
+                               "file": me.path.name, "range_deg": list(me.tables.range_deg),
+                               "knots": len(me.tables.tf.knots_deg),
+                               "gaps_deg": me.tables.gaps_deg})
+    out.seconds = time.perf_counter() - t0
+    return out
+
+
 def _merged_entries(path: Path, entries: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """This export's model entries, after those of an earlier export.json whose models were not
     exported again and whose files are still there (one export.json describes the folder)."""
@@ -358,10 +378,11 @@ def export_study(
     Parameters
     ----------
     cfg : StudyConfig
-    fmt : {"opensim", "coupling"}
+    fmt : {"opensim", "coupling", "anybody"}
         ``coupling``: per subject and model, the TF model as the gait study's knee_coupling
         CSV (:mod:`kneepipe.export.coupling`; rows for both sides, the left mirrored; no
-        OpenSim needed, no meshes written).
+        OpenSim needed, no meshes written). ``anybody``: per subject and model, the TF and PF
+        joints as an AnyScript file (:mod:`kneepipe.export.anybody`; text only, no meshes).
     model_ids : sequence of str
         Models to export (empty: every defined model of ``models.ids``).
     subjects : sequence of str
@@ -392,6 +413,8 @@ def export_study(
     plans = [plan_subject(cfg, paths, s, model_ids, fmt, into) for s in (subjects or known)]
     if fmt == "coupling":
         return _write_couplings(plans, t0)
+    if fmt == "anybody":
+        return _write_anyscripts(plans, t0)
     require_opensim()
     generic = None
     if into is not None:

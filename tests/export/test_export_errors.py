@@ -98,8 +98,8 @@ def test_cli_unknown_subject_and_format(study):
     res = CliRunner().invoke(cli, ["export", str(study), "--format", "opensim",
                                    "--subject", "S99"])
     assert res.exit_code == 1 and "unknown subject(s) S99" in res.output
-    res = CliRunner().invoke(cli, ["export", str(study), "--format", "anybody"])
-    assert res.exit_code == 2 and "anybody" in res.output
+    res = CliRunner().invoke(cli, ["export", str(study), "--format", "simbody"])
+    assert res.exit_code == 2 and "simbody" in res.output
 
 
 def test_without_opensim_the_cli_names_the_fix_and_writes_nothing(study, monkeypatch):
