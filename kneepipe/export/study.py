@@ -396,13 +396,16 @@ def export_study(
     InputError
         Any subject's input is missing or stale (nothing is written then).
     KneepipeError
-        Unknown subject; OpenSim missing (:class:`~kneepipe.gait.osim_models.OpenSimMissing`).
+        Unknown subject or format; ``into`` with a format other than ``opensim``; OpenSim
+        missing (:class:`~kneepipe.gait.osim_models.OpenSimMissing`).
     """
     from ..errors import KneepipeError
     from ..gait.osim_models import require_opensim
 
     if fmt not in FORMATS:
         raise KneepipeError(f"unknown export format {fmt!r} (one of {', '.join(FORMATS)})")
+    if into is not None and fmt != "opensim":
+        raise KneepipeError(f"--into is for --format opensim only (got --format {fmt})")
     t0 = time.perf_counter()
     known = cfg.subject_ids()
     unknown = [s for s in subjects if s not in known]

@@ -315,3 +315,10 @@ def test_cli_refuses_a_bad_model_and_writes_nothing(study):
     assert res.exit_code == 1
     assert "models.json [model_ids]: model 'nope-ma' was not calibrated" in res.output
     assert not (_paths(study).output / "export").exists()
+
+
+def test_cli_refuses_into_for_anybody(study, tmp_path):
+    res = CliRunner().invoke(cli, ["export", str(study), "--format", "anybody", "--into",
+                                   str(tmp_path / "gait2392.osim")])
+    assert res.exit_code == 1 and "--into is for --format opensim only" in res.output
+    assert not (_paths(study).output / "export").exists()
