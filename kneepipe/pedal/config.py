@@ -6,7 +6,9 @@ Example (``configs/pedal-gait2392.yaml``)::
     pedal:
       model: ../../shared/opensim-models/models/gait2392_thelen2003muscle.osim
       output: ../build/pedal-gait2392
-      knees: [contact, fourbar, pin]
+      knees: [contact, fourbar, pin, S01-ma-hinge]
+      coupling_knees:   # subject knees: `kneepipe export STUDY --format coupling` tables
+        S01-ma-hinge: ../out/sample/export/coupling/S01/S01_ma-hinge.csv
 
 Relative paths resolve against the config file's folder. Every problem is reported at once as
 a :class:`kneepipe.errors.ConfigError` (unknown keys with a did-you-mean).
@@ -21,6 +23,7 @@ from typing import Any
 
 import yaml
 
+from kneepipe.config import is_plain_id
 from kneepipe.errors import ConfigError
 
 from ..gait.config import known_keys
@@ -42,7 +45,18 @@ class PedalConfig:
 
     model: Path = _f(doc="generic gait2392-type OpenSim model (.osim; the contact knee)")
     output: Path = _f(doc="output folder (created; files are replaced)")
-    knees: tuple[str, ...] = _f(KNEE_MODELS, "knee models to solve; contact is the reference")
+    knees: tuple[str, ...] = _f(
+        KNEE_MODELS,
+        "knee models to solve: contact (the reference), fourbar, pin and any name of "
+        "coupling_knees",
+    )
+    coupling_knees: dict[str, Path] = field(
+        default_factory=dict,
+        metadata={
+            "doc": "subject knees: name -> knee_coupling CSV of `kneepipe export STUDY "
+            "--format coupling` (its sagittal translations drive the knee; docs/pedal.md)"
+        },
+    )
     power_w: float = _f(_LOAD.power_w, "crank load work rate at the cadence (W)")
     cadence_rpm: float = _f(_LOAD.cadence_rpm, "cadence (rev/min)")
     crank_from_hip_m: tuple[float, float] = _f(
@@ -73,14 +87,45 @@ class PedalConfig:
         return dataclasses.replace(_SOLVER, mesh_interval_s=self.mesh_interval_s)
 
 
+def _check_coupling_knees(values: dict[str, Any], base: Path, probs: list[str]) -> None:
+    raw = values.get("coupling_knees")
+    if raw is None:
+        return
+    if not isinstance(raw, dict):
+        probs.append(f"pedal.coupling_knees: expected a mapping name -> CSV, got {raw!r}")
+        values.pop("coupling_knees")
+        return
+    out = {}
+    for name, path in raw.items():
+        key = f"pedal.coupling_knees.{name}"
+        if not isinstance(name, str) or not is_plain_id(name) or name in KNEE_MODELS:
+            probs.append(
+                f"{key}: a knee name must be a plain id (letters, digits, '-', '_') other than "
+                f"{', '.join(KNEE_MODELS)}"
+            )
+        elif not isinstance(path, str) or not path:
+            probs.append(f"{key}: expected the path of a knee_coupling CSV, got {path!r}")
+        else:
+            p = Path(path).expanduser()
+            p = p if p.is_absolute() else (base / p).resolve()
+            if not p.is_file():
+                probs.append(
+                    f"{key}: {p} not found (write it with `kneepipe export STUDY --format "
+                    "coupling`)"
+                )
+            out[name] = p
+    values["coupling_knees"] = out
+
+
 def _check_values(values: dict[str, Any], probs: list[str]) -> None:
     knees = values.get("knees")
     if knees is not None:
         knees = [knees] if isinstance(knees, str) else knees
-        bad = [k for k in knees if k not in KNEE_MODELS]
+        known = [*KNEE_MODELS, *values.get("coupling_knees", {})]
+        bad = [k for k in knees if k not in known] if isinstance(knees, list) else knees
         if not isinstance(knees, list) or bad or "contact" not in knees:
             probs.append(
-                f"pedal.knees: expected a list of {', '.join(KNEE_MODELS)} including contact "
+                f"pedal.knees: expected a list of {', '.join(known)} including contact "
                 f"(the reference), got {values['knees']!r}"
             )
         else:
@@ -136,6 +181,7 @@ def load_pedal_config(path: Path) -> PedalConfig:
             continue
         p = Path(v).expanduser()
         values[key] = p if p.is_absolute() else (path.parent / p).resolve()
+    _check_coupling_knees(values, path.parent, probs)
     _check_values(values, probs)
     if probs:
         raise ConfigError(path, probs)

@@ -34,6 +34,7 @@ from kneepipe.errors import InputError
 from kneepipe.io.atomic import make_output_folder, write_csv, write_figure, write_json, write_text
 
 from ..gait.osim_models import load_model, require_opensim
+from ..gait.study import read_knee_coupling
 from .compare import normalised_rms, paper_outputs
 from .config import PedalConfig
 from .kinematics import assemble_cycle
@@ -59,11 +60,33 @@ def paper_table1() -> pd.DataFrame:
         return pd.read_csv(fh, comment="#")
 
 
+def knee_spec(cfg: PedalConfig, knee: str) -> KneeSpec:
+    """The knee model named ``knee``: one of the paper's three, or a subject knee of
+    ``cfg.coupling_knees``.
+
+    A subject knee is the right-side table of its knee_coupling CSV (written by ``kneepipe
+    export STUDY --format coupling``: the tibia's displacement from its 0-deg pose in the
+    femur ACS, mm). The pedaling knee is sagittal like the paper's three (flexion with the
+    anterior and superior translations of gait2392's knee), so its ``tx``/``ty`` columns are
+    used and ``tz``, ``rot_y`` and ``rot_x`` are not; the curves turn about gait2392's
+    epicondylar midpoint (placement, not scaling: docs/pedal.md).
+    """
+    if knee not in cfg.coupling_knees:
+        return KneeSpec(knee)
+    coupling = read_knee_coupling(cfg.coupling_knees[knee], ("r",))["r"]
+    translation = np.asarray(coupling.translation_m, dtype=float)[:, :2]
+    return KneeSpec(
+        "coupling",
+        flexion_deg=tuple(float(f) for f in coupling.flexion_deg),
+        translation_m=tuple((float(x), float(y)) for x, y in translation),
+    )
+
+
 def _solve_knee(
     cfg: PedalConfig, base: object, knee: str, log: Callable[[str], None], guess: object = None
 ) -> tuple:
     seat, load, settings = cfg.seat(), cfg.load(), cfg.solver()
-    model = build_pedal_model(base, KneeSpec(knee), seat, load, cfg.muscles)
+    model = build_pedal_model(base, knee_spec(cfg, knee), seat, load, cfg.muscles)
     crank = np.arange(-settings.margin_deg, 360.0 + settings.margin_deg + 1e-9, settings.step_deg)
     cycle = assemble_cycle(model, seat, crank)
     sol = solve_cycle(model, cycle, load, settings, guess)
@@ -203,6 +226,7 @@ def run_pedal_study(cfg: PedalConfig, log: Callable[[str], None] = print) -> Ped
     settings = {
         k: (str(v) if isinstance(v, Path) else v) for k, v in dataclasses.asdict(cfg).items()
     }
+    settings["coupling_knees"] = {k: str(v) for k, v in cfg.coupling_knees.items()}
     write_json(
         out / "summary.json",
         {

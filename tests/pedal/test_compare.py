@@ -100,3 +100,47 @@ def test_the_config_reads_resolves_paths_and_reports_every_problem(tmp_path: Pat
 def test_the_shipped_config_is_valid() -> None:
     cfg = load_pedal_config(Path(__file__).resolve().parents[2] / "configs" / "pedal-gait2392.yaml")
     assert cfg.knees == ("contact", "fourbar", "pin") and cfg.mesh_interval_s == 0.02
+
+
+def _coupling_csv(path: Path, flexion_deg, tx_mm, ty_mm) -> Path:
+    """A knee_coupling table as `kneepipe export --format coupling` writes it."""
+    n = len(flexion_deg)
+    pd.DataFrame(
+        {"side": ["r"] * n, "flexion_deg": flexion_deg, "tx_mm": tx_mm, "ty_mm": ty_mm,
+         "tz_mm": np.full(n, 0.7), "rot_y_deg": np.full(n, 1.5), "rot_x_deg": np.zeros(n)}
+    ).to_csv(path, index=False)
+    return path
+
+
+def test_a_subject_knee_enters_from_its_coupling_table(tmp_path: Path) -> None:
+    from kneepipe.pedal.study import knee_spec
+
+    f = np.arange(0.0, 121.0, 10.0)
+    _coupling_csv(tmp_path / "S01_ma-hinge.csv", f, -0.05 * f, 0.02 * f)
+    cfg_file = tmp_path / "p.yaml"
+    cfg_file.write_text(
+        "pedal:\n  model: m.osim\n  output: out\n  knees: [contact, S01-ma-hinge]\n"
+        "  coupling_knees:\n    S01-ma-hinge: S01_ma-hinge.csv\n"
+    )
+    cfg = load_pedal_config(cfg_file)
+    assert cfg.coupling_knees == {"S01-ma-hinge": tmp_path / "S01_ma-hinge.csv"}
+    spec = knee_spec(cfg, "S01-ma-hinge")
+    assert spec.kind == "coupling" and spec.flexion_deg == tuple(f)
+    # the sagittal translations, in metres; tz and the extra rotations are not used
+    np.testing.assert_allclose(spec.translation_m, np.column_stack([-5e-5 * f, 2e-5 * f]))
+    assert knee_spec(cfg, "pin").kind == "pin"
+
+
+def test_a_subject_knee_without_its_table_or_with_a_bad_name_is_refused(tmp_path: Path) -> None:
+    cfg_file = tmp_path / "p.yaml"
+    cfg_file.write_text(
+        "pedal:\n  model: m.osim\n  output: out\n  knees: [contact, S02, other]\n"
+        "  coupling_knees:\n    S02: missing.csv\n    pin: x.csv\n    a/b: y.csv\n"
+    )
+    with pytest.raises(ConfigError) as err:
+        load_pedal_config(cfg_file)
+    text = str(err.value)
+    assert "pedal.coupling_knees.S02:" in text and "--format coupling" in text
+    assert "pedal.coupling_knees.pin: a knee name must be a plain id" in text
+    assert "pedal.coupling_knees.a/b: a knee name" in text
+    assert "pedal.knees: expected a list of contact, fourbar, pin, S02" in text  # 'other'

@@ -113,6 +113,37 @@ def test_the_fourbar_knee_in_opensim_follows_the_linkage(osim, models) -> None:
     assert np.ptp(t_fb[:, 0]) > 0.005  # the four-bar really translates (not a pin)
 
 
+def test_a_subject_knee_from_its_coupling_table_follows_the_table(osim, models, tmp_path):
+    import pandas as pd
+
+    from kneepipe.pedal.config import load_pedal_config
+    from kneepipe.pedal.model import EPICONDYLE_MIDPOINT_M, build_pedal_model
+    from kneepipe.pedal.study import knee_spec
+
+    f = np.arange(0.0, 121.0, 5.0)
+    tx, ty = -6.0 * np.sin(np.radians(f)), 2.0 * (1.0 - np.cos(np.radians(f)))  # mm
+    n = len(f)
+    pd.DataFrame(
+        {"side": ["r"] * n, "flexion_deg": f, "tx_mm": tx, "ty_mm": ty, "tz_mm": np.zeros(n),
+         "rot_y_deg": np.zeros(n), "rot_x_deg": np.zeros(n)}
+    ).to_csv(tmp_path / "k.csv", index=False)
+    (tmp_path / "p.yaml").write_text(
+        f"pedal:\n  model: {GAIT2392}\n  output: out\n  knees: [contact, S01]\n"
+        "  coupling_knees: {S01: k.csv}\n"
+    )
+    cfg = load_pedal_config(tmp_path / "p.yaml")
+    model = build_pedal_model(models[0], knee_spec(cfg, "S01"))
+    state = model.initSystem()
+    c = np.asarray(EPICONDYLE_MIDPOINT_M)
+    R0, p0 = _tibia_in_femur(osim, model, state, 0.0)
+    local = R0.T @ (c - p0)
+    for th in (20.0, 47.5, 90.0):
+        R, p = _tibia_in_femur(osim, model, state, np.radians(-th))
+        want = np.array([np.interp(th, f, tx), np.interp(th, f, ty)]) / 1000.0
+        # OpenSim's spline through the 5-deg knots against the table's linear interpolation
+        np.testing.assert_allclose((p + R @ local)[:2] - c[:2], want, atol=2e-5)
+
+
 def test_at_extension_every_knee_puts_the_tibia_where_the_contact_model_does(osim, models):
     poses = {}
     for knee, model in models[1].items():
