@@ -150,6 +150,27 @@ class FmmSpline:
 COUPLING_SD_FRACTION = 0.26
 
 
+def sd_variant(
+    c: ArrayLike, c0: float, k: float, fraction: float = COUPLING_SD_FRACTION
+) -> FloatArray:
+    """The ``+/-k SD`` variant of a coupling curve (module docstring): ``c + k f (c - c0)``.
+
+    Parameters
+    ----------
+    c : (n,) float
+        The curve's values (any unit).
+    c0 : float
+        Its value at full extension (same unit).
+    k : float
+        Multiple of the SD (0: the curve itself).
+    fraction : float
+        ``f``, the SD as a fraction of the excursion ``|c - c0|``.
+    """
+    g = k * fraction
+    c = np.asarray(c, dtype=float)
+    return c + g * (c - c0)
+
+
 def _rz(q: FloatArray) -> FloatArray:
     c, s = np.cos(q), np.sin(q)
     R = np.zeros((q.shape[0], 3, 3))
@@ -208,10 +229,9 @@ class TFCoupledTranslation(TFModel):
         q = -np.deg2rad(np.atleast_1d(np.asarray(tf_flexion_deg, dtype=float)))
         G = np.zeros((q.shape[0], 4, 4))
         G[:, :3, :3] = _rz(q)
-        g = self.coupling_sd * self.sd_fraction  # the +/-k SD variant (module docstring)
         for row, curve in ((0, self.tx), (1, self.ty)):
-            c = curve(q)
-            G[:, row, 3] = 1e3 * self.scale * (c + g * (c - curve(0.0)))
+            c = sd_variant(curve(q), curve(0.0), self.coupling_sd, self.sd_fraction)
+            G[:, row, 3] = 1e3 * self.scale * c
         G[:, 3, 3] = 1.0
         return G
 

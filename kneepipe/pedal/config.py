@@ -57,6 +57,11 @@ class PedalConfig:
             "--format coupling` (its sagittal translations drive the knee; docs/pedal.md)"
         },
     )
+    contact_sd: tuple[float, ...] = _f(
+        (),
+        "k of the +/-k SD variants of the contact knee's curves to solve beside it (the 001 "
+        "paper's sensitivity study: [-2, 2]; SD = 26 % of each curve's excursion)",
+    )
     power_w: float = _f(_LOAD.power_w, "crank load work rate at the cadence (W)")
     cadence_rpm: float = _f(_LOAD.cadence_rpm, "cadence (rev/min)")
     crank_from_hip_m: tuple[float, float] = _f(
@@ -68,6 +73,11 @@ class PedalConfig:
     muscles: tuple[str, ...] = _f(
         LEG_MUSCLES, "muscles per leg (gait2392 names without _r/_l; default all 39)"
     )
+
+    def solved_knees(self) -> tuple[str, ...]:
+        """Every knee the study solves: ``knees`` and the contact variants
+        (``contact+2sd``, ``contact-2sd``, ...)."""
+        return (*self.knees, *(contact_variant_name(k) for k in self.contact_sd))
 
     def seat(self) -> SeatGeometry:
         """The seat geometry of these settings."""
@@ -85,6 +95,11 @@ class PedalConfig:
     def solver(self) -> SolverSettings:
         """The MocoInverse settings."""
         return dataclasses.replace(_SOLVER, mesh_interval_s=self.mesh_interval_s)
+
+
+def contact_variant_name(k: float) -> str:
+    """The knee name of the contact knee's ``k`` SD variant, e.g. ``contact+2sd``."""
+    return f"contact{k:+g}sd"
 
 
 def _check_coupling_knees(values: dict[str, Any], base: Path, probs: list[str]) -> None:
@@ -139,6 +154,15 @@ def _check_values(values: dict[str, Any], probs: list[str]) -> None:
     ):
         if key in values and not isinstance(values[key], int | float):
             probs.append(f"pedal.{key}: expected a number, got {values[key]!r}")
+    sds = values.get("contact_sd")
+    if sds is not None:
+        ok = isinstance(sds, list) and all(
+            isinstance(k, int | float) and not isinstance(k, bool) and k != 0 for k in sds
+        )
+        if not ok:
+            probs.append(f"pedal.contact_sd: expected a list of nonzero numbers, got {sds!r}")
+        else:
+            values["contact_sd"] = tuple(float(k) for k in sds)
     muscles = values.get("muscles")
     if muscles is not None:
         bad = [m for m in muscles if m not in LEG_MUSCLES] if isinstance(muscles, list) else [1]

@@ -43,6 +43,7 @@ from typing import Any
 import numpy as np
 
 from ..gait.osim_models import require_opensim
+from ..models.coupled import sd_variant
 from ..models.fourbar import DEFAULT_FOURBAR, FourBarGeometry, fourbar_translation_curves
 
 SIDES = ("r", "l")
@@ -146,6 +147,10 @@ class KneeSpec:
         Pin axis / four-bar knee-frame origin in femur_<s> (m); default the gait2392
         epicondyle midpoint.
     fourbar : FourBarGeometry
+    coupling_sd : float
+        For ``contact``: ``k`` of the +/-k SD variant of its translation curves
+        (:func:`kneepipe.models.coupled.sd_variant`, the 001 paper's sensitivity study); 0 =
+        the curves as in the file.
     flexion_deg : (k,) float, optional
         For ``coupling``: increasing knee flexion (deg).
     translation_m : (k, 2) float, optional
@@ -155,6 +160,7 @@ class KneeSpec:
     kind: str = "contact"
     centre_in_femur_m: tuple[float, float, float] = EPICONDYLE_MIDPOINT_M
     fourbar: FourBarGeometry = DEFAULT_FOURBAR
+    coupling_sd: float = 0.0
     flexion_deg: tuple[float, ...] | None = None
     translation_m: tuple[tuple[float, float], ...] | None = field(default=None, repr=False)
 
@@ -163,6 +169,8 @@ class KneeSpec:
             raise ValueError(f"unknown knee model {self.kind!r}; use one of {KNEE_MODELS}")
         if self.kind == "coupling" and (self.flexion_deg is None or self.translation_m is None):
             raise ValueError("a coupling knee needs flexion_deg and translation_m")
+        if self.coupling_sd and self.kind != "contact":
+            raise ValueError("coupling_sd varies the contact knee's curves only")
 
 
 def _vec3(osim: Any, v: Any) -> Any:
@@ -295,6 +303,8 @@ def set_knee(model: Any, side: str, knee: KneeSpec) -> None:
     turns about the epicondylar axis).
     """
     if knee.kind == "contact":
+        if knee.coupling_sd:
+            _vary_contact_curves(model, side, knee.coupling_sd)
         return
     osim = require_opensim()
     joint = osim.CustomJoint.safeDownCast(model.updJointSet().get(f"knee_{side}"))
@@ -318,6 +328,21 @@ def set_knee(model: Any, side: str, knee: KneeSpec) -> None:
             ax.setCoordinateNames(names)
             ax.set_function(_simm_spline(osim, q, trans[::-1, i]))
     st.updTransformAxis(5).set_function(osim.Constant(0.0))
+
+
+def _vary_contact_curves(model: Any, side: str, k: float) -> None:
+    """Replace the contact knee's translation1/2 functions by their +/-k SD variants, sampled
+    from the file's own functions every 2.5 deg over -10..150 deg of flexion."""
+    osim = require_opensim()
+    joint = osim.CustomJoint.safeDownCast(model.updJointSet().get(f"knee_{side}"))
+    st = joint.updSpatialTransform()
+    q = np.radians(-np.arange(-10.0, 150.0 + 1e-9, 2.5))[::-1]  # knee_angle, increasing
+    for i in range(2):
+        ax = st.updTransformAxis(3 + i)
+        f = ax.get_function()
+        c = np.array([f.calcValue(osim.Vector(1, float(x))) for x in q])
+        c0 = f.calcValue(osim.Vector(1, 0.0))
+        ax.set_function(_simm_spline(osim, q, sd_variant(c, c0, k)))
 
 
 def spindle_in_calcn(model: Any, seat: SeatGeometry, side: str) -> np.ndarray:

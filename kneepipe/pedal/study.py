@@ -36,7 +36,7 @@ from kneepipe.io.atomic import make_output_folder, write_csv, write_figure, writ
 from ..gait.osim_models import load_model, require_opensim
 from ..gait.study import read_knee_coupling
 from .compare import normalised_rms, paper_outputs
-from .config import PedalConfig
+from .config import PedalConfig, contact_variant_name
 from .kinematics import assemble_cycle
 from .model import KneeSpec, build_pedal_model
 from .solve import solve_cycle
@@ -61,8 +61,8 @@ def paper_table1() -> pd.DataFrame:
 
 
 def knee_spec(cfg: PedalConfig, knee: str) -> KneeSpec:
-    """The knee model named ``knee``: one of the paper's three, or a subject knee of
-    ``cfg.coupling_knees``.
+    """The knee model named ``knee``: one of the paper's three, a ``+/-k SD`` variant of the
+    contact knee (``cfg.contact_sd``), or a subject knee of ``cfg.coupling_knees``.
 
     A subject knee is the right-side table of its knee_coupling CSV (written by ``kneepipe
     export STUDY --format coupling``: the tibia's displacement from its 0-deg pose in the
@@ -71,6 +71,9 @@ def knee_spec(cfg: PedalConfig, knee: str) -> KneeSpec:
     used and ``tz``, ``rot_y`` and ``rot_x`` are not; the curves turn about gait2392's
     epicondylar midpoint (placement, not scaling: docs/pedal.md).
     """
+    for k in cfg.contact_sd:
+        if knee == contact_variant_name(k):
+            return KneeSpec("contact", coupling_sd=k)
     if knee not in cfg.coupling_knees:
         return KneeSpec(knee)
     coupling = read_knee_coupling(cfg.coupling_knees[knee], ("r",))["r"]
@@ -211,7 +214,7 @@ def run_pedal_study(cfg: PedalConfig, log: Callable[[str], None] = print) -> Ped
     curves, knees = {}, {}
     guess = None
     # the reference first; its solution warm-starts the others (same variables and mesh)
-    for knee in sorted(cfg.knees, key=lambda k: k != REFERENCE):
+    for knee in sorted(cfg.solved_knees(), key=lambda k: k != REFERENCE):
         table, summary, solution = _solve_knee(cfg, base, knee, log, guess)
         guess = solution if knee == REFERENCE else guess
         write_csv(out / f"solution_{knee}.csv", table, index=False)

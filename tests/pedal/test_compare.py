@@ -144,3 +144,17 @@ def test_a_subject_knee_without_its_table_or_with_a_bad_name_is_refused(tmp_path
     assert "pedal.coupling_knees.pin: a knee name must be a plain id" in text
     assert "pedal.coupling_knees.a/b: a knee name" in text
     assert "pedal.knees: expected a list of contact, fourbar, pin, S02" in text  # 'other'
+
+
+def test_the_contact_knees_sd_variants_are_solved_beside_it(tmp_path: Path) -> None:
+    from kneepipe.pedal.study import knee_spec
+
+    cfg_file = tmp_path / "p.yaml"
+    cfg_file.write_text("pedal:\n  model: m.osim\n  output: out\n  contact_sd: [-2, 2]\n")
+    cfg = load_pedal_config(cfg_file)
+    assert cfg.solved_knees() == ("contact", "fourbar", "pin", "contact-2sd", "contact+2sd")
+    spec = knee_spec(cfg, "contact+2sd")
+    assert spec.kind == "contact" and spec.coupling_sd == 2.0
+    cfg_file.write_text("pedal:\n  model: m.osim\n  output: out\n  contact_sd: [0, x]\n")
+    with pytest.raises(ConfigError, match=r"pedal\.contact_sd: expected a list of nonzero"):
+        load_pedal_config(cfg_file)

@@ -144,6 +144,25 @@ def test_a_subject_knee_from_its_coupling_table_follows_the_table(osim, models, 
         np.testing.assert_allclose((p + R @ local)[:2] - c[:2], want, atol=2e-5)
 
 
+def test_the_contact_knees_sd_variant_scales_its_curves_excursion(osim, models):
+    from kneepipe.models.coupled import COUPLING_SD_FRACTION
+    from kneepipe.pedal.model import KneeSpec, build_pedal_model
+
+    def curves(model, q):
+        st = osim.CustomJoint.safeDownCast(model.getJointSet().get("knee_r")).getSpatialTransform()
+        return np.array([
+            [st.getTransformAxis(3 + i).get_function().calcValue(osim.Vector(1, x)) for i in (0, 1)]
+            for x in q
+        ])
+
+    varied = build_pedal_model(models[0], KneeSpec("contact", coupling_sd=2.0))
+    q = np.radians(-np.array([0.0, 17.3, 46.0, 88.8, 121.0]))  # between the 2.5-deg knots too
+    base, var = curves(models[1]["contact"], q), curves(varied, q)
+    want = base + 2.0 * COUPLING_SD_FRACTION * (base - base[0])
+    np.testing.assert_allclose(var, want, atol=2e-6)  # m: the resampled spline
+    assert np.abs(var - base).max() > 1e-3  # the variant really moves the tibia (> 1 mm)
+
+
 def test_at_extension_every_knee_puts_the_tibia_where_the_contact_model_does(osim, models):
     poses = {}
     for knee, model in models[1].items():
