@@ -108,8 +108,8 @@ above: the hinge and EFC facets take the paper's free cylinder unless it is impl
 ``efc-constrained`` fits the EFC facets ML-constrained as the FFC facets are, and the
 ``-bounded`` rules bound the ML-constrained EFC and FFC radii at 60 mm (a flat patch then gets
 the flattest plausible profile's centre). They are kept for ablation: measured on the
-100-subject cohort, the free rule gives the most accurate EFC axes and the smallest errors of
-the PF moving-axis models (docs/method.md, "Trochlear facet rule").
+100-subject cohort, the free rule gives the fewest gross EFC failures and the smallest errors
+of the PF moving-axis models (docs/method.md, "Trochlear facet rule").
 
 Why not a sphere for the distal condyles (tf_extension)? A sphere centre is also well posed
 on a small patch, and the distal condyle is nearly spherical. But (1) the joint axes are lines
