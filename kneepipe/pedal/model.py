@@ -281,6 +281,10 @@ def contact_translation_at_zero(model: Any, side: str) -> np.ndarray:
     return np.array([st.getTransformAxis(3 + i).get_function().calcValue(zero) for i in range(3)])
 
 
+#: Knee flexion (deg) of the spline knots of every knee model's translation functions.
+KNOT_FLEXION_DEG = np.arange(-10.0, 150.0 + 1e-9, 2.5)
+
+
 def knee_translations(knee: KneeSpec, flexion_deg: np.ndarray) -> np.ndarray:
     """(n, 2) m: the pin / four-bar / coupling knee-frame translation (femur axes)."""
     if knee.kind == "pin":
@@ -315,7 +319,7 @@ def set_knee(model: Any, side: str, knee: KneeSpec) -> None:
     joint.upd_frames(0).set_translation(_vec3(osim, centre))
     joint.upd_frames(1).set_translation(_vec3(osim, centre - t0))
     st = joint.updSpatialTransform()
-    flexion = np.arange(-10.0, 150.0 + 1e-9, 2.5)
+    flexion = KNOT_FLEXION_DEG
     trans = knee_translations(knee, flexion)
     q = np.radians(-flexion)[::-1]  # knee_angle, increasing
     names = osim.ArrayStr()
@@ -332,11 +336,11 @@ def set_knee(model: Any, side: str, knee: KneeSpec) -> None:
 
 def _vary_contact_curves(model: Any, side: str, k: float) -> None:
     """Replace the contact knee's translation1/2 functions by their +/-k SD variants, sampled
-    from the file's own functions every 2.5 deg over -10..150 deg of flexion."""
+    from the file's own functions at :data:`KNOT_FLEXION_DEG`."""
     osim = require_opensim()
     joint = osim.CustomJoint.safeDownCast(model.updJointSet().get(f"knee_{side}"))
     st = joint.updSpatialTransform()
-    q = np.radians(-np.arange(-10.0, 150.0 + 1e-9, 2.5))[::-1]  # knee_angle, increasing
+    q = np.radians(-KNOT_FLEXION_DEG)[::-1]  # knee_angle, increasing
     for i in range(2):
         ax = st.updTransformAxis(3 + i)
         f = ax.get_function()
