@@ -6,10 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 import pytest
-import trimesh
+from testkit import sphere_surface, translation_x
 
 from kneepipe import qc
-from kneepipe.geometry.mesh import Surface
 from kneepipe.models.plausibility import (
     ML_BEYOND_MEASURED_MM,
     PF_GAP_MAX_MM,
@@ -19,21 +18,10 @@ from kneepipe.models.plausibility import (
 )
 
 
-def _sphere(radius: float) -> Surface:
-    m = trimesh.creation.icosphere(subdivisions=3, radius=radius)
-    return Surface(m.vertices, m.faces)
-
-
-def _at(x: float) -> np.ndarray:
-    T = np.eye(4)
-    T[0, 3] = x
-    return T
-
-
 def test_prediction_checks_report_a_patella_off_or_through_the_femur() -> None:
-    femur, patella = _sphere(20.0), _sphere(10.0)
+    femur, patella = sphere_surface(20.0), sphere_surface(10.0)
     # gaps 5 mm (a knee's), 25 mm (off); centres 22 mm apart: 8 mm deep (through); NaN: skipped
-    poses = np.stack([_at(35.0), _at(55.0), _at(22.0), np.full((4, 4), np.nan)])
+    poses = np.stack([translation_x(x) for x in (35.0, 55.0, 22.0)] + [np.full((4, 4), np.nan)])
     doc = prediction_checks(femur, patella, {"ma-ma": poses}, ["A", "B", "C", "D"])
     got = doc["models"]["ma-ma"]
     assert set(got) == {"A", "B", "C"}

@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from testkit import write_coupling_csv
 
 from kneepipe.errors import ConfigError
 from kneepipe.pedal.compare import normalised_rms, paper_outputs
@@ -103,13 +104,8 @@ def test_the_shipped_config_is_valid() -> None:
 
 
 def _coupling_csv(path: Path, flexion_deg, tx_mm, ty_mm) -> Path:
-    """A knee_coupling table as `kneepipe export --format coupling` writes it."""
-    n = len(flexion_deg)
-    pd.DataFrame(
-        {"side": ["r"] * n, "flexion_deg": flexion_deg, "tx_mm": tx_mm, "ty_mm": ty_mm,
-         "tz_mm": np.full(n, 0.7), "rot_y_deg": np.full(n, 1.5), "rot_x_deg": np.zeros(n)}
-    ).to_csv(path, index=False)
-    return path
+    """A knee_coupling table with out-of-plane columns the planar pedaling knee drops."""
+    return write_coupling_csv(path, flexion_deg, tx_mm, ty_mm, tz_mm=0.7, rot_y_deg=1.5)
 
 
 def test_a_subject_knee_enters_from_its_coupling_table(tmp_path: Path) -> None:

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from testkit import write_coupling_csv
 
 SHARED = Path(__file__).resolve().parents[2].parent / "shared" / "opensim-models"
 GAIT2392 = SHARED / "models" / "gait2392_thelen2003muscle.osim"
@@ -114,19 +115,13 @@ def test_the_fourbar_knee_in_opensim_follows_the_linkage(osim, models) -> None:
 
 
 def test_a_subject_knee_from_its_coupling_table_follows_the_table(osim, models, tmp_path):
-    import pandas as pd
-
     from kneepipe.pedal.config import load_pedal_config
     from kneepipe.pedal.model import EPICONDYLE_MIDPOINT_M, build_pedal_model
     from kneepipe.pedal.study import knee_spec
 
     f = np.arange(0.0, 121.0, 5.0)
     tx, ty = -6.0 * np.sin(np.radians(f)), 2.0 * (1.0 - np.cos(np.radians(f)))  # mm
-    n = len(f)
-    pd.DataFrame(
-        {"side": ["r"] * n, "flexion_deg": f, "tx_mm": tx, "ty_mm": ty, "tz_mm": np.zeros(n),
-         "rot_y_deg": np.zeros(n), "rot_x_deg": np.zeros(n)}
-    ).to_csv(tmp_path / "k.csv", index=False)
+    write_coupling_csv(tmp_path / "k.csv", f, tx, ty)
     (tmp_path / "p.yaml").write_text(
         f"pedal:\n  model: {GAIT2392}\n  output: out\n  knees: [contact, S01]\n"
         "  coupling_knees: {S01: k.csv}\n"

@@ -10,7 +10,6 @@ import pytest
 import trimesh
 
 from kneepipe.config import RegistrationSettings
-from kneepipe.geometry.mesh import Surface
 from kneepipe.geometry.projection import Projection
 from kneepipe.geometry.silhouette import SilhouetteMesh
 from kneepipe.registration import view_from_polylines
@@ -25,6 +24,7 @@ from kneepipe.stages import register
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from synthetic_bones import patella_mesh, raster_outline, resample_closed, true_pose
+from testkit import sphere_surface, translation_x
 
 PROJ = {
     "frontal": Projection("frontal", "eos", 987.0, 1300.0),
@@ -95,30 +95,19 @@ def test_the_separation_is_the_cost_difference_in_sds_of_its_noise() -> None:
 
 
 # ---- plausibility -------------------------------------------------------------------------------
-def _sphere(radius: float) -> Surface:
-    m = trimesh.creation.icosphere(subdivisions=3, radius=radius)
-    return Surface(m.vertices, m.faces)
-
-
-def _at(x: float) -> np.ndarray:
-    T = np.eye(4)
-    T[0, 3] = x
-    return T
-
-
 def test_contact_measures_gap_and_interpenetration_of_two_spheres() -> None:
-    a, b = _sphere(10.0), _sphere(10.0)
-    apart = contact(a, b, np.eye(4), _at(25.0))
+    a, b = sphere_surface(10.0), sphere_surface(10.0)
+    apart = contact(a, b, np.eye(4), translation_x(25.0))
     assert apart.gap_mm == pytest.approx(5.0, abs=0.1) and apart.penetration_mm == 0.0
     # centres 15 mm apart: the deepest point of each lies 10 - 5 = 5 mm inside the other
-    overlap = contact(a, b, np.eye(4), _at(15.0))
+    overlap = contact(a, b, np.eye(4), translation_x(15.0))
     assert overlap.gap_mm == 0.0 and overlap.penetration_mm == pytest.approx(5.0, abs=0.1)
 
 
 def test_contact_sees_a_bone_wholly_inside_the_other() -> None:
     # no surfaces cross (the gap is positive), yet the small sphere lies inside the big one:
     # its deepest vertex is 30 - 7 = 23 mm inside, reported up to the 20 mm search cut-off
-    inside = contact(_sphere(30.0), _sphere(10.0), np.eye(4), _at(3.0))
+    inside = contact(sphere_surface(30.0), sphere_surface(10.0), np.eye(4), translation_x(3.0))
     assert inside.gap_mm > 0.0
     assert inside.penetration_mm == pytest.approx(20.0, abs=0.1)
 
@@ -147,8 +136,8 @@ def test_a_competitor_records_what_it_would_change_in_the_pf_measures() -> None:
         for _ in range(3)
     )  # fmt: skip
     T_f = np.eye(4)
-    T_t = _at(-40.0)
-    T_p = _at(45.0)
+    T_t = translation_x(-40.0)
+    T_p = translation_x(45.0)
     alt = T_p.copy()
     alt[:3, :3] = Rotation.from_rotvec([0.0, 0.0, np.radians(12.0)]).as_matrix()
     alt[:3, 3] += [1.0, -2.0, 0.5]
