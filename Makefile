@@ -44,11 +44,11 @@ demo: $(STAMP)
 
 ## The test suite (what CI runs), slow tests included (about 7 min on 2 cores).
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -n 2 --dist loadfile $(PYTEST_ARGS)
+	KNEEPIPE_REQUIRE_EXTRAS=1 $(BIN)/python -m pytest -q -n 2 --dist loadfile $(PYTEST_ARGS)
 
 ## Quick check while developing: everything except the tests marked slow.
 test-fast: $(STAMP)
-	$(BIN)/python -m pytest -q -n 2 --dist loadfile -m "not slow" $(PYTEST_ARGS)
+	KNEEPIPE_REQUIRE_EXTRAS=1 $(BIN)/python -m pytest -q -n 2 --dist loadfile -m "not slow" $(PYTEST_ARGS)
 
 ## Generate the 10-subject synthetic cohort, run the whole pipeline and write the paper's tables.
 tables: $(COHORT)/study.yaml
