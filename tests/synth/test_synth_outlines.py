@@ -127,9 +127,15 @@ def test_written_outlines_import_and_noise_matches_model(subject: Path) -> None:
 
 @pytest.mark.slow
 @pytest.mark.parametrize("seed", [2019, 7, 123])
-def test_generated_cohorts_import(tmp_path: Path, seed: int) -> None:
+def test_generated_cohorts_import(
+    tmp_path: Path, seed: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
     """Three seeds, one subject each (30 outline files), every outline through import's reader
     (more noise seeds, cheaper: test_outlines_of_a_real_subject_for_several_noise_seeds)."""
+    from kneepipe.synth import cohort as generator
+
+    # the outlines do not depend on the trochlear truth (two thirds of a subject's generation)
+    monkeypatch.setattr(generator, "_trochlea_truth", lambda *args: {"skipped": True})
     generate_cohort(tmp_path, 1, seed)
     for folder in sorted((tmp_path / "subjects").iterdir()):
         _assert_importable(folder)
