@@ -15,7 +15,9 @@ Outputs (``<output>/``, each file written atomically):
   ``rms.md`` (the table beside the paper's Table 1);
 - ``pedal.png``: the curves over the crank angle;
 - ``summary.json``: per knee the assembly error, solve time, iterations, status, largest
-  residual and reserve, mean pedal power; versions and settings.
+  residual and reserve, mean pedal power, and for a subject knee the largest out-of-plane
+  motion its table holds and the planar knee leaves out (``dropped_out_of_plane``); versions
+  and settings.
 """
 
 from __future__ import annotations
@@ -85,10 +87,36 @@ def knee_spec(cfg: PedalConfig, knee: str) -> KneeSpec:
     )
 
 
+def dropped_motion(cfg: PedalConfig, knee: str) -> dict[str, float] | None:
+    """What the planar pedaling knee leaves out of a subject knee's coupling table.
+
+    Returns
+    -------
+    dict or None
+        The largest absolute ML translation ``tz_mm`` (mm) and rotations ``rot_y_deg``,
+        ``rot_x_deg`` (deg) of the table's right side over its flexion range; None for a knee
+        that is not a subject knee of ``cfg.coupling_knees``.
+    """
+    if knee not in cfg.coupling_knees:
+        return None
+    coupling = read_knee_coupling(cfg.coupling_knees[knee], ("r",))["r"]
+    tz_mm = 1000.0 * np.abs(np.asarray(coupling.translation_m, dtype=float)[:, 2]).max()
+    rot = coupling.rotation_deg
+    rot_max = np.zeros(2) if rot is None else np.abs(np.asarray(rot, dtype=float)).max(axis=0)
+    return {"tz_mm": float(tz_mm), "rot_y_deg": float(rot_max[0]), "rot_x_deg": float(rot_max[1])}
+
+
 def _solve_knee(
     cfg: PedalConfig, base: object, knee: str, log: Callable[[str], None], guess: object = None
 ) -> tuple:
     seat, load, settings = cfg.seat(), cfg.load(), cfg.solver()
+    dropped = dropped_motion(cfg, knee)
+    if dropped is not None:
+        log(
+            f"{knee:<8} the planar pedaling knee leaves out the table's tz up to "
+            f"{dropped['tz_mm']:.2f} mm, rot_y up to {dropped['rot_y_deg']:.2f} deg and rot_x "
+            f"up to {dropped['rot_x_deg']:.2f} deg (docs/pedal.md)"
+        )
     model = build_pedal_model(base, knee_spec(cfg, knee), seat, load, cfg.muscles)
     crank = np.arange(-settings.margin_deg, 360.0 + settings.margin_deg + 1e-9, settings.step_deg)
     cycle = assemble_cycle(model, seat, crank)
@@ -109,6 +137,8 @@ def _solve_knee(
             float(-np.degrees(cycle["knee_angle_r"].min())),
         ],
     }
+    if dropped is not None:
+        summary["dropped_out_of_plane"] = dropped
     log(
         f"{knee:<8} {sol.status} in {sol.seconds:.1f} s ({sol.iterations} iterations), "
         f"residual <= {summary['max_residual_Nm']:.2g} N m, reserves <= "

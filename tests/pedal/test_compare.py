@@ -154,3 +154,20 @@ def test_the_contact_knees_sd_variants_are_solved_beside_it(tmp_path: Path) -> N
     cfg_file.write_text("pedal:\n  model: m.osim\n  output: out\n  contact_sd: [0, x]\n")
     with pytest.raises(ConfigError, match=r"pedal\.contact_sd: expected a list of nonzero"):
         load_pedal_config(cfg_file)
+
+
+def test_the_out_of_plane_motion_a_subject_knee_loses_is_reported(tmp_path: Path) -> None:
+    from kneepipe.pedal.study import dropped_motion
+
+    f = np.arange(0.0, 121.0, 5.0)
+    write_coupling_csv(
+        tmp_path / "k.csv", f, -0.05 * f, 0.02 * f, tz_mm=0.01 * f, rot_y_deg=-0.04 * f
+    )
+    (tmp_path / "p.yaml").write_text(
+        "pedal:\n  model: gait2392.osim\n  output: out\n  knees: [contact, S01]\n"
+        "  coupling_knees: {S01: k.csv}\n"
+    )
+    cfg = load_pedal_config(tmp_path / "p.yaml")
+    got = dropped_motion(cfg, "S01")
+    assert got == pytest.approx({"tz_mm": 1.2, "rot_y_deg": 4.8, "rot_x_deg": 0.0}, abs=1e-9)
+    assert dropped_motion(cfg, "contact") is None
