@@ -141,7 +141,7 @@ from ..geometry.fits import (
     facet_centre,
 )
 from ..geometry.transforms import axis_angle_matrix
-from .selection import unit_vector
+from ._common import unit_vector
 
 FloatArray = NDArray[np.float64]
 

@@ -10,7 +10,6 @@ import pytest
 from kneepipe.geometry.fits import CylinderFit, FitWarning
 from kneepipe.trochlea import fit_facet
 from kneepipe.trochlea.axes import RADIUS_RANGE_MM, fit_policy, plausibility, sagittal_points
-from kneepipe.trochlea.selection import notch_position, sagittal_window
 
 ML = np.array([0.0, 0.0, 1.0])
 
@@ -92,23 +91,6 @@ def test_fallback_can_be_disabled():
     pts, nrm = _condyle(40.0, 16.0, 20.0, 20.0, 0.2)
     f, _ = _fit(pts, nrm, fallback=False)
     assert f.fit == "free"
-
-
-def test_notch_position_finds_the_gap_between_condyles():
-    rng = np.random.default_rng(0)
-    s = np.concatenate([rng.uniform(-35, -9, 300), rng.uniform(7, 33, 300)])
-    pts = np.column_stack([rng.normal(size=600), rng.normal(size=600), s])
-    assert notch_position(pts, ML, 0.0) == pytest.approx(-1.0, abs=1.0)
-    # no gap near the midline: the least-populated bin, or the midline for no points
-    assert notch_position(pts[:5] * 0 + [0, 0, 100.0], ML, 0.0) == 0.0
-
-
-def test_sagittal_window_drops_surfaces_far_from_the_contact():
-    phi = np.radians(np.array([-180.0, -150.0, -215.0, -120.0, -250.0]))
-    pts = np.column_stack([20 * np.cos(phi), 20 * np.sin(phi), np.zeros(5)])
-    d = np.array([4.0, 5.0, 5.0, 6.0, 6.0])
-    keep = sagittal_window(pts, d, ML, np.zeros(3), 45.0)
-    assert keep.tolist() == [True, True, True, False, False]
 
 
 def _condyle_with_rim(n=3000, seed=0):
