@@ -146,8 +146,24 @@ READS = ("trochlea", "poses")
 
 
 def settings(cfg: Any) -> StageConfig:
-    """The part of the study config this stage reads (validated: two calibration poses, a
-    known ``hinge_poses``)."""
+    """The part of the study config this stage reads, validated.
+
+    Parameters
+    ----------
+    cfg : StudyConfig
+        The study config.
+
+    Returns
+    -------
+    StageConfig
+        The read-only view of :data:`READS` (``trochlea``, ``poses``) that the runner hands to
+        :func:`inputs`, :func:`outputs` and :func:`run` (the stage's cache key).
+
+    Raises
+    ------
+    InputError
+        Fewer than two calibration poses.
+    """
     view = stage_config(cfg, READS, STAGE)
     _calibration_pair(view)
     _hinge_poses_mode(view)
@@ -168,7 +184,24 @@ def _hinge_pose_names(cfg: Any, paths: Any, subject: str) -> list[str]:
 
 
 def inputs(cfg: Any, paths: Any, subject: str) -> list[Path]:
-    """Files read: canonical meshes and landmarks, registered poses, the user selections."""
+    """The files the stage reads for one subject (hashed for its cache key).
+
+    Parameters
+    ----------
+    cfg : StageConfig
+        :func:`settings` of the study config.
+    paths : StudyPaths
+        The study's paths.
+    subject : str
+        Subject id.
+
+    Returns
+    -------
+    list of Path
+        The canonical femur, patella and tibia meshes and landmarks, the registered poses of the
+        hinge and calibration poses and, when present, the user selections file and the patch
+        meshes it names.
+    """
     files = [paths.canonical_mesh(subject, b) for b in ("femur", "patella", "tibia")]
     files.append(paths.canonical_landmarks(subject))
     ext, flex = _calibration_pair(cfg)
@@ -182,7 +215,22 @@ def inputs(cfg: Any, paths: Any, subject: str) -> list[Path]:
 
 
 def outputs(cfg: Any, paths: Any, subject: str) -> list[Path]:
-    """Files written."""
+    """The files the stage writes for one subject.
+
+    Parameters
+    ----------
+    cfg : StageConfig
+        :func:`settings` of the study config.
+    paths : StudyPaths
+        The study's paths.
+    subject : str
+        Subject id.
+
+    Returns
+    -------
+    list of Path
+        ``trochlea/<s>/fits.json``, ``selections.json`` and ``qc.png``.
+    """
     return [
         paths.trochlea_fits(subject),
         paths.trochlea_selections(subject),
@@ -457,7 +505,29 @@ def select_and_fit(
 
 
 def run(cfg: Any, paths: Any, subject: str) -> dict:
-    """Select, fit, write ``fits.json``, ``selections.json`` and ``qc.png``; return a summary."""
+    """Select, fit, write ``fits.json``, ``selections.json`` and ``qc.png`` of one subject.
+
+    Parameters
+    ----------
+    cfg : StageConfig
+        :func:`settings` of the study config.
+    paths : StudyPaths
+        The study's paths.
+    subject : str
+        Subject id.
+
+    Returns
+    -------
+    dict
+        Summary: ``subject``, ``surfaces`` (selected vertices per surface), the hinge axis's
+        ``hinge_angle_to_epicondylar_deg`` (deg), ``warnings`` (list of str) and ``seconds``.
+
+    Raises
+    ------
+    InputError
+        A missing or unreadable input, a bad user selections file, or a surface with too few
+        points or whose fit fails (naming the file to check and the fix).
+    """
     t0 = time.perf_counter()
     st = cfg.trochlea
     ext, flex = _calibration_pair(cfg)
@@ -606,7 +676,31 @@ def qc_figure(
     *,
     title: str,
 ) -> Path:
-    """Three orthographic views (femur ACS) of the selections and the axes, as a PNG (atomic)."""
+    """Three orthographic views (femur ACS) of the selections and the axes, as a PNG (atomic).
+
+    Parameters
+    ----------
+    dest : Path
+        The PNG to write.
+    vertices : (V, 3) float
+        Femur mesh vertices (femur mesh frame, mm).
+    selections : dict of str to SurfaceSelection
+        Per surface, the selected vertex ids (drawn).
+    facets : dict of str to FacetFit
+        Per surface, its fit (not drawn; kept for the call's symmetry with :func:`run`).
+    axes : dict of str to dict
+        :func:`~kneepipe.trochlea.axes.axes_from_facets` (femur mesh frame, mm).
+    landmarks : dict of str to (3,) float
+        Femur ``medial_epicondyle``, ``lateral_epicondyle``, ``hip_centre`` (femur mesh frame,
+        mm), which define the ACS of the views.
+    title : str
+        The figure's title.
+
+    Returns
+    -------
+    Path
+        ``dest``.
+    """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 

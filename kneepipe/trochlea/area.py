@@ -39,7 +39,18 @@ MARGIN_STEPS_MM: tuple[float, ...] = (4.0, 6.0, 8.0, 10.0)
 
 
 def vertex_areas(femur: Surface) -> FloatArray:
-    """Area represented by each vertex (mm^2): a third of the area of each incident face."""
+    """Surface area each vertex represents: a third of the area of each incident face.
+
+    Parameters
+    ----------
+    femur : Surface
+        A mesh (its own frame, mm).
+
+    Returns
+    -------
+    (n_vertices,) float
+        Area per vertex (mm^2); they sum to the mesh's area.
+    """
     tri = femur.vertices[femur.faces]
     a = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
     return np.bincount(femur.faces.ravel(), np.repeat(a / 3.0, 3), minlength=len(femur.vertices))

@@ -17,109 +17,81 @@ the fitted cylinder's axis nearest the facet's centroid
 (:func:`kneepipe.geometry.fits.facet_centre`, as msk-STAPLE's ``CS_femur_CylinderOnCondyles.m``).
 The individual cylinder axes are NOT the joint axis: a trochlear facet slopes towards the groove,
 so its best cylinder is tilted from the medial-lateral direction by roughly the facet's slope.
+Nothing here opens a file.
 
-Multi-start: a facet is doubly curved (along the groove and across it), so the least-squares
-cylinder has several local minima. Each facet is fitted from the normals-based initial axis and
-from the medial-lateral direction rotated by ``seed_angles_deg`` about the facet's mean normal;
-the fit with the smallest residual scale (robust: ``1.4826 * median |d|``; otherwise the RMS)
-is kept. Nothing here opens a file.
+Multi-start
+    A facet is doubly curved (along the groove and across it), so the least-squares cylinder
+    has several local minima. Each facet is fitted from the normals-based initial axis and from
+    the medial-lateral direction rotated by ``seed_angles_deg`` about the facet's mean normal;
+    the fit with the smallest residual scale (robust: ``1.4826 * median |d|``; otherwise the
+    RMS) is kept.
+Plausibility (:func:`plausibility`)
+    A free five-parameter cylinder is well posed on a trochlear facet (a long, singly curved
+    strip) but not on a small or doubly curved patch: the condyles are nearly spherical, so the
+    axis can swing anywhere in the patch's tangent plane and the facet centre runs off with it.
+    The free fit is accepted only when it is anatomically plausible: radius in
+    :data:`RADIUS_RANGE_MM` (8-60 mm: sagittal radii of the femoral articular surface are about
+    15-40 mm, trochlear facets 15-40 mm, posterior condyles about 20 mm, distal condyles about
+    30-40 mm [1]_ [2]_, with a factor of about two either side for size and pathology); axis
+    within :data:`MAX_AXIS_ANGLE_TO_ML_DEG` (45 deg) of the epicondylar axis (facet axes tilt
+    from ML by the facet slope, 15-25 deg on trochlear facets); axis SD at most
+    :data:`MAX_AXIS_SD_DEG` (10 deg); and convex (:func:`convex_fraction`): most outward
+    normals point away from the cylinder axis, i.e. the axis lies inside the bone (the
+    articular surface is convex sagittally; a shallow extension facet can instead fit the
+    groove's concavity, with its "centre" tens of mm off). Per-axis limits:
+    :data:`FALLBACK_LIMITS` (the free trochlear facets, hinge and efc, are checked only for
+    convexity and an axis more than 60 deg from ML: their free axes legitimately tilt
+    10-48 deg, but a shallow extension facet can fit a cylinder lying along the groove).
+ML-constrained fit (:func:`kneepipe.geometry.fits.cylinder_with_axis`)
+    Otherwise the facet is refitted with the axis direction fixed to the ML direction: a robust
+    circle fit of the points projected onto the sagittal plane, well conditioned even on a
+    short arc, whose radius may vary quadratically with the ML coordinate
+    (:data:`CONSTRAINED_RADIUS_DEGREE` = 2: a surface of revolution about an ML-parallel axis).
+    A pure circle is biased wherever the sagittal radius changes across the patch: a trochlear
+    facet is a cone (why its free axis tilts 15-30 deg from ML) and a condyle a barrel, so the
+    projected points form a thick band, not one circle. Its facet centre is the circle centre in
+    the sagittal plane through the patch centroid. The axis through two such centres is NOT
+    forced to ML: it tilts by the centres' AP/SI offsets, as the paper's axes do. The result
+    records ``fit`` (``"free"`` or ``"ml_constrained"``) and ``fit_reason``; a fallback is
+    reported as a :class:`FitWarning`, and so is a constrained radius outside the range (the
+    selection is then the likely problem).
+Condylar rims (:data:`CONDYLAR_MAX_NORMAL_TILT_DEG`, :func:`sagittal_points`)
+    Where a condyle turns into the notch or down its side, the normals tilt towards ML and the
+    radius falls faster than any quadratic follows, and the profile trades the rim's fall-off
+    against the circle's centre. So the condylar (tf) facets' constrained fit uses only the
+    points whose normal is within 30 deg of the sagittal plane (not applied when it would keep
+    less than 30 % of the patch); the facet centre stays that of the whole patch. 30 deg: the
+    crown of a barrel of coronal radius 25 mm tilts 24 deg at 10 mm from its top. The trochlear
+    facets are not trimmed: they are cones whose normals legitimately tilt 15-30 deg.
+Flexion facets (ffc) and condyles (:data:`ML_CONSTRAINED_AXES`)
+    always use the constrained fit. The patella at flexion faces the distal end of the
+    trochlea, where the groove flattens and the facets run into the condyles: the free
+    cylinder's tilt, radius and centre trade against each other there, even on the exact
+    surface. The condyles are nearly spherical patches on which a free axis is ill-posed by
+    geometry even when the fit looks plausible.
+Facet rules (``trochlea.facet_rule``, :data:`FACET_RULES`)
+    The default ``free`` is the rule above: the hinge and EFC facets take the paper's free
+    cylinder unless it is implausible. ``efc-constrained`` fits the EFC facets ML-constrained
+    as the FFC facets are, and the ``-bounded`` rules bound the constrained EFC and FFC radii at
+    60 mm. They are kept for ablation (docs/method.md, "Trochlear facet rule").
+Why not a sphere for the distal condyles
+    A sphere centre is also well posed on a small patch, but (1) the joint axes are lines
+    through two centres of SAGITTAL curvature (the paper's cylinders; the TF moving-axis model
+    rotates about them), and the distal condyle's coronal radius differs from its sagittal one,
+    so a sphere centre lies between the two centres of curvature; (2) one constrained method for
+    every surface keeps the five axes comparable. The sphere fit
+    (:func:`kneepipe.geometry.fits.sphere_from_points`) is kept as a diagnostic only.
 
-Plausibility and the ML-constrained fallback
---------------------------------------------
-A free five-parameter cylinder is well posed on a trochlear facet (a long, singly curved strip)
-but not on a small or doubly curved patch: the condyles are nearly spherical (sagittal and
-coronal radii of the same order), so the least-squares axis can swing anywhere in the patch's
-tangent plane and the facet centre (on that axis) runs off with it; on the sample cohort the free
-condylar cylinders lay 50-90 deg from the ML axis, with radii up to 120 mm and facet centres up
-to 600 mm from the truth. The free fit is therefore accepted only when it is anatomically
-plausible (:func:`plausibility`):
+What each choice replaced and the figures measured then: CHANGELOG.md, "Trochlea selection and
+fit rules: history".
 
-- radius in :data:`RADIUS_RANGE_MM` (8-60 mm). Sagittal radii of the femoral articular surface
-  are about 15-40 mm: trochlear facets 15-40 mm (issue 7's acceptance range; the real
-  Lenhart 2015 knee gives 15-22 mm), posterior condyles (flexion facets) about 20 mm and distal
-  condyles (extension facets) about 30-40 mm (Iwaki, Pinskerova & Freeman 2000, J Bone Joint
-  Surg Br 82:1189; Freeman & Pinskerova 2005, J Biomech 38:197). The range leaves a factor of
-  about two either side for size and pathology; outside it the "cylinder" is a fit of the
-  patch's noise or of a flat piece, not of the articular curvature;
-- axis within :data:`MAX_AXIS_ANGLE_TO_ML_DEG` (45 deg) of the epicondylar axis. Facet axes
-  tilt from ML by roughly the facet slope (15-25 deg on trochlear facets); an axis nearer to AP
-  or SI than to ML is not a flexion axis of that surface;
-- axis SD at most :data:`MAX_AXIS_SD_DEG` (10 deg): the fit itself says the axis is unpinned;
-- convex (:func:`convex_fraction`, every fallback axis, trochlear ones included): most of the
-  patch's outward normals point away from the cylinder axis, i.e. the axis lies inside the
-  bone. The articular surface is convex in the sagittal plane; a trochlear facet is concave
-  across the groove, and on a shallow extension facet the free cylinder can fit that
-  curvature instead, with its axis outside the bone: its "centre" is then tens of mm off
-  (on the 100-subject cohort S082 medial EFC 70 mm, S093 49 mm, S079 7.6 mm; with the rule
-  2.4, 15.8 and 7.6 mm against the truth regenerated with it; the 40 subjects S001-S040
-  unchanged but for S004, whose EFC direction error rose from 5.7 to 11.2 deg).
-
-Otherwise the facet is refitted with the axis direction fixed to the ML direction
-(:func:`kneepipe.geometry.fits.cylinder_with_axis`): a robust circle fit of the points projected
-onto the sagittal plane, well conditioned even on a short arc, whose radius may vary
-quadratically with the ML coordinate (:data:`CONSTRAINED_RADIUS_DEGREE` = 2: a surface of
-revolution about an ML-parallel axis). A pure circle (degree 0) is biased wherever the sagittal
-radius changes across the patch: a trochlear facet slopes towards the groove (a cone: this is
-why its free axis tilts 15-30 deg from ML) and a condyle is rounded coronally (a barrel), so
-the projected points form a thick band, not one circle. On the real Lenhart 2015 knee the
-degree-0 circle gave radii of 4-220 mm and RMS residuals of 1.2-2.3 mm, the degree-2 profile
-radii of 18-57 mm and RMS 0.1-0.6 mm on the same patches. Its facet
-centre is the circle centre in the sagittal plane through the patch centroid, i.e. the point of
-that ML-parallel axis line nearest the centroid. The medial-lateral axis through two such
-centres is NOT forced to ML: it tilts by the centres' AP/SI offsets, as the paper's axes do. The
-result records ``fit`` (``"free"`` or ``"ml_constrained"``) and ``fit_reason``; a fallback is
-reported as a :class:`FitWarning`. When even the constrained radius is outside the range the
-fit is kept but warned about (the selection is then the likely problem). The condylar (TF)
-facets use all four checks; the free trochlear facets (hinge, efc) only the convexity and an
-axis more than 60 deg from ML (:data:`FALLBACK_LIMITS`: their free axes legitimately tilt
-10-48 deg, but a shallow extension facet can fit a cylinder lying along the groove).
-
-Condylar rims. A surface of revolution about an ML-parallel axis whose radius changes slowly
-along ML has its normals close to the sagittal plane (a cylinder's are in it). Where a condyle
-turns into the intercondylar notch or down its side, the normals tilt towards ML and the radius
-falls faster than any quadratic follows; the degree-2 profile then trades the rim's fall-off
-against the circle's centre. So the condylar (tf) facets' ML-constrained fit uses only the
-points whose normal is within :data:`CONDYLAR_MAX_NORMAL_TILT_DEG` (30 deg) of the sagittal
-plane (:func:`sagittal_points`; not applied when it would keep less than 30 % of the patch),
-and the facet centre stays that of the whole patch. 30 deg: the crown of a barrel of coronal
-radius 25 mm tilts 24 deg at 10 mm from its top. Measured on the 10-subject cohort, where the
-stage's and the truth's tf_flexion patches covered the same sagittal arc and ML range within
-0.5 mm and their points lay within 0.05 mm of a common axis: the untrimmed fits' radii still
-differed by 1.5-2.4 mm (S07, S01 lateral), the stage's patch holding a few more points on the
-notch-side rim, 0.3-0.5 mm lower; the facet centre moves with the radius. The trochlear facets
-are not trimmed: they are cones whose normals legitimately tilt 15-30 deg from the sagittal
-plane.
-
-Flexion facets (ffc). The patella at EOS_90 faces the distal end of the trochlea, where the
-groove flattens and the facets run into the condyles: the free cylinder's axis tilt, radius
-and centre trade against each other there, and the truth's own free fit on the exact surface
-is unstable in the same way (its radius exceeded 60 mm on 13 % of a 100-subject cohort before
-the trochlea was made convex). The FFC facets therefore use the ML-constrained fit too, like
-the condyles (without the rim trim: trochlear facets are cones). Chosen on subjects S001-S020
-of the 100-subject cohort (seed 11) and then validated on S021-S040, the stage against the
-truth regenerated with each policy, registered poses, median direction deg / centre mm and
-the subjects missing 2 deg or 1 mm: free 1.93 / 1.29, 13 of 20; constrained 1.25 / 0.82, 9 of
-20 (true poses: 9 and 4 of 20; development subjects: 10 and 4 of 20). The same change for the
-extension facets (efc) did not help (development: 11 vs 13 of 20 missing), nor did a degree-1
-radius profile (a cone) for either.
-
-Facet rules (``trochlea.facet_rule``, :data:`FACET_RULES`). The default ``free`` is the rule
-above: the hinge and EFC facets take the paper's free cylinder unless it is implausible.
-``efc-constrained`` fits the EFC facets ML-constrained as the FFC facets are, and the
-``-bounded`` rules bound the ML-constrained EFC and FFC radii at 60 mm (a flat patch then gets
-the flattest plausible profile's centre). They are kept for ablation: measured on the
-100-subject cohort, the free rule gives the fewest gross EFC failures and the smallest errors
-of the PF moving-axis models (docs/method.md, "Trochlear facet rule").
-
-Why not a sphere for the distal condyles (tf_extension)? A sphere centre is also well posed
-on a small patch, and the distal condyle is nearly spherical. But (1) the joint axes are lines
-through two centres of SAGITTAL curvature (the paper's cylinders; the TF moving-axis model
-rotates about them), and the distal condyle's coronal radius (about 25 mm on the synthetic
-anatomy, larger on real condyles) differs from its sagittal one, so a sphere centre lies
-between the two centres of curvature, displaced proximally or distally by a fraction of their
-difference; (2) one constrained method for every surface keeps the five axes comparable and
-the fallback predictable. The sphere fit (:func:`kneepipe.geometry.fits.sphere_from_points`) is
-kept as a diagnostic only.
+References
+----------
+.. [1] Iwaki, H., Pinskerova, V. & Freeman, M. A. R. (2000). Tibiofemoral movement 1: the
+   shapes and relative movements of the femur and tibia in the unloaded cadaver knee. J Bone
+   Joint Surg Br 82(8), 1189-1195.
+.. [2] Freeman, M. A. R. & Pinskerova, V. (2005). The movement of the normal tibio-femoral
+   joint. J Biomech 38(2), 197-208.
 """
 
 from __future__ import annotations
@@ -278,7 +250,16 @@ class FacetFit:
     centre_sensitivity_mm_per_mm: float | None = None
 
     def to_dict(self) -> dict:
-        """fits.json surface entry: the contract keys first, then diagnostics."""
+        """The fits.json entry of the surface: the contract keys first, then diagnostics.
+
+        Returns
+        -------
+        dict
+            JSON-able (femur mesh frame, mm): the cylinder's keys (``point``, ``direction``,
+            ``radius``, ``rms_mm``, ``n_points``, ``axis_sd_deg``, ...), ``centre``, ``seed``,
+            ``angle_to_ml_deg``, ``fit``, ``fit_reason``, and when set
+            ``centre_sensitivity_mm_per_mm`` and ``free_fit`` (the rejected free cylinder).
+        """
         d = self.cylinder.to_dict()
         d["centre"] = [float(v) for v in self.centre]
         d["seed"] = self.seed
@@ -444,6 +425,18 @@ def fit_policy(surface: str, rule: str = DEFAULT_FACET_RULE) -> dict[str, object
         Surface (``"<axis>_medial"`` / ``"<axis>_lateral"``) or axis name.
     rule : str
         A key of :data:`FACET_RULES` (``trochlea.facet_rule``).
+
+    Returns
+    -------
+    dict
+        Keyword arguments of :func:`fit_facet`: ``ml_constrained``, ``fallback``,
+        ``fallback_limits``, ``constrained_max_normal_tilt_deg`` (deg or None) and
+        ``constrained_max_radius_mm`` (mm or None).
+
+    Raises
+    ------
+    ValueError
+        ``rule`` is not a key of :data:`FACET_RULES`.
     """
     if rule not in FACET_RULES:
         raise ValueError(f"unknown facet rule {rule!r}; choose one of {sorted(FACET_RULES)}")
@@ -849,7 +842,24 @@ def axes_from_facets(facets: dict[str, FacetFit]) -> dict[str, dict[str, list[fl
 
 
 def axis_direction(axis: dict[str, ArrayLike]) -> FloatArray:
-    """Unit direction (3,) from ``medial_centre`` to ``lateral_centre`` of an axis entry."""
+    """Unit direction of an axis entry, from its medial to its lateral facet centre.
+
+    Parameters
+    ----------
+    axis : dict
+        An entry of :func:`axes_from_facets`: ``medial_centre`` and ``lateral_centre``, (3,)
+        float each (femur mesh frame, mm).
+
+    Returns
+    -------
+    (3,) float
+        ``(lateral_centre - medial_centre) / |...|`` (femur mesh frame).
+
+    Raises
+    ------
+    ValueError
+        The two centres coincide or are not finite.
+    """
     d = np.asarray(axis["lateral_centre"], dtype=float) - np.asarray(
         axis["medial_centre"], dtype=float
     )

@@ -172,9 +172,32 @@ def facing_distances(
     facing_angle_deg: float,
     max_distance_mm: float | None,
 ) -> tuple[FloatArray, FloatArray]:
-    """Distance (mm; inf where not facing, rule 1, or beyond ``max_distance_mm``) of femoral
-    points to the posed other bone, and its outward normal there (femur frame; NaN beyond the
-    cut-off)."""
+    """Distances of femoral points to the posed other bone where they face it: rule 1 on points.
+
+    Parameters
+    ----------
+    points : (n, 3) float
+        Femoral points (femur mesh frame, mm), e.g. dense samples.
+    normals : (n, 3) float
+        Their outward unit normals (femur mesh frame).
+    other : Surface
+        Patella or tibia mesh (its own mesh frame, mm).
+    T_femur_other : (4, 4) float
+        Pose of the other bone in the femur mesh frame (mm).
+    facing_angle_deg : float
+        Facing tolerance of :func:`facing_mask` (deg).
+    max_distance_mm : float or None
+        Cut-off of the closest-point query (mm; None: none).
+
+    Returns
+    -------
+    distance_mm : (n,) float
+        Distance to the other bone's surface (mm); inf where the point does not face it or lies
+        beyond ``max_distance_mm``.
+    other_normals : (n, 3) float
+        Outward unit normal of the other bone at each closest point (femur mesh frame); NaN
+        beyond the cut-off.
+    """
     d, closest, n_o = distances_to_posed_surface(
         points, other, T_femur_other, max_distance_mm=max_distance_mm
     )
@@ -216,8 +239,25 @@ def side_region(wide: ContactRegion, mask: BoolArray, margin_mm: float) -> Conta
 def side_union(
     wides: dict[str, ContactRegion], masks: dict[str, BoolArray], margin_mm: float
 ) -> tuple[IntArray, dict[str, ContactRegion]]:
-    """One side's regions at each pose within its own gap + ``margin_mm`` (rule 1b) and the
-    union of their vertex ids (ascending; for the hinge over the hinge poses, rule 3)."""
+    """One side's regions at each pose within its own gap + margin and their union: rules 1b, 3.
+
+    Parameters
+    ----------
+    wides : dict of str to ContactRegion
+        Each pose's wide facing region (:func:`facing_region` with a large margin).
+    masks : dict of str to (k_pose,) bool
+        Per pose, the side's vertices among ``wides[pose].vertex_ids``.
+    margin_mm : float
+        Margin above the side's smallest gap at each pose (mm).
+
+    Returns
+    -------
+    vertex_ids : (k,) int
+        Union of the side's femur vertex ids over the poses, ascending (the hinge: over the hinge
+        poses, rule 3).
+    regions : dict of str to ContactRegion
+        The side's region at each pose (:func:`side_region`).
+    """
     regs = {p: side_region(w, masks[p], margin_mm) for p, w in wides.items()}
     ids = (
         np.unique(np.concatenate([r.vertex_ids for r in regs.values()]))

@@ -3,8 +3,8 @@
 Everything is in the FEMUR MESH FRAME (mm); nothing here opens a file.
 
 Rule 6 (:func:`dense_patch`)
-    Mesh vertices resolve a patch boundary only to the edge length (3-4 mm on typical
-    segmentations: a few dozen vertices per facet). The faces around each side's selection and
+    Mesh vertices resolve a patch boundary only to the edge length (3-3.6 mm on the synthetic
+    sample's meshes: 30-60 vertices per facet). The faces around each side's selection and
     their one-ring are sampled on a barycentric grid thinned to one point per
     :data:`DENSE_SPACING_MM` cube (:func:`face_samples`: Phong tessellation, interpolated vertex
     normals), and rules 1-1b (the side's own smallest gap over the samples + the margin the
@@ -42,11 +42,21 @@ DENSE_CUT_SLACK_MM = 1.0
 
 
 def first_in_each_cell(cells: IntArray) -> IntArray:
-    """Indices (sorted) of the first row of each distinct row of ``cells`` (m, 3) int.
+    """Indices of the first row of each distinct row of ``cells``.
 
-    ``np.unique(cells, axis=0, return_index=True)`` (a stable sort: the first occurrence of
-    each row), computed on one int64 key per row (the cell's index in the bounding box of the
-    cells), which is several times faster than numpy's row-wise unique; the same indices.
+    The result of ``np.unique(cells, axis=0, return_index=True)`` (a stable sort: the first
+    occurrence of each row), computed on one int64 key per row (the cell's index in the
+    bounding box of the cells), several times faster than numpy's row-wise unique.
+
+    Parameters
+    ----------
+    cells : (m, 3) int
+        Integer cell indices of points (e.g. ``floor(points / spacing)``).
+
+    Returns
+    -------
+    (k,) int
+        The rows' indices into ``cells``, ascending, one per distinct cell.
     """
     cells = np.asarray(cells, dtype=np.int64)
     if len(cells) == 0:

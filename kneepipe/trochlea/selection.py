@@ -463,7 +463,7 @@ def select_surfaces(
     tf_window_deg: float = TF_WINDOW_DEG,
     dense_spacing_mm: float | None = None,
 ) -> dict[str, SurfaceSelection]:
-    """All automatic selections (rules 1-5 of the module docstring).
+    """All automatic selections: rules 1-6 of the module docstring, in order.
 
     Parameters
     ----------

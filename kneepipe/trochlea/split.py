@@ -142,7 +142,22 @@ def groove_position(
 
 
 def split_medial_lateral(points: ArrayLike, ml_dir: ArrayLike, s_groove: float) -> BoolArray:
-    """Medial mask (k,) bool: ``points @ ml_dir < s_groove`` (femur mesh frame, mm)."""
+    """Which points lie medial of the split plane ``ml_dir . v = s_groove``.
+
+    Parameters
+    ----------
+    points : (k, 3) float
+        Points (femur mesh frame, mm).
+    ml_dir : (3,) float
+        Medial-to-lateral direction (femur mesh frame; normalised here).
+    s_groove : float
+        ML coordinate of the split plane (mm).
+
+    Returns
+    -------
+    (k,) bool
+        True where ``points @ ml_dir < s_groove`` (medial).
+    """
     m = unit_vector(ml_dir, "ml_dir")
     return np.asarray(points, dtype=float) @ m < s_groove
 
@@ -174,11 +189,29 @@ def split_plane(
     fallback_s: float | None,
     dense_spacing_mm: float | None = None,
 ) -> float | None:
-    """Groove (or notch) ML coordinate of the union of regions; fallback when it is one-sided.
+    """Groove (or notch) ML coordinate of the union of regions, by rule 2's profile.
 
-    With ``dense_spacing_mm`` the profile is built on face samples of the union (rule 6,
-    :func:`face_samples`) in 1 mm bins; otherwise on the vertices in :func:`profile_bin_mm`
-    bins.
+    Parameters
+    ----------
+    femur : Surface
+        Femur mesh (femur mesh frame, mm).
+    regions : list of ContactRegion
+        The regions whose union is profiled (femur vertex ids).
+    ml_dir : (3,) float
+        Unit medial-to-lateral direction (femur mesh frame).
+    fallback_s : float or None
+        ML coordinate of the femur's midline (mm): returned when the union has fewer than 10
+        vertices or lies (almost, < 10 %) on one side of the groove found.
+    dense_spacing_mm : float, optional
+        Build the profile on face samples of the union at this spacing (rule 6,
+        :func:`~kneepipe.trochlea.dense.face_samples`) in 1 mm bins; otherwise on the vertices
+        in :func:`profile_bin_mm` bins.
+
+    Returns
+    -------
+    float or None
+        The split's ML coordinate ``s0`` (medial: ``v . ml_dir < s0``, mm); None when the union
+        has fewer than 10 vertices and there is no fallback.
     """
     ids = np.unique(np.concatenate([r.vertex_ids for r in regions])) if regions else np.zeros(0)
     ids = ids.astype(np.int64)
@@ -245,7 +278,26 @@ def notch_position(
 def notch_plane(
     femur: Surface, regions: list[ContactRegion], ml_dir: FloatArray, s_mid: float | None
 ) -> float | None:
-    """Notch ML coordinate of the union of condylar regions (rule 2b); rule 2 without a midline."""
+    """Notch ML coordinate of the union of the condylar (tibial) regions: rule 2b.
+
+    Parameters
+    ----------
+    femur : Surface
+        Femur mesh (femur mesh frame, mm).
+    regions : list of ContactRegion
+        The tibial regions at the extension and flexion poses (femur vertex ids).
+    ml_dir : (3,) float
+        Unit medial-to-lateral direction (femur mesh frame).
+    s_mid : float or None
+        ML coordinate of the femur's midline (epicondyle midpoint, mm); None: rule 2's groove
+        profile (:func:`split_plane`) is used instead.
+
+    Returns
+    -------
+    float or None
+        The notch's ML coordinate (mm, :func:`notch_position`); ``s_mid`` when the union has
+        fewer than 10 vertices; None only without ``s_mid`` and with too few vertices.
+    """
     if s_mid is None:
         return split_plane(femur, regions, ml_dir, None)
     ids = np.unique(np.concatenate([r.vertex_ids for r in regions])) if regions else np.zeros(0)
@@ -257,7 +309,24 @@ def notch_plane(
 def medial_mask(
     femur: Surface, reg: ContactRegion, ml_dir: FloatArray, s0: float | None
 ) -> BoolArray:
-    """Medial mask of a region's vertices at the split ``s0`` (all False without a split)."""
+    """Which of a region's vertices lie medial of the split ``s0``.
+
+    Parameters
+    ----------
+    femur : Surface
+        Femur mesh (femur mesh frame, mm).
+    reg : ContactRegion
+        A region of femur vertex ids.
+    ml_dir : (3,) float
+        Unit medial-to-lateral direction (femur mesh frame).
+    s0 : float or None
+        ML coordinate of the split (mm); None: no split.
+
+    Returns
+    -------
+    (k,) bool
+        Per vertex of ``reg``, True when medial (``v . ml_dir < s0``); all False without a split.
+    """
     if s0 is None:
         return np.zeros(len(reg.vertex_ids), dtype=bool)
     return split_medial_lateral(femur.vertices[reg.vertex_ids], ml_dir, s0)
