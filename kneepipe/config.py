@@ -422,8 +422,9 @@ class RegistrationSettings(_Section):
 
 
 class TrochleaSettings(_Section):
-    """``trochlea``: the trochlea stage's settings (its selection constants are still module
-    constants in kneepipe/trochlea/selection.py and kneepipe/stages/trochlea.py)."""
+    """``trochlea``: the trochlea stage's settings: surface selection (the rules of
+    kneepipe.trochlea.selection; their defaults are the pure functions' defaults there, which
+    the synthetic truth uses) and the facet fits."""
 
     gap_margin_mm: float = _f(
         2.5, "select femoral vertices within (smallest gap + margin) of the facing bone (mm)"
@@ -438,6 +439,52 @@ class TrochleaSettings(_Section):
         "free",
         "how the EFC/FFC trochlear facets are fitted: free | free-bounded | efc-constrained | "
         "efc-constrained-bounded (docs/method.md, 'Trochlear facet rule')",
+    )
+    facing_angle_deg: float = _f(
+        60.0,
+        "a femoral vertex faces the other bone when both bones' normals lie within this angle "
+        "of the line between them (deg; selection rule 1)",
+        gt=0,
+        le=90,
+        expect="an angle 0 < angle <= 90 (deg)",
+    )
+    side_gap_search_mm: float = _f(
+        8.0,
+        "a side whose closest facing vertex is more than this (plus the widest margin) above "
+        "the pose's smallest gap faces nothing at that pose (mm; selection rule 1b)",
+        ge=0,
+    )
+    min_patch_area_mm2: float = _f(
+        150.0,
+        "a side patch covering less than this is widened through margin_steps_mm "
+        "(mm^2; selection rule 1c)",
+        ge=0,
+    )
+    margin_steps_mm: Annotated[
+        tuple[Annotated[float, Field(gt=0)], ...], BeforeValidator(_list_as_tuple)
+    ] = _f(
+        (4.0, 6.0, 8.0, 10.0),
+        "wider margins tried in turn for a side patch below min_patch_area_mm2 "
+        "(mm; selection rule 1c)",
+        expect="a list of positive margins (mm)",
+    )
+    notch_search_mm: float = _f(
+        12.0,
+        "half-width of the notch search about the epicondyle midpoint (mm; selection rule 2b)",
+        gt=0,
+    )
+    tf_window_deg: float = _f(
+        30.0,
+        "half-width of the condylar arc window about the epicondylar axis (deg; selection rule 5)",
+        gt=0,
+        le=180,
+        expect="an angle 0 < angle <= 180 (deg)",
+    )
+    dense_spacing_mm: float = _f(
+        0.5,
+        "spacing of the dense face samples the facet cylinders are fitted to "
+        "(mm; selection rule 6)",
+        gt=0,
     )
 
 

@@ -10,14 +10,15 @@ Writes (atomically)
 
 Poses: the calibration poses sorted by nominal flexion; the lowest is the extension pose (EFC,
 tf_extension), the highest the flexion pose (FFC, tf_flexion). The hinge surfaces are the union of
-the patellar contact regions over the hinge poses (``HINGE_POSES``; see below). The selection and
-fitting rules are in :mod:`kneepipe.trochlea.selection` and :mod:`kneepipe.trochlea.axes`.
+the patellar contact regions over the hinge poses (``trochlea.hinge_poses``; see below). The
+selection and fitting rules are in :mod:`kneepipe.trochlea.selection` and
+:mod:`kneepipe.trochlea.axes`.
 
-Hinge poses. ``"all"`` (default; the paper's hinge covers the trochlear surface the patella
-visits, and ``truth/trochlea.json`` of ``kneepipe synth`` is defined the same way) uses every
-active pose with a registration file; ``"calibration"`` uses only the calibration poses, so that
-no evaluation pose informs a model that is later evaluated at it. A study.yaml setting
-``trochlea.hinge_poses`` is honoured when the config schema has it.
+Hinge poses (``trochlea.hinge_poses``). ``"all"`` (default; the paper's hinge covers the
+trochlear surface the patella visits, and ``truth/trochlea.json`` of ``kneepipe synth`` is
+defined the same way) uses every active pose with a registration file; ``"calibration"`` uses
+only the calibration poses, so that no evaluation pose informs a model that is later evaluated
+at it.
 
 Fits. Each surface gets the free multi-start cylinder of :func:`kneepipe.trochlea.axes.fit_facet`
 unless its free fit is anatomically implausible (radius, angle to the epicondylar axis, axis
@@ -29,12 +30,13 @@ rejected ``"free_fit"``; a fallback is also listed in ``"warnings"``.
 
 Margins. Each side (medial, lateral) of each surface is selected within its own smallest gap +
 ``trochlea.gap_margin_mm`` (a patella riding laterally at EOS_0 is farther from the medial facet);
-a side whose dense patch (after the condylar window) covers less than ``MIN_PATCH_AREA_MM2``
-(150 mm^2) is widened through ``MARGIN_STEPS_MM`` and cut back to the margin at which it just
-covers that area (the vertex count plays no part); gaps and
-margins used are recorded per side in ``selections.json`` (rules 1b-1c and 5-6 of
+a side whose dense patch (after the condylar window) covers less than
+``trochlea.min_patch_area_mm2`` (150 mm^2) is widened through ``trochlea.margin_steps_mm`` and
+cut back to the margin at which it just covers that area (the vertex count plays no part); gaps
+and margins used are recorded per side in ``selections.json`` (rules 1b-1c and 5-6 of
 :mod:`kneepipe.trochlea.selection`; a side facing nothing at a pose has ``side_gap_mm`` and
-``threshold_mm`` null).
+``threshold_mm`` null). Every selection setting is a field of ``trochlea`` (docs/config.md),
+read in :func:`select_and_fit`.
 
 Fit points. Automatic surfaces are fitted to their dense Phong samples (selection rule 6);
 ``fits.json`` records per surface ``"fit_points": "dense" | "vertices"``. ``"vertices"`` (the
@@ -94,8 +96,6 @@ from ..trochlea.axes import (
     fit_policy,
 )
 from ..trochlea.selection import (
-    DENSE_SPACING_MM,
-    MIN_PATCH_AREA_MM2,
     SurfaceSelection,
     select_surfaces,
     vertex_ids_from_patch,
@@ -105,30 +105,13 @@ from .cache import StageConfig, stage_config
 STAGE = "trochlea"
 PER_SUBJECT = True
 
-#: Facing tolerance of the selection rule (deg).
-FACING_ANGLE_DEG = 60.0
-#: Default hinge poses: "all" or "calibration" (overridden by cfg.trochlea.hinge_poses if any).
-HINGE_POSES = "all"
-#: Wider selection margins tried when a single-pose facet has too few vertices (mm).
-MARGIN_STEPS_MM = (4.0, 6.0, 8.0, 10.0)
+#: The user override file in a subject's input folder (schema in the module docstring).
 USER_SELECTIONS = "selections.json"
 
 
 # ------------------------------------------------------------------------------------------
 # contract
 # ------------------------------------------------------------------------------------------
-def _hinge_poses_mode(cfg: Any) -> str:
-    mode = getattr(cfg.trochlea, "hinge_poses", HINGE_POSES)
-    if mode not in ("calibration", "all"):
-        raise InputError(
-            cfg.config_path,
-            f"unknown hinge_poses {mode!r}",
-            "use calibration or all",
-            "trochlea.hinge_poses",
-        )
-    return mode
-
-
 def _calibration_pair(cfg: Any) -> tuple[str, str]:
     cal = sorted(cfg.calibration_poses, key=lambda p: cfg.poses[p].nominal_flexion_deg)
     if len(cal) < 2:
@@ -166,13 +149,12 @@ def settings(cfg: Any) -> StageConfig:
     """
     view = stage_config(cfg, READS, STAGE)
     _calibration_pair(view)
-    _hinge_poses_mode(view)
     return view
 
 
 def _hinge_pose_names(cfg: Any, paths: Any, subject: str) -> list[str]:
     ext, flex = _calibration_pair(cfg)
-    if _hinge_poses_mode(cfg) == "calibration":
+    if cfg.trochlea.hinge_poses == "calibration":
         names = [p for p in cfg.active_poses if p in cfg.calibration_poses]
     else:
         names = [
@@ -418,7 +400,10 @@ def select_and_fit(
     hinge_poses : list of str
         Poses whose patellar contact forms the hinge surfaces.
     settings : TrochleaSettings
-        ``cfg.trochlea``.
+        ``cfg.trochlea``: the selection settings (``gap_margin_mm``, ``facing_angle_deg``,
+        ``margin_steps_mm``, ``min_patch_area_mm2``, ``dense_spacing_mm``, ``tf_window_deg``,
+        ``side_gap_search_mm``, ``notch_search_mm``) and the fit settings (``min_points``,
+        ``robust``, ``axis_sd_warn_deg``, ``facet_rule``).
     user : dict of str to SurfaceSelection, optional
         User selections replacing the automatic ones.
 
@@ -451,13 +436,16 @@ def select_and_fit(
         flexion_pose=flex,
         ml_dir=ml_dir,
         gap_margin_mm=st.gap_margin_mm,
-        facing_angle_deg=FACING_ANGLE_DEG,
+        facing_angle_deg=st.facing_angle_deg,
         hinge_poses=hinge_poses,
         min_points=st.min_points,
-        margin_steps_mm=MARGIN_STEPS_MM,
-        min_area_mm2=MIN_PATCH_AREA_MM2,
-        dense_spacing_mm=DENSE_SPACING_MM,
+        margin_steps_mm=st.margin_steps_mm,
+        min_area_mm2=st.min_patch_area_mm2,
+        dense_spacing_mm=st.dense_spacing_mm,
         ml_midpoint=0.5 * (lm["medial_epicondyle"] + lm["lateral_epicondyle"]),
+        tf_window_deg=st.tf_window_deg,
+        side_gap_search_mm=st.side_gap_search_mm,
+        notch_search_mm=st.notch_search_mm,
     )
     selections.update(user)
 
@@ -608,7 +596,7 @@ def run(cfg: Any, paths: Any, subject: str) -> dict:
         "mesh": "import/<subject>/femur.ply vertex ids",
         "rules": "kneepipe.trochlea.selection module docstring",
         "gap_margin_mm": st.gap_margin_mm,
-        "facing_angle_deg": FACING_ANGLE_DEG,
+        "facing_angle_deg": st.facing_angle_deg,
         "surfaces": {
             name: {
                 "source": s.source,

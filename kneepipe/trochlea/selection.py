@@ -462,6 +462,8 @@ def select_surfaces(
     ml_midpoint: ArrayLike | None = None,
     tf_window_deg: float = TF_WINDOW_DEG,
     dense_spacing_mm: float | None = None,
+    side_gap_search_mm: float = SIDE_GAP_SEARCH_MM,
+    notch_search_mm: float = NOTCH_SEARCH_MM,
 ) -> dict[str, SurfaceSelection]:
     """All automatic selections: rules 1-6 of the module docstring, in order.
 
@@ -502,6 +504,11 @@ def select_surfaces(
     dense_spacing_mm : float, optional
         When given, each selection is also refined on dense face samples at this spacing
         (rule 6, :func:`dense_patch`; ``SurfaceSelection.dense_points``).
+    side_gap_search_mm : float
+        A side whose closest facing vertex lies more than this (plus the widest margin) above
+        the pose's smallest gap faces nothing at that pose (mm), rule 1b.
+    notch_search_mm : float
+        Half-width of the notch search about ``ml_midpoint`` (mm), rule 2b.
 
     Returns
     -------
@@ -521,7 +528,7 @@ def select_surfaces(
     fallback = None if ml_midpoint is None else float(np.asarray(ml_midpoint, float) @ m)
     base = float(gap_margin_mm)
     margins = (base, *sorted(x for x in margin_steps_mm if x > base))
-    search = SIDE_GAP_SEARCH_MM + margins[-1]
+    search = side_gap_search_mm + margins[-1]
     rules = _Rules(
         femur=femur,
         ml_dir=m,
@@ -549,7 +556,13 @@ def select_surfaces(
     if tibia is not None:
         tf_poses = [p for p in (extension_pose, flexion_pose) if p in T_femur_tibia_by_pose]
         tf = _wide_regions(femur, tibia, T_femur_tibia_by_pose, tf_poses, search, facing_angle_deg)
-        s_tf = notch_plane(femur, [pose_gap_region(w, base) for w in tf.values()], m, fallback)
+        s_tf = notch_plane(
+            femur,
+            [pose_gap_region(w, base) for w in tf.values()],
+            m,
+            fallback,
+            search_mm=notch_search_mm,
+        )
         band = None
         if s_tf is not None and flexion_pose in tf and ml_midpoint is not None:
             band = _notch_band(

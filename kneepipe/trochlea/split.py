@@ -276,7 +276,12 @@ def notch_position(
 
 
 def notch_plane(
-    femur: Surface, regions: list[ContactRegion], ml_dir: FloatArray, s_mid: float | None
+    femur: Surface,
+    regions: list[ContactRegion],
+    ml_dir: FloatArray,
+    s_mid: float | None,
+    *,
+    search_mm: float = NOTCH_SEARCH_MM,
 ) -> float | None:
     """Notch ML coordinate of the union of the condylar (tibial) regions: rule 2b.
 
@@ -291,6 +296,8 @@ def notch_plane(
     s_mid : float or None
         ML coordinate of the femur's midline (epicondyle midpoint, mm); None: rule 2's groove
         profile (:func:`split_plane`) is used instead.
+    search_mm : float
+        Half-width of the notch search about ``s_mid`` (mm, :func:`notch_position`).
 
     Returns
     -------
@@ -303,7 +310,7 @@ def notch_plane(
     ids = np.unique(np.concatenate([r.vertex_ids for r in regions])) if regions else np.zeros(0)
     if len(ids) < 10:
         return s_mid
-    return notch_position(femur.vertices[ids.astype(np.int64)], ml_dir, s_mid)
+    return notch_position(femur.vertices[ids.astype(np.int64)], ml_dir, s_mid, search_mm=search_mm)
 
 
 def medial_mask(
