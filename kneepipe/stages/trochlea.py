@@ -374,8 +374,8 @@ def select_and_fit(
     femur: Surface,
     patella: Surface,
     tibia: Surface,
-    T_femur_patella: dict[str, np.ndarray],
-    T_femur_tibia: dict[str, np.ndarray],
+    T_femur_patella_by_pose: dict[str, np.ndarray],
+    T_femur_tibia_by_pose: dict[str, np.ndarray],
     landmarks: dict[str, np.ndarray],
     *,
     extension_pose: str,
@@ -390,7 +390,7 @@ def select_and_fit(
     ----------
     femur, patella, tibia : Surface
         Canonical meshes (each in its own mesh frame, mm).
-    T_femur_patella, T_femur_tibia : dict of str to (4, 4) float
+    T_femur_patella_by_pose, T_femur_tibia_by_pose : dict of str to (4, 4) float
         Relative poses of the patella (every pose in ``hinge_poses`` and the two calibration
         poses) and of the tibia (the calibration poses) in the femur mesh frame (mm).
     landmarks : dict of str to (3,) float
@@ -421,7 +421,6 @@ def select_and_fit(
     """
     st = settings
     lm = landmarks
-    T_fp, T_ft = T_femur_patella, T_femur_tibia
     ext, flex = extension_pose, flexion_pose
     ml_dir = lm["lateral_epicondyle"] - lm["medial_epicondyle"]
     ml_dir = ml_dir / np.linalg.norm(ml_dir)
@@ -430,8 +429,8 @@ def select_and_fit(
         femur,
         patella,
         tibia,
-        T_fp,
-        T_ft,
+        T_femur_patella_by_pose,
+        T_femur_tibia_by_pose,
         extension_pose=ext,
         flexion_pose=flex,
         ml_dir=ml_dir,
@@ -528,14 +527,19 @@ def run(cfg: Any, paths: Any, subject: str) -> dict:
     ml_dir = ml_dir / np.linalg.norm(ml_dir)
 
     hinge_poses = _hinge_pose_names(cfg, paths, subject)
-    T_fp: dict[str, np.ndarray] = {}
-    T_ft: dict[str, np.ndarray] = {}
+    T_femur_patella_by_pose: dict[str, np.ndarray] = {}
+    T_femur_tibia_by_pose: dict[str, np.ndarray] = {}
     for pose in dict.fromkeys([*hinge_poses, ext, flex]):
         bones = ("femur", "patella", "tibia") if pose in (ext, flex) else ("femur", "patella")
-        T_w = read_registered_pose(paths.registered_pose(subject, pose), bones).T_world_bone
-        T_fp[pose] = relative_transform(T_w["femur"], T_w["patella"])
+        registered = read_registered_pose(paths.registered_pose(subject, pose), bones)
+        T_world_bone = registered.T_world_bone
+        T_femur_patella_by_pose[pose] = relative_transform(
+            T_world_bone["femur"], T_world_bone["patella"]
+        )
         if pose in (ext, flex):
-            T_ft[pose] = relative_transform(T_w["femur"], T_w["tibia"])
+            T_femur_tibia_by_pose[pose] = relative_transform(
+                T_world_bone["femur"], T_world_bone["tibia"]
+            )
 
     # User overrides are parsed first so that a bad file fails before the slow part.
     user_path = paths.inputs(subject).folder / USER_SELECTIONS
@@ -545,8 +549,8 @@ def run(cfg: Any, paths: Any, subject: str) -> dict:
             femur,
             patella,
             tibia,
-            T_fp,
-            T_ft,
+            T_femur_patella_by_pose,
+            T_femur_tibia_by_pose,
             lm,
             extension_pose=ext,
             flexion_pose=flex,
@@ -644,7 +648,8 @@ _COLOURS = {
 
 
 def _acs_rotation(lm: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-    """Femur ACS axes (rows x, y, z) and origin in the mesh frame (DESIGN.md Conventions)."""
+    """``R_acs_femur`` (3, 3), rows the femur ACS axes x, y, z in the femur mesh frame, and the
+    ACS origin (3,) in that frame (mm; DESIGN.md Conventions)."""
     origin = 0.5 * (lm["medial_epicondyle"] + lm["lateral_epicondyle"])
     y = lm["hip_centre"] - origin
     y /= np.linalg.norm(y)
@@ -692,8 +697,8 @@ def qc_figure(
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    R, origin = _acs_rotation(landmarks)
-    to_acs = lambda p: (np.asarray(p, float) - origin) @ R.T  # noqa: E731
+    R_acs_femur, origin_femur_mm = _acs_rotation(landmarks)
+    to_acs = lambda p: (np.asarray(p, float) - origin_femur_mm) @ R_acs_femur.T  # noqa: E731
     v = to_acs(vertices)
     near = v[:, 1] < np.percentile(v[:, 1], 60) if len(v) > 100 else np.ones(len(v), bool)
     step = max(1, int(near.sum() // 6000))

@@ -206,13 +206,13 @@ def dense_patch(
         p, nv = p[side], nv[side]
     cuts = max_distance_mm if max_distance_mm is not None else [None] * len(facing)
     excess, normals_o = [], []
-    for (other, T), cut in zip(facing, cuts, strict=True):
+    for (other, T_femur_other), cut in zip(facing, cuts, strict=True):
         if cut is not None and not np.isfinite(cut):
             cut = None
-        d, n_o = facing_distances(p, nv, other, T, facing_angle_deg, cut)
+        d, n_o = facing_distances(p, nv, other, T_femur_other, facing_angle_deg, cut)
         g = d.min() if len(d) else np.inf
         if cut is not None and not (np.isfinite(g) and g + margin_mm <= cut):
-            d, n_o = facing_distances(p, nv, other, T, facing_angle_deg, None)
+            d, n_o = facing_distances(p, nv, other, T_femur_other, facing_angle_deg, None)
             g = d.min() if len(d) else np.inf
         excess.append(d - g if np.isfinite(g) else d)
         normals_o.append(n_o)

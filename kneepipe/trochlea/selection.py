@@ -546,11 +546,12 @@ def select_surfaces(
     pf_poses = list(T_femur_patella_by_pose)
     pf = _wide_regions(femur, patella, T_femur_patella_by_pose, pf_poses, search, facing_angle_deg)
     s_pf = groove_plane(femur, list(pf.values()), m, base, fallback, dense_spacing_mm)
-    T_pf = T_femur_patella_by_pose
-    out |= _surface(rules, "efc", {extension_pose: pf[extension_pose]}, s_pf, None, patella, T_pf)
-    out |= _surface(rules, "ffc", {flexion_pose: pf[flexion_pose]}, s_pf, None, patella, T_pf)
-    hinge = {p: pf[p] for p in pf_poses if p in hinge_set}
-    out |= _surface(rules, "hinge", hinge, s_pf, None, patella, T_pf)
+    for key, wides in (
+        ("efc", {extension_pose: pf[extension_pose]}),
+        ("ffc", {flexion_pose: pf[flexion_pose]}),
+        ("hinge", {p: pf[p] for p in pf_poses if p in hinge_set}),
+    ):
+        out |= _surface(rules, key, wides, s_pf, None, patella, T_femur_patella_by_pose)
 
     # Tibiofemoral: distal and posterior condyles, one notch plane from their union (rule 2b).
     if tibia is not None:
@@ -577,11 +578,18 @@ def select_surfaces(
                 dense_spacing_mm,
                 (np.asarray(ml_midpoint, float), tf_window_deg),
             )
-        wp = None if ml_midpoint is None else np.asarray(ml_midpoint, dtype=float)
+        window_point = None if ml_midpoint is None else np.asarray(ml_midpoint, dtype=float)
         for key, pose in (("tf_extension", extension_pose), ("tf_flexion", flexion_pose)):
             if pose in tf:
                 out |= _surface(
-                    rules, key, {pose: tf[pose]}, s_tf, wp, tibia, T_femur_tibia_by_pose, band
+                    rules,
+                    key,
+                    {pose: tf[pose]},
+                    s_tf,
+                    window_point,
+                    tibia,
+                    T_femur_tibia_by_pose,
+                    band,
                 )
     order = ["hinge", "efc", "ffc", "tf_extension", "tf_flexion"]
     return {
