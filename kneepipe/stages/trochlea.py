@@ -10,14 +10,15 @@ Writes (atomically)
 
 Poses: the calibration poses sorted by nominal flexion; the lowest is the extension pose (EFC,
 tf_extension), the highest the flexion pose (FFC, tf_flexion). The hinge surfaces are the union of
-the patellar contact regions over the hinge poses (``HINGE_POSES``; see below). The selection and
-fitting rules are in :mod:`kneepipe.trochlea.selection` and :mod:`kneepipe.trochlea.axes`.
+the patellar contact regions over the hinge poses (``trochlea.hinge_poses``; see below). The
+selection and fitting rules are in :mod:`kneepipe.trochlea.selection` and
+:mod:`kneepipe.trochlea.axes`.
 
-Hinge poses. ``"all"`` (default; the paper's hinge covers the trochlear surface the patella
-visits, and ``truth/trochlea.json`` of ``kneepipe synth`` is defined the same way) uses every
-active pose with a registration file; ``"calibration"`` uses only the calibration poses, so that
-no evaluation pose informs a model that is later evaluated at it. A study.yaml setting
-``trochlea.hinge_poses`` is honoured when the config schema has it.
+Hinge poses (``trochlea.hinge_poses``). ``"all"`` (default; the paper's hinge covers the
+trochlear surface the patella visits, and ``truth/trochlea.json`` of ``kneepipe synth`` is
+defined the same way) uses every active pose with a registration file; ``"calibration"`` uses
+only the calibration poses, so that no evaluation pose informs a model that is later evaluated
+at it.
 
 Fits. Each surface gets the free multi-start cylinder of :func:`kneepipe.trochlea.axes.fit_facet`
 unless its free fit is anatomically implausible (radius, angle to the epicondylar axis, axis
@@ -29,12 +30,13 @@ rejected ``"free_fit"``; a fallback is also listed in ``"warnings"``.
 
 Margins. Each side (medial, lateral) of each surface is selected within its own smallest gap +
 ``trochlea.gap_margin_mm`` (a patella riding laterally at EOS_0 is farther from the medial facet);
-a side whose dense patch (after the condylar window) covers less than ``MIN_PATCH_AREA_MM2``
-(150 mm^2) is widened through ``MARGIN_STEPS_MM`` and cut back to the margin at which it just
-covers that area (the vertex count plays no part); gaps and
-margins used are recorded per side in ``selections.json`` (rules 1b-1c and 5-6 of
+a side whose dense patch (after the condylar window) covers less than
+``trochlea.min_patch_area_mm2`` (150 mm^2) is widened through ``trochlea.margin_steps_mm`` and
+cut back to the margin at which it just covers that area (the vertex count plays no part); gaps
+and margins used are recorded per side in ``selections.json`` (rules 1b-1c and 5-6 of
 :mod:`kneepipe.trochlea.selection`; a side facing nothing at a pose has ``side_gap_mm`` and
-``threshold_mm`` null).
+``threshold_mm`` null). Every selection setting is a field of ``trochlea`` (docs/config.md),
+read in :func:`select_and_fit`.
 
 Fit points. Automatic surfaces are fitted to their dense Phong samples (selection rule 6);
 ``fits.json`` records per surface ``"fit_points": "dense" | "vertices"``. ``"vertices"`` (the
@@ -94,8 +96,6 @@ from ..trochlea.axes import (
     fit_policy,
 )
 from ..trochlea.selection import (
-    DENSE_SPACING_MM,
-    MIN_PATCH_AREA_MM2,
     SurfaceSelection,
     select_surfaces,
     vertex_ids_from_patch,
@@ -105,30 +105,13 @@ from .cache import StageConfig, stage_config
 STAGE = "trochlea"
 PER_SUBJECT = True
 
-#: Facing tolerance of the selection rule (deg).
-FACING_ANGLE_DEG = 60.0
-#: Default hinge poses: "all" or "calibration" (overridden by cfg.trochlea.hinge_poses if any).
-HINGE_POSES = "all"
-#: Wider selection margins tried when a single-pose facet has too few vertices (mm).
-MARGIN_STEPS_MM = (4.0, 6.0, 8.0, 10.0)
+#: The user override file in a subject's input folder (schema in the module docstring).
 USER_SELECTIONS = "selections.json"
 
 
 # ------------------------------------------------------------------------------------------
 # contract
 # ------------------------------------------------------------------------------------------
-def _hinge_poses_mode(cfg: Any) -> str:
-    mode = getattr(cfg.trochlea, "hinge_poses", HINGE_POSES)
-    if mode not in ("calibration", "all"):
-        raise InputError(
-            cfg.config_path,
-            f"unknown hinge_poses {mode!r}",
-            "use calibration or all",
-            "trochlea.hinge_poses",
-        )
-    return mode
-
-
 def _calibration_pair(cfg: Any) -> tuple[str, str]:
     cal = sorted(cfg.calibration_poses, key=lambda p: cfg.poses[p].nominal_flexion_deg)
     if len(cal) < 2:
@@ -146,17 +129,32 @@ READS = ("trochlea", "poses")
 
 
 def settings(cfg: Any) -> StageConfig:
-    """The part of the study config this stage reads (validated: two calibration poses, a
-    known ``hinge_poses``)."""
+    """The part of the study config this stage reads, validated.
+
+    Parameters
+    ----------
+    cfg : StudyConfig
+        The study config.
+
+    Returns
+    -------
+    StageConfig
+        The read-only view of :data:`READS` (``trochlea``, ``poses``) that the runner hands to
+        :func:`inputs`, :func:`outputs` and :func:`run` (the stage's cache key).
+
+    Raises
+    ------
+    InputError
+        Fewer than two calibration poses.
+    """
     view = stage_config(cfg, READS, STAGE)
     _calibration_pair(view)
-    _hinge_poses_mode(view)
     return view
 
 
 def _hinge_pose_names(cfg: Any, paths: Any, subject: str) -> list[str]:
     ext, flex = _calibration_pair(cfg)
-    if _hinge_poses_mode(cfg) == "calibration":
+    if cfg.trochlea.hinge_poses == "calibration":
         names = [p for p in cfg.active_poses if p in cfg.calibration_poses]
     else:
         names = [
@@ -168,7 +166,24 @@ def _hinge_pose_names(cfg: Any, paths: Any, subject: str) -> list[str]:
 
 
 def inputs(cfg: Any, paths: Any, subject: str) -> list[Path]:
-    """Files read: canonical meshes and landmarks, registered poses, the user selections."""
+    """The files the stage reads for one subject (hashed for its cache key).
+
+    Parameters
+    ----------
+    cfg : StageConfig
+        :func:`settings` of the study config.
+    paths : StudyPaths
+        The study's paths.
+    subject : str
+        Subject id.
+
+    Returns
+    -------
+    list of Path
+        The canonical femur, patella and tibia meshes and landmarks, the registered poses of the
+        hinge and calibration poses and, when present, the user selections file and the patch
+        meshes it names.
+    """
     files = [paths.canonical_mesh(subject, b) for b in ("femur", "patella", "tibia")]
     files.append(paths.canonical_landmarks(subject))
     ext, flex = _calibration_pair(cfg)
@@ -182,7 +197,22 @@ def inputs(cfg: Any, paths: Any, subject: str) -> list[Path]:
 
 
 def outputs(cfg: Any, paths: Any, subject: str) -> list[Path]:
-    """Files written."""
+    """The files the stage writes for one subject.
+
+    Parameters
+    ----------
+    cfg : StageConfig
+        :func:`settings` of the study config.
+    paths : StudyPaths
+        The study's paths.
+    subject : str
+        Subject id.
+
+    Returns
+    -------
+    list of Path
+        ``trochlea/<s>/fits.json``, ``selections.json`` and ``qc.png``.
+    """
     return [
         paths.trochlea_fits(subject),
         paths.trochlea_selections(subject),
@@ -344,8 +374,8 @@ def select_and_fit(
     femur: Surface,
     patella: Surface,
     tibia: Surface,
-    T_femur_patella: dict[str, np.ndarray],
-    T_femur_tibia: dict[str, np.ndarray],
+    T_femur_patella_by_pose: dict[str, np.ndarray],
+    T_femur_tibia_by_pose: dict[str, np.ndarray],
     landmarks: dict[str, np.ndarray],
     *,
     extension_pose: str,
@@ -360,7 +390,7 @@ def select_and_fit(
     ----------
     femur, patella, tibia : Surface
         Canonical meshes (each in its own mesh frame, mm).
-    T_femur_patella, T_femur_tibia : dict of str to (4, 4) float
+    T_femur_patella_by_pose, T_femur_tibia_by_pose : dict of str to (4, 4) float
         Relative poses of the patella (every pose in ``hinge_poses`` and the two calibration
         poses) and of the tibia (the calibration poses) in the femur mesh frame (mm).
     landmarks : dict of str to (3,) float
@@ -370,7 +400,10 @@ def select_and_fit(
     hinge_poses : list of str
         Poses whose patellar contact forms the hinge surfaces.
     settings : TrochleaSettings
-        ``cfg.trochlea``.
+        ``cfg.trochlea``: the selection settings (``gap_margin_mm``, ``facing_angle_deg``,
+        ``margin_steps_mm``, ``min_patch_area_mm2``, ``dense_spacing_mm``, ``tf_window_deg``,
+        ``side_gap_search_mm``, ``notch_search_mm``) and the fit settings (``min_points``,
+        ``robust``, ``axis_sd_warn_deg``, ``facet_rule``).
     user : dict of str to SurfaceSelection, optional
         User selections replacing the automatic ones.
 
@@ -388,7 +421,6 @@ def select_and_fit(
     """
     st = settings
     lm = landmarks
-    T_fp, T_ft = T_femur_patella, T_femur_tibia
     ext, flex = extension_pose, flexion_pose
     ml_dir = lm["lateral_epicondyle"] - lm["medial_epicondyle"]
     ml_dir = ml_dir / np.linalg.norm(ml_dir)
@@ -397,19 +429,22 @@ def select_and_fit(
         femur,
         patella,
         tibia,
-        T_fp,
-        T_ft,
+        T_femur_patella_by_pose,
+        T_femur_tibia_by_pose,
         extension_pose=ext,
         flexion_pose=flex,
         ml_dir=ml_dir,
         gap_margin_mm=st.gap_margin_mm,
-        facing_angle_deg=FACING_ANGLE_DEG,
+        facing_angle_deg=st.facing_angle_deg,
         hinge_poses=hinge_poses,
         min_points=st.min_points,
-        margin_steps_mm=MARGIN_STEPS_MM,
-        min_area_mm2=MIN_PATCH_AREA_MM2,
-        dense_spacing_mm=DENSE_SPACING_MM,
+        margin_steps_mm=st.margin_steps_mm,
+        min_area_mm2=st.min_patch_area_mm2,
+        dense_spacing_mm=st.dense_spacing_mm,
         ml_midpoint=0.5 * (lm["medial_epicondyle"] + lm["lateral_epicondyle"]),
+        tf_window_deg=st.tf_window_deg,
+        side_gap_search_mm=st.side_gap_search_mm,
+        notch_search_mm=st.notch_search_mm,
     )
     selections.update(user)
 
@@ -457,7 +492,29 @@ def select_and_fit(
 
 
 def run(cfg: Any, paths: Any, subject: str) -> dict:
-    """Select, fit, write ``fits.json``, ``selections.json`` and ``qc.png``; return a summary."""
+    """Select, fit, write ``fits.json``, ``selections.json`` and ``qc.png`` of one subject.
+
+    Parameters
+    ----------
+    cfg : StageConfig
+        :func:`settings` of the study config.
+    paths : StudyPaths
+        The study's paths.
+    subject : str
+        Subject id.
+
+    Returns
+    -------
+    dict
+        Summary: ``subject``, ``surfaces`` (selected vertices per surface), the hinge axis's
+        ``hinge_angle_to_epicondylar_deg`` (deg), ``warnings`` (list of str) and ``seconds``.
+
+    Raises
+    ------
+    InputError
+        A missing or unreadable input, a bad user selections file, or a surface with too few
+        points or whose fit fails (naming the file to check and the fix).
+    """
     t0 = time.perf_counter()
     st = cfg.trochlea
     ext, flex = _calibration_pair(cfg)
@@ -470,14 +527,19 @@ def run(cfg: Any, paths: Any, subject: str) -> dict:
     ml_dir = ml_dir / np.linalg.norm(ml_dir)
 
     hinge_poses = _hinge_pose_names(cfg, paths, subject)
-    T_fp: dict[str, np.ndarray] = {}
-    T_ft: dict[str, np.ndarray] = {}
+    T_femur_patella_by_pose: dict[str, np.ndarray] = {}
+    T_femur_tibia_by_pose: dict[str, np.ndarray] = {}
     for pose in dict.fromkeys([*hinge_poses, ext, flex]):
         bones = ("femur", "patella", "tibia") if pose in (ext, flex) else ("femur", "patella")
-        T_w = read_registered_pose(paths.registered_pose(subject, pose), bones).T_world_bone
-        T_fp[pose] = relative_transform(T_w["femur"], T_w["patella"])
+        registered = read_registered_pose(paths.registered_pose(subject, pose), bones)
+        T_world_bone = registered.T_world_bone
+        T_femur_patella_by_pose[pose] = relative_transform(
+            T_world_bone["femur"], T_world_bone["patella"]
+        )
         if pose in (ext, flex):
-            T_ft[pose] = relative_transform(T_w["femur"], T_w["tibia"])
+            T_femur_tibia_by_pose[pose] = relative_transform(
+                T_world_bone["femur"], T_world_bone["tibia"]
+            )
 
     # User overrides are parsed first so that a bad file fails before the slow part.
     user_path = paths.inputs(subject).folder / USER_SELECTIONS
@@ -487,8 +549,8 @@ def run(cfg: Any, paths: Any, subject: str) -> dict:
             femur,
             patella,
             tibia,
-            T_fp,
-            T_ft,
+            T_femur_patella_by_pose,
+            T_femur_tibia_by_pose,
             lm,
             extension_pose=ext,
             flexion_pose=flex,
@@ -538,7 +600,7 @@ def run(cfg: Any, paths: Any, subject: str) -> dict:
         "mesh": "import/<subject>/femur.ply vertex ids",
         "rules": "kneepipe.trochlea.selection module docstring",
         "gap_margin_mm": st.gap_margin_mm,
-        "facing_angle_deg": FACING_ANGLE_DEG,
+        "facing_angle_deg": st.facing_angle_deg,
         "surfaces": {
             name: {
                 "source": s.source,
@@ -586,7 +648,8 @@ _COLOURS = {
 
 
 def _acs_rotation(lm: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-    """Femur ACS axes (rows x, y, z) and origin in the mesh frame (DESIGN.md Conventions)."""
+    """``R_acs_femur`` (3, 3), rows the femur ACS axes x, y, z in the femur mesh frame, and the
+    ACS origin (3,) in that frame (mm; DESIGN.md Conventions)."""
     origin = 0.5 * (lm["medial_epicondyle"] + lm["lateral_epicondyle"])
     y = lm["hip_centre"] - origin
     y /= np.linalg.norm(y)
@@ -606,12 +669,36 @@ def qc_figure(
     *,
     title: str,
 ) -> Path:
-    """Three orthographic views (femur ACS) of the selections and the axes, as a PNG (atomic)."""
+    """Three orthographic views (femur ACS) of the selections and the axes, as a PNG (atomic).
+
+    Parameters
+    ----------
+    dest : Path
+        The PNG to write.
+    vertices : (V, 3) float
+        Femur mesh vertices (femur mesh frame, mm).
+    selections : dict of str to SurfaceSelection
+        Per surface, the selected vertex ids (drawn).
+    facets : dict of str to FacetFit
+        Per surface, its fit (not drawn; kept for the call's symmetry with :func:`run`).
+    axes : dict of str to dict
+        :func:`~kneepipe.trochlea.axes.axes_from_facets` (femur mesh frame, mm).
+    landmarks : dict of str to (3,) float
+        Femur ``medial_epicondyle``, ``lateral_epicondyle``, ``hip_centre`` (femur mesh frame,
+        mm), which define the ACS of the views.
+    title : str
+        The figure's title.
+
+    Returns
+    -------
+    Path
+        ``dest``.
+    """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    R, origin = _acs_rotation(landmarks)
-    to_acs = lambda p: (np.asarray(p, float) - origin) @ R.T  # noqa: E731
+    R_acs_femur, origin_femur_mm = _acs_rotation(landmarks)
+    to_acs = lambda p: (np.asarray(p, float) - origin_femur_mm) @ R_acs_femur.T  # noqa: E731
     v = to_acs(vertices)
     near = v[:, 1] < np.percentile(v[:, 1], 60) if len(v) > 100 else np.ones(len(v), bool)
     step = max(1, int(near.sum() // 6000))
