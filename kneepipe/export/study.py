@@ -27,6 +27,8 @@ from .. import __version__
 from ..config import BONES, StudyConfig
 from ..errors import InputError
 from ..io.atomic import atomic_path, write_bytes, write_json, write_text
+from ..io.study_files import read_import_side
+from ..io.tables import read_curves
 from ..models import KneeModel
 from ..models.predict import MEASURES, flexion_grid_deg, measures_from_relative_poses
 from ..paths import StudyPaths
@@ -78,17 +80,7 @@ def _curves(paths: StudyPaths, subject: str) -> pd.DataFrame:
     if not path.is_file():
         raise InputError(path, "predict output is missing (the curves the export reproduces)",
                          f"run `kneepipe predict --subject {subject}`")
-    try:
-        frame = pd.read_csv(path, dtype={"subject": str, "pose": str}, keep_default_na=False,
-                            na_values={"value": [""]})
-        frame["tf_flexion_deg"] = frame["tf_flexion_deg"].astype(float)
-        frame["value"] = frame["value"].astype(float)
-        frame["source"] = frame["source"].astype(str)
-        frame["measure"] = frame["measure"].astype(str)
-    except (ValueError, KeyError, pd.errors.ParserError) as exc:
-        raise InputError(path, f"curves.csv is unreadable ({exc})",
-                         f"re-run `kneepipe predict --force --subject {subject}`") from None
-    return frame
+    return read_curves(path, f"re-run `kneepipe predict --force --subject {subject}`")
 
 
 def _check_against_curves(
@@ -106,9 +98,10 @@ def _check_against_curves(
     if not np.array_equal(np.sort(table.index.to_numpy()), knots[on_grid]):
         raise InputError(path, f"model {model_id!r}: the curve's angles are not the models.json "
                          "model's (curves.csv is out of date)", fix, "tf_flexion_deg")
-    T_ft = bone_poses_from_table(tables.tf, acs["femur"], acs["tibia"])[on_grid]
-    T_fp = bone_poses_from_table(tables.pf, acs["femur"], acs["patella"])[on_grid]
-    mine = measures_from_relative_poses(T_ft, T_fp, acs["femur"], acs["tibia"], acs["patella"],
+    T_femur_tibia = bone_poses_from_table(tables.tf, acs["femur"], acs["tibia"])[on_grid]
+    T_femur_patella = bone_poses_from_table(tables.pf, acs["femur"], acs["patella"])[on_grid]
+    mine = measures_from_relative_poses(T_femur_tibia, T_femur_patella, acs["femur"],
+                                        acs["tibia"], acs["patella"],
                                         pf_translations=pf_translations)
     theirs = table.reindex(columns=list(MEASURES)).to_numpy()
     diff = np.abs(mine - theirs)
@@ -139,23 +132,27 @@ def plan_subject(
         that does not match models.json.
     """
     from ..io.artefacts import acs_frames, read_canonical_landmarks
-    from ..stages.predict import load_models, undefined_models
+    from ..io.models_file import read_models_file
+    from ..stages.predict import load_models
 
     models_file = paths.models_file(subject)
     if not models_file.is_file():
         raise InputError(models_file, "calibrate output is missing",
                          f"run `kneepipe calibrate --subject {subject}`")
-    undefined = undefined_models(models_file)
+    calibrated = read_models_file(models_file, subject)
+    undefined = dict(calibrated.undefined)
     ids = list(model_ids) or [m for m in cfg.models.ids if m not in undefined]
     for m in ids:
         if m in undefined:
             raise InputError(models_file, f"model {m!r} is undefined for subject {subject} "
                              f"({undefined[m]})", "export another model (--model ID)",
                              f"undefined.{m}")
-    models = load_models(models_file, ids)
+    models = load_models(models_file, ids, calibrated)
     landmarks = read_canonical_landmarks(paths, subject)
-    T_facs, T_tacs, T_pacs = acs_frames(landmarks, paths.canonical_landmarks(subject))
-    acs = {"femur": T_facs, "tibia": T_tacs, "patella": T_pacs}
+    T_femur_acs, T_tibia_acs, T_patella_acs = acs_frames(
+        landmarks, paths.canonical_landmarks(subject)
+    )
+    acs = {"femur": T_femur_acs, "tibia": T_tibia_acs, "patella": T_patella_acs}
     pole = None
     if into is not None:
         if "superior" not in landmarks.get("patella", {}):
@@ -173,7 +170,7 @@ def plan_subject(
     planned = []
     for m, km in models.items():
         try:
-            tables = knee_tables(km, T_facs, T_tacs, T_pacs, grid)
+            tables = knee_tables(km, T_femur_acs, T_tibia_acs, T_patella_acs, grid)
         except ValueError as exc:
             raise InputError(models_file, f"model {m!r}: {exc}",
                              "export another model (--model ID)", f"tf|pf of {m}") from None
@@ -182,19 +179,7 @@ def plan_subject(
         planned.append(ModelExport(subject, m, km, tables,
                                    paths.export_model(fmt, subject, m, SUFFIXES[fmt])))
     return SubjectExport(subject, planned, meshes, acs, paths.export_dir(fmt, subject), pole,
-                         _side(paths.import_report(subject)))
-
-
-def _side(path: Path) -> str:
-    """The knee's side as import recorded it (``right`` when the report does not say)."""
-    import json
-
-    try:
-        doc = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError):
-        return "right"
-    side = doc.get("side") if isinstance(doc, dict) else None
-    return side if side in ("right", "left") else "right"
+                         read_import_side(paths.import_report(subject), subject))
 
 
 def _mesh_geometry(src: Path, dest: Path) -> tuple[bytes, np.ndarray]:

@@ -1,49 +1,40 @@
-"""Readers of the pipeline's own intermediate artefacts that more than one stage consumes.
+"""Readers of the pipeline's own intermediate artefacts that more than one stage consumes:
+the canonical landmarks (``import/<s>/landmarks.json``) and the registered poses
+(``register/<s>/<pose>.json``).
 
-Each reader names the file and the fix in its :class:`~kneepipe.errors.InputError` (a missing,
-hand-edited or truncated artefact is an input problem of the stage that reads it).
+Each reader names the file, the field and the fix in its :class:`~kneepipe.errors.InputError`
+(a missing, hand-edited or truncated artefact is an input problem of the stage that reads it).
+The other artefacts have a module each, so that a stage's code fingerprint
+(:mod:`kneepipe.stages.cache`) covers only the schemas it reads:
+:mod:`kneepipe.io.trochlea_fits` (``fits.json``), :mod:`kneepipe.io.models_file`
+(``models.json``), :mod:`kneepipe.io.tables` (the tidy kinematics and curves tables) and
+:mod:`kneepipe.io.study_files` (``checks.json``, evaluate's ``meta.json``,
+``excluded_subjects.json``, ``import_report.json``); the base is :mod:`kneepipe.io._schema`.
 """
 
 from __future__ import annotations
 
-import json
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+from pydantic import ConfigDict, Field
 
 from ..errors import InputError
 from ..geometry.transforms import check_transform
 from ..kinematics.acs import acs_from_landmarks
 from ..paths import StudyPaths
+from ._schema import Artefact, ArtefactPart, read_artefact, read_json_artefact, write_artefact
+
+__all__ = [
+    "BoneRegistration", "RegisteredPose", "RegisteredPoseFile", "acs_frames",
+    "read_acs_frames", "read_canonical_landmarks", "read_json_artefact",
+    "read_registered_pose", "read_registered_pose_file", "write_registered_pose",
+]  # fmt: skip
 
 FloatArray = np.ndarray
-
-
-def read_json_artefact(path: Path, what: str, fix: str) -> dict:
-    """The JSON object of an artefact.
-
-    Parameters
-    ----------
-    path : Path
-        The artefact.
-    what : str
-        What it is, for the message ("trochlea fits").
-    fix : str
-        What makes it ("run `kneepipe trochlea --subject S01`").
-
-    Raises
-    ------
-    InputError
-        The file is missing or not valid JSON.
-    """
-    if not path.is_file():
-        raise InputError(path, f"{what} is missing", fix)
-    try:
-        return json.loads(path.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise InputError(path, f"{what} is not valid JSON ({exc})", fix) from None
 
 
 def read_canonical_landmarks(paths: StudyPaths, subject: str) -> dict[str, dict[str, FloatArray]]:
@@ -129,6 +120,90 @@ def read_acs_frames(paths: StudyPaths, subject: str) -> tuple[FloatArray, FloatA
     return acs_frames(landmarks, paths.canonical_landmarks(subject))
 
 
+# ------------------------------------------------------------------------------------------
+# register/<s>/<pose>.json
+# ------------------------------------------------------------------------------------------
+class ViewResidual(ArtefactPart):
+    """Outline residuals of one bone in one view (detector mm at the isocentre plane)."""
+
+    rms_mm: float
+    p95_mm: float
+    n_points: int
+
+
+class PoseUncertainty(ArtefactPart):
+    """Predicted pose uncertainty of a fit (``kneepipe.registration.pose_uncertainty``)."""
+
+    vertex_rms_mm: float
+    rotation_sd_deg: float
+    translation_sd_mm: float
+
+
+class BoneRegistration(ArtefactPart):
+    """One bone's entry of a registered pose.
+
+    The register stage writes every field; readers require only what they use
+    (:func:`read_registered_pose`: ``T_world_bone`` of the bones asked for; the QC table: the
+    flags), so a test study or a hand-made pose file may give less. The diagnostics beyond
+    these (``competitor``: the closest competing minimum) are kept unchecked.
+    """
+
+    model_config = ConfigDict(strict=True, frozen=True, extra="allow")
+
+    T_world_bone: tuple[
+        tuple[float, float, float, float], tuple[float, float, float, float],
+        tuple[float, float, float, float], tuple[float, float, float, float],
+    ] | None = None  # fmt: skip
+    views: dict[str, ViewResidual] = Field(default_factory=dict)
+    iterations: int | None = None
+    converged: bool | None = None
+    seconds: float | None = None
+    flagged: bool = False
+    init: str | None = None
+    flag_reasons: list[str] = Field(default_factory=list)
+    uncertainty: PoseUncertainty | None = None
+    competitor: dict[str, Any] | None = None
+
+
+class RegisteredPoseFile(Artefact):
+    """A whole ``register/<s>/<pose>.json``: bones, plausibility checks, unregistered bones.
+
+    Attributes
+    ----------
+    bones : dict of str to BoneRegistration
+        Per registered bone.
+    checks : dict
+        The pose's plausibility checks (contacts, TF flexion; register stage docstring).
+    missing : dict of str to str
+        Bone -> why it was not registered (a missing outline).
+    """
+
+    WHAT = "registered pose"
+
+    bones: dict[str, BoneRegistration]
+    checks: dict[str, Any] = Field(default_factory=dict)
+    missing: dict[str, str] = Field(default_factory=dict)
+
+
+def read_registered_pose_file(path: Path) -> RegisteredPoseFile:
+    """Read and validate a whole ``register/<s>/<pose>.json``.
+
+    Raises
+    ------
+    InputError
+        Missing, not JSON, or a field that does not match the schema.
+    """
+    return read_artefact(RegisteredPoseFile, path, _REGISTER_FIX, "run `kneepipe register`")
+
+
+def write_registered_pose(path: Path, doc: RegisteredPoseFile | Mapping[str, Any]) -> Path:
+    """Validate and atomically write a ``register/<s>/<pose>.json``."""
+    return write_artefact(RegisteredPoseFile, path, doc)
+
+
+_REGISTER_FIX = "re-run `kneepipe register --force`"
+
+
 @dataclass(frozen=True)
 class RegisteredPose:
     """The bone poses of one ``register/<s>/<pose>.json``.
@@ -150,24 +225,31 @@ def read_registered_pose(
 ) -> RegisteredPose:
     """Read a registered pose, checking that every bone asked for has a rigid transform.
 
+    Parameters
+    ----------
+    path : Path
+        ``register/<s>/<pose>.json``.
+    bones : sequence of str
+        The bones the caller needs.
+
     Raises
     ------
     InputError
-        The file is missing or not JSON, a bone's ``T_world_bone`` is missing or not rigid.
+        The file is missing, not JSON or does not match the schema, a bone asked for is
+        missing or its ``T_world_bone`` is not rigid.
     """
-    doc = read_json_artefact(path, "registered pose", "run `kneepipe register`")
-    entries = doc.get("bones") if isinstance(doc.get("bones"), dict) else {}
+    doc = read_registered_pose_file(path)
     T: dict[str, FloatArray] = {}
     flagged = set()
     for bone in bones:
         field = f"bones.{bone}.T_world_bone"
-        entry = entries.get(bone)
-        if not isinstance(entry, dict) or "T_world_bone" not in entry:
-            raise InputError(path, f"no pose of the {bone}", "re-run `kneepipe register`", field)
+        entry = doc.bones.get(bone)
+        if entry is None or entry.T_world_bone is None:
+            raise InputError(path, f"no pose of the {bone}", _REGISTER_FIX, field)
         try:
-            T[bone] = check_transform(entry["T_world_bone"], f"{bone} T_world_bone")
+            T[bone] = check_transform(np.array(entry.T_world_bone), f"{bone} T_world_bone")
         except ValueError as exc:
-            raise InputError(path, str(exc), "re-run `kneepipe register`", field) from None
-        if entry.get("flagged"):
+            raise InputError(path, str(exc), _REGISTER_FIX, field) from None
+        if entry.flagged:
             flagged.add(bone)
     return RegisteredPose(T, frozenset(flagged))

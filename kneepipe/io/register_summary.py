@@ -8,11 +8,11 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 from pathlib import Path
 
 from ..config import VIEWS, StudyConfig
 from ..paths import StudyPaths
+from .artefacts import read_registered_pose_file
 from .atomic import write_text
 
 SUMMARY_COLUMNS = (
@@ -52,28 +52,19 @@ def write_summary(cfg: StudyConfig, paths: StudyPaths, subjects: list[str] | Non
             f = paths.registered_pose(s, pose)
             if not f.is_file():
                 continue
-            doc = json.loads(f.read_text(encoding="utf-8"))
-            for bone, e in doc.get("bones", {}).items():
-                row = [
-                    s,
-                    pose,
-                    bone,
-                    e["flagged"],
-                    e["converged"],
-                    e["iterations"],
-                    e["seconds"],
-                    e["init"],
-                ]
+            doc = read_registered_pose_file(f)
+            for bone, e in doc.bones.items():
+                row = [s, pose, bone, e.flagged, e.converged, e.iterations, e.seconds, e.init]
                 for v in VIEWS:
-                    fv = e["views"].get(v)
-                    row += [fv["rms_mm"], fv["p95_mm"], fv["n_points"]] if fv else ["", "", 0]
-                u = e.get("uncertainty") or {}
-                row += [u.get("vertex_rms_mm", ""), u.get("rotation_sd_deg", "")]
-                row.append("; ".join(e.get("flag_reasons", [])))
-                c = e.get("competitor") or {}
+                    fv = e.views.get(v)
+                    row += [fv.rms_mm, fv.p95_mm, fv.n_points] if fv else ["", "", 0]
+                u = e.uncertainty
+                row += [u.vertex_rms_mm, u.rotation_sd_deg] if u else ["", ""]
+                row.append("; ".join(e.flag_reasons))
+                c = e.competitor or {}
                 row += [c.get("z", ""), c.get("rotation_deg", ""), c.get("mtre_mm", "")]
                 w.writerow(row)
-            for bone, reason in doc.get("missing", {}).items():
+            for bone, reason in doc.missing.items():
                 blank = [""] * (len(SUMMARY_COLUMNS) - 6)
                 blank[SUMMARY_COLUMNS.index("flag_reasons") - 6] = reason
                 w.writerow([s, pose, bone, True, False, 0, *blank])

@@ -4,14 +4,9 @@ Reads ``register/<s>/<pose>.json`` for every active pose (the measured femur, ti
 poses), ``trochlea/<s>/fits.json`` (fitted axes, femur mesh frame) and
 ``import/<s>/landmarks.json``; writes ``calibrate/<s>/models.json``.
 
-models.json (mm and deg; every transform a 4x4 list, femur mesh frame unless named otherwise)::
-
-    {"subject": "S01", "units": "mm, deg", "frame": "femur mesh frame",
-     "model_ids": ["hinge-hinge", ...], "moving_axis_offset": "interpolate",
-     "calibration": {"poses": [...], "tf_flexion_deg": {pose: deg}, "extension_pose": "EOS_0",
-                     "flexion_pose": "EOS_90"},
-     "tf": {name: {"kind": "tf", "name": name, "params": {...}}},
-     "pf": {name: {"kind": "pf", "name": name, "params": {...}}}}
+models.json: mm and deg, every transform a 4x4 list, femur mesh frame unless named otherwise;
+its schema, reader and writer are :mod:`kneepipe.io.models_file`. fits.json is read with
+:mod:`kneepipe.io.trochlea_fits`, the registered poses with :mod:`kneepipe.io.artefacts`.
 
 The extension and flexion calibration poses are the calibration-role poses of lowest and highest
 nominal flexion (EOS_0 and EOS_90 by default). Poses flagged by registration are used, and listed
@@ -29,14 +24,10 @@ import numpy as np
 from ..config import StudyConfig
 from ..errors import InputError
 from ..geometry.transforms import invert_transform
-from ..io.artefacts import (
-    acs_frames,
-    read_canonical_landmarks,
-    read_json_artefact,
-    read_registered_pose,
-)
-from ..io.atomic import write_json
+from ..io.artefacts import acs_frames, read_canonical_landmarks, read_registered_pose
+from ..io.models_file import write_models_file
 from ..io.opensim_knee import read_knee_translation_splines
+from ..io.trochlea_fits import read_trochlea_fits
 from ..kinematics.jcs import tf_flexion_deg
 from ..log import get_logger
 from ..models import build_available_models, split_model_id
@@ -64,12 +55,12 @@ def settings(cfg: StudyConfig) -> StageConfig:
     return stage_config(cfg, READS, STAGE)
 
 
-def _uses_opensim_knee(cfg: StudyConfig) -> bool:
+def _uses_opensim_knee(cfg: StageConfig) -> bool:
     """A model of models.ids reads the OpenSim knee curves (TF 'delp')."""
     return any(m.partition("-")[0] == "delp" for m in cfg.models.ids)
 
 
-def inputs(cfg: StudyConfig, paths: StudyPaths, subject: str) -> list[Path]:
+def inputs(cfg: StageConfig, paths: StudyPaths, subject: str) -> list[Path]:
     knee = cfg.models.opensim_knee
     osim = [Path(knee)] if knee and _uses_opensim_knee(cfg) else []
     return [
@@ -80,7 +71,7 @@ def inputs(cfg: StudyConfig, paths: StudyPaths, subject: str) -> list[Path]:
     ]
 
 
-def outputs(cfg: StudyConfig, paths: StudyPaths, subject: str) -> list[Path]:
+def outputs(cfg: StageConfig, paths: StudyPaths, subject: str) -> list[Path]:
     return [paths.models_file(subject)]
 
 
@@ -97,38 +88,30 @@ class MeasuredPoses:
     flagged: tuple[str, ...]  # "pose/bone" entries flagged by registration
 
 
-def read_measured_poses(cfg: StudyConfig, paths: StudyPaths, subject: str) -> MeasuredPoses:
+def read_measured_poses(cfg: StageConfig, paths: StudyPaths, subject: str) -> MeasuredPoses:
     """Read ``register/<s>/<pose>.json`` of every active pose (InputError when unusable)."""
     names = tuple(cfg.active_poses)
-    T_ft, T_fp, flagged = [], [], []
+    T_femur_tibia, T_femur_patella, flagged = [], [], []
     for pose in names:
         reg = read_registered_pose(paths.registered_pose(subject, pose), BONES)
-        T = reg.T_world_bone
+        T_world_bone = reg.T_world_bone
         flagged += [f"{pose}/{bone}" for bone in BONES if bone in reg.flagged]
-        inv_f = invert_transform(T["femur"])
-        T_ft.append(inv_f @ T["tibia"])
-        T_fp.append(inv_f @ T["patella"])
-    return MeasuredPoses(names, np.stack(T_ft), np.stack(T_fp), tuple(flagged))
+        T_femur_world = invert_transform(T_world_bone["femur"])
+        T_femur_tibia.append(T_femur_world @ T_world_bone["tibia"])
+        T_femur_patella.append(T_femur_world @ T_world_bone["patella"])
+    return MeasuredPoses(
+        names, np.stack(T_femur_tibia), np.stack(T_femur_patella), tuple(flagged)
+    )
 
 
 def read_axes(paths: StudyPaths, subject: str) -> dict[str, tuple[FloatArray, FloatArray]]:
-    """Fitted axes of fits.json (femur mesh frame, mm); absent axes are simply left out."""
-    path = paths.trochlea_fits(subject)
-    doc = read_json_artefact(path, "trochlea fits", f"run `kneepipe trochlea --subject {subject}`")
-    axes = {}
-    for name, entry in (doc.get("axes") or {}).items():
-        try:
-            m = np.asarray(entry["medial_centre"], dtype=float).reshape(3)
-            lat = np.asarray(entry["lateral_centre"], dtype=float).reshape(3)
-        except (KeyError, TypeError, ValueError):
-            raise InputError(path, "an axis needs medial_centre and lateral_centre [x, y, z]",
-                             "re-run the trochlea stage", f"axes.{name}") from None
-        if np.all(np.isfinite(m)) and np.all(np.isfinite(lat)):
-            axes[name] = (m, lat)
-    return axes
+    """Fitted axes of fits.json (femur mesh frame, mm); axes with non-finite centres are left
+    out (InputError when the file does not match its schema, :mod:`kneepipe.io.trochlea_fits`).
+    """
+    return read_trochlea_fits(paths.trochlea_fits(subject), subject).finite_axes_mm()
 
 
-def calibration_pose_pair(cfg: StudyConfig) -> tuple[str, str]:
+def calibration_pose_pair(cfg: StageConfig) -> tuple[str, str]:
     """(extension, flexion) calibration poses: lowest and highest nominal flexion."""
     cal = sorted(
         (cfg.poses[p].nominal_flexion_deg, p) for p in cfg.calibration_poses
@@ -141,23 +124,25 @@ def calibration_pose_pair(cfg: StudyConfig) -> tuple[str, str]:
 
 
 def calibration_data(
-    cfg: StudyConfig, paths: StudyPaths, subject: str
+    cfg: StageConfig, paths: StudyPaths, subject: str
 ) -> tuple[CalibrationData, tuple[str, ...]]:
     """One subject's :class:`CalibrationData` from the stage inputs, and the flagged poses."""
     poses = read_measured_poses(cfg, paths, subject)
     landmarks = read_canonical_landmarks(paths, subject)
-    T_facs, T_tacs, T_pacs = acs_frames(landmarks, paths.canonical_landmarks(subject))
+    T_femur_acs, T_tibia_acs, T_patella_acs = acs_frames(
+        landmarks, paths.canonical_landmarks(subject)
+    )
     ext, flex = calibration_pose_pair(cfg)
     data = CalibrationData(
         pose_names=poses.pose_names,
-        tf_flexion_deg=tf_flexion_deg(poses.T_femur_tibia, T_facs, T_tacs),
+        tf_flexion_deg=tf_flexion_deg(poses.T_femur_tibia, T_femur_acs, T_tibia_acs),
         T_femur_tibia=poses.T_femur_tibia,
         T_femur_patella=poses.T_femur_patella,
         extension_pose=ext,
         flexion_pose=flex,
-        T_femur_acs=T_facs,
-        T_tibia_acs=T_tacs,
-        T_patella_acs=T_pacs,
+        T_femur_acs=T_femur_acs,
+        T_tibia_acs=T_tibia_acs,
+        T_patella_acs=T_patella_acs,
         landmarks=landmarks,
         axes=read_axes(paths, subject),
         subject=subject,
@@ -188,7 +173,7 @@ def models_document(
     }
 
 
-def run(cfg: StudyConfig, paths: StudyPaths, subject: str) -> dict[str, Any]:
+def run(cfg: StageConfig, paths: StudyPaths, subject: str) -> dict[str, Any]:
     """Calibrate every model of ``cfg.models.ids`` for one subject; write models.json."""
     for m in cfg.models.ids:
         try:
@@ -210,7 +195,7 @@ def run(cfg: StudyConfig, paths: StudyPaths, subject: str) -> dict[str, Any]:
         log.warning("%s: model %s is undefined: %s", subject, m, reason)
     doc = models_document(subject, data, models, cfg.models.moving_axis_offset)
     doc["undefined"] = undefined
-    write_json(paths.models_file(subject), doc)
+    write_models_file(paths.models_file(subject), doc)
     i0, i1 = data.i_ext, data.i_flex
     lengths: dict[str, float] = {}
     try:

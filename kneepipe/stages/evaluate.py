@@ -19,21 +19,28 @@ DESIGN.md "Statistics". Unrounded numbers; the report rounds.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import pandas as pd
 
 import kneepipe
 from kneepipe import qc
 from kneepipe.config import StudyConfig
 from kneepipe.errors import InputError
-from kneepipe.io.artefacts import read_json_artefact
-from kneepipe.io.atomic import write_csv, write_json
-from kneepipe.paths import evaluation_file
+from kneepipe.io.artefacts import read_registered_pose_file
+from kneepipe.io.atomic import write_csv
+from kneepipe.io.models_file import read_models_file
+from kneepipe.io.study_files import (
+    read_evaluation_meta,
+    read_excluded_subjects,
+    read_prediction_checks,
+    write_evaluation_meta,
+)
+from kneepipe.io.tables import read_kinematics
+from kneepipe.io.trochlea_fits import read_trochlea_fits
+from kneepipe.paths import StudyPaths, evaluation_file
 from kneepipe.stats import agreement, anova, posthoc
 
 from .cache import StageConfig, stage_config
@@ -50,75 +57,6 @@ TABLES = (
     "descriptives",
 )
 DEFAULT_EVALUATION_POSES = ("EOS_20", "EOS_45", "EOS_60")
-REQUIRED_COLUMNS = ("subject", "source", "pose", "tf_flexion_deg", "measure", "value")
-
-
-# --------------------------------------------------------------------------------------------
-# Reading
-# --------------------------------------------------------------------------------------------
-def read_kinematics(path: Path) -> pd.DataFrame:
-    """Read and check a tidy kinematics CSV; every problem is an InputError naming the column.
-
-    Returns
-    -------
-    data : pandas.DataFrame
-        Columns ``subject, source, pose`` (str), ``tf_flexion_deg, value`` (float), ``measure``
-        (str); extra columns are kept.
-    """
-    path = Path(path)
-    fix_schema = (
-        "give a CSV with header subject,source,pose,tf_flexion_deg,measure,value "
-        "(documentation: File formats, 'Kinematics table')"
-    )
-    if not path.is_file():
-        raise InputError(
-            path, "kinematics table not found", "run `kneepipe predict` or pass --kinematics FILE"
-        )
-    try:
-        data = pd.read_csv(path, dtype={"subject": str, "source": str, "pose": str, "measure": str})
-    except pd.errors.EmptyDataError:
-        raise InputError(path, "the file is empty", fix_schema) from None
-    except (pd.errors.ParserError, UnicodeDecodeError) as exc:
-        raise InputError(path, f"not a readable CSV ({exc})", fix_schema) from None
-    data.columns = [str(c).strip() for c in data.columns]
-    for col in REQUIRED_COLUMNS:
-        if col not in data.columns:
-            raise InputError(
-                path, f"missing column '{col}' (columns: {list(data.columns)})", fix_schema, col
-            )
-    for col in ("tf_flexion_deg", "value"):
-        unit = "degrees" if col == "tf_flexion_deg" else "mm or degrees"
-        converted = pd.to_numeric(data[col], errors="coerce")
-        bad = converted.isna() & data[col].notna() & (data[col].astype(str).str.strip() != "")
-        if bad.any():
-            row = int(np.flatnonzero(bad.to_numpy())[0])
-            raise InputError(
-                path,
-                f"non-numeric value {data[col].iloc[row]!r} on data row {row + 1}",
-                f"'{col}' must be a number in {unit} (leave it empty when missing)",
-                col,
-            )
-        data[col] = converted.astype(float)
-    for col in ("subject", "source", "measure"):
-        if data[col].isna().any():
-            row = int(np.flatnonzero(data[col].isna().to_numpy())[0])
-            raise InputError(
-                path, f"empty {col} on data row {row + 1}", f"every row needs a {col}", col
-            )
-    if data.empty:
-        raise InputError(path, "the table has no rows", fix_schema)
-    key = ["subject", "source", "pose", "measure"]
-    dup = data[data["pose"].notna()].duplicated(key, keep=False)
-    if dup.any():
-        first = data[data["pose"].notna()][dup].iloc[0]
-        raise InputError(
-            path,
-            f"{int(dup.sum())} rows share (subject, source, pose, measure), e.g. "
-            f"{first['subject']}, {first['source']}, {first['pose']}, {first['measure']}",
-            "keep one value per subject, source, pose and measure",
-            "pose",
-        )
-    return data
 
 
 # --------------------------------------------------------------------------------------------
@@ -305,7 +243,7 @@ def evaluate_file(
             "no subject is left in the statistics: every one was excluded (meta.json excluded "
             "and excluded_poses; the study's report/qc.md says why)"
         )
-    files["meta"] = write_json(out_dir / "meta.json", meta)
+    files["meta"] = write_evaluation_meta(out_dir / "meta.json", meta)
     return files
 
 
@@ -353,7 +291,7 @@ def settings(cfg: StudyConfig) -> StageConfig:
     return stage_config(cfg, READS, STAGE)
 
 
-def _qc_sources(cfg, paths, subjects: list[str]) -> list[Path]:
+def _qc_sources(cfg: StageConfig, paths: StudyPaths, subjects: list[str]) -> list[Path]:
     """The files the QC table is built from: every register pose file and trochlea fit."""
     files = [paths.registered_pose(s, p) for s in subjects for p in cfg.active_poses]
     files += [paths.trochlea_fits(s) for s in subjects]
@@ -362,13 +300,13 @@ def _qc_sources(cfg, paths, subjects: list[str]) -> list[Path]:
     return [f for f in files if f.is_file()]
 
 
-def inputs(cfg, paths, subjects: list[str]) -> list[Path]:
+def inputs(cfg: StageConfig, paths: StudyPaths, subjects: list[str]) -> list[Path]:
     """The study's tidy kinematics table and the flags of every subject (register, trochlea)."""
     extra = [paths.excluded_subjects] if paths.excluded_subjects.is_file() else []
     return [paths.kinematics, *extra, *_qc_sources(cfg, paths, subjects)]
 
 
-def outputs(cfg, paths, subjects: list[str]) -> list[Path]:
+def outputs(cfg: StageConfig, paths: StudyPaths, subjects: list[str]) -> list[Path]:
     """The evaluation tables, meta.json and the QC table."""
     return [evaluation_file(paths.evaluate_dir, n) for n in TABLES] + [
         paths.evaluate_dir / "meta.json",
@@ -376,44 +314,34 @@ def outputs(cfg, paths, subjects: list[str]) -> list[Path]:
     ]
 
 
-def study_qc(cfg, paths, subjects: list[str]) -> qc.Exclusions:
+def study_qc(cfg: StageConfig, paths: StudyPaths, subjects: list[str]) -> qc.Exclusions:
     """The study's findings (register flags, trochlea warnings) and what leaves the statistics."""
     findings: list[qc.Finding] = []
     for s in subjects:
         for pose in cfg.active_poses:
             f = paths.registered_pose(s, pose)
             if f.is_file():
-                findings += qc.register_findings(
-                    s, pose, read_json_artefact(f, "registered pose", "re-run `kneepipe register`")
-                )
+                findings += qc.register_findings(s, pose, read_registered_pose_file(f).document())
         f = paths.trochlea_fits(s)
         if f.is_file():
-            findings += qc.trochlea_findings(
-                s, read_json_artefact(f, "trochlea fits", "re-run `kneepipe trochlea`")
-            )
+            findings += qc.trochlea_findings(s, read_trochlea_fits(f, s).document())
         f = paths.models_file(s)
         if f.is_file():
-            findings += qc.calibrate_findings(
-                s, read_json_artefact(f, "calibrated models", "re-run `kneepipe calibrate`")
-            )
+            findings += qc.calibrate_findings(s, read_models_file(f, s).document())
         f = paths.prediction_checks(s)
         if f.is_file():
-            findings += qc.predict_findings(
-                s, read_json_artefact(f, "prediction checks", "re-run `kneepipe predict`")
-            )
+            findings += qc.predict_findings(s, read_prediction_checks(f, s).document())
     roles = {p: spec.role for p, spec in cfg.poses.items()}
     return qc.decide(findings, roles, cfg.qc.exclude_flagged)
 
 
-def run(cfg, paths, subjects: list[str]) -> dict:
+def run(cfg: StageConfig, paths: StudyPaths, subjects: list[str]) -> dict:
     """Evaluate ``subjects`` of the study; returns a summary.
 
     Subjects that ``kneepipe run`` left out (a unit failed; ``excluded_subjects.json``) are
     recorded in ``meta.json`` with the reason, and the report says so.
     """
-    excluded = {}
-    if paths.excluded_subjects.is_file():
-        excluded = json.loads(paths.excluded_subjects.read_text()).get("excluded", {})
+    excluded = read_excluded_subjects(paths.excluded_subjects)
     decided = study_qc(cfg, paths, list(subjects))
     for s, reason in decided.subjects.items():
         excluded.setdefault(s, f"QC: {reason}")
@@ -432,12 +360,12 @@ def run(cfg, paths, subjects: list[str]) -> dict:
     )
     flags = decided.table[decided.table["kind"] == "flag"]
     n_undefined = int((decided.table["kind"] == "undefined").sum())
-    meta = json.loads(files["meta"].read_text())
+    meta = read_evaluation_meta(files["meta"], "re-run `kneepipe evaluate --force`")
     return {
         "stage": STAGE,
         "files": [str(p) for p in files.values()],
         "n_subjects": len(subjects),
-        "n_subjects_in_statistics": int(meta["n_subjects"]),
+        "n_subjects_in_statistics": meta.n_subjects,
         "qc": {
             "flags": len(flags),
             "warnings": int((decided.table["kind"] == "warning").sum()),

@@ -14,7 +14,6 @@ on it (the models are fitted to poses, not to measures).
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
@@ -24,8 +23,10 @@ import pandas as pd
 from ..config import StudyConfig
 from ..errors import InputError
 from ..io.artefacts import read_acs_frames
-from ..io.atomic import write_csv, write_json
 from ..io.meshes import read_canonical_surface
+from ..io.models_file import CalibratedModels, read_models_file
+from ..io.study_files import write_prediction_checks
+from ..io.tables import read_stage_table, write_table
 from ..models import KneeModel, model_from_dict
 from ..models.base import ModelError, PFModel, TFModel
 from ..models.plausibility import prediction_checks, sideways_checks
@@ -56,7 +57,7 @@ def settings(cfg: StudyConfig) -> StageConfig:
     return stage_config(cfg, READS, STAGE)
 
 
-def inputs(cfg: StudyConfig, paths: StudyPaths, subject: str) -> list[Path]:
+def inputs(cfg: StageConfig, paths: StudyPaths, subject: str) -> list[Path]:
     return [
         paths.models_file(subject),
         *(paths.registered_pose(subject, p) for p in cfg.active_poses),
@@ -66,7 +67,7 @@ def inputs(cfg: StudyConfig, paths: StudyPaths, subject: str) -> list[Path]:
     ]
 
 
-def outputs(cfg: StudyConfig, paths: StudyPaths, subject: str) -> list[Path]:
+def outputs(cfg: StageConfig, paths: StudyPaths, subject: str) -> list[Path]:
     return [
         paths.subject_kinematics(subject),
         paths.subject_curves(subject),
@@ -75,25 +76,42 @@ def outputs(cfg: StudyConfig, paths: StudyPaths, subject: str) -> list[Path]:
 
 
 def undefined_models(path: Path) -> dict[str, str]:
-    """Model id -> reason of the models calibrate could not define (models.json ``undefined``)."""
-    if not path.is_file():
-        return {}
-    try:
-        return dict(json.loads(path.read_text()).get("undefined") or {})
-    except (json.JSONDecodeError, AttributeError, TypeError, ValueError):
-        return {}
+    """Model id -> reason of the models calibrate could not define (models.json ``undefined``).
+
+    Raises
+    ------
+    InputError
+        models.json is missing or does not match its schema (:mod:`kneepipe.io.models_file`).
+    """
+    return dict(read_models_file(path).undefined)
 
 
-def load_models(path: Path, model_ids: list[str]) -> dict[str, KneeModel]:
-    """Rebuild the requested ``<tf>-<pf>`` models from a models.json (InputError if absent)."""
-    if not path.is_file():
-        raise InputError(path, "models.json is missing", "run `kneepipe calibrate`")
+def load_models(
+    path: Path, model_ids: list[str], calibrated: CalibratedModels | None = None
+) -> dict[str, KneeModel]:
+    """Rebuild the requested ``<tf>-<pf>`` models from a models.json.
+
+    Parameters
+    ----------
+    path : Path
+        ``calibrate/<s>/models.json`` (named in errors).
+    model_ids : list of str
+        ``<tf>-<pf>`` ids.
+    calibrated : CalibratedModels, optional
+        The file's document when the caller has read it already.
+
+    Raises
+    ------
+    InputError
+        Missing, not matching its schema, a model not calibrated or its parameters unusable.
+    """
+    doc = calibrated if calibrated is not None else read_models_file(path)
     try:
-        doc = json.loads(path.read_text())
-        tfs = {n: model_from_dict(d) for n, d in doc["tf"].items()}
-        pfs = {n: model_from_dict(d) for n, d in doc["pf"].items()}
-    except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
-        raise InputError(path, f"models.json is unreadable ({exc})", "re-run calibrate") from None
+        tfs = {n: model_from_dict(d.as_dict()) for n, d in doc.tf.items()}
+        pfs = {n: model_from_dict(d.as_dict()) for n, d in doc.pf.items()}
+    except (KeyError, TypeError, ValueError) as exc:
+        raise InputError(path, f"models.json is unreadable ({exc})",
+                         "re-run `kneepipe calibrate --force`") from None
     out = {}
     for m in model_ids:
         tf, _, pf = m.partition("-")
@@ -108,20 +126,23 @@ def load_models(path: Path, model_ids: list[str]) -> dict[str, KneeModel]:
     return out
 
 
-def run(cfg: StudyConfig, paths: StudyPaths, subject: str) -> dict[str, Any]:
+def run(cfg: StageConfig, paths: StudyPaths, subject: str) -> dict[str, Any]:
     """Predict every model at every pose's measured TF flexion and on the curve grid (the
     models calibrate left undefined for the subject have no rows; the summary lists them)."""
-    undefined = undefined_models(paths.models_file(subject))
+    models_path = paths.models_file(subject)
+    calibrated = read_models_file(models_path, subject)
+    undefined = dict(calibrated.undefined)
     wanted = [m for m in cfg.models.ids if m not in undefined]
-    models = load_models(paths.models_file(subject), wanted)
+    models = load_models(models_path, wanted, calibrated)
     poses = read_measured_poses(cfg, paths, subject)
-    T_facs, T_tacs, T_pacs = read_acs_frames(paths, subject)
-    th = tf_flexion_deg(poses.T_femur_tibia, T_facs, T_tacs)
+    T_femur_acs, T_tibia_acs, T_patella_acs = read_acs_frames(paths, subject)
+    th = tf_flexion_deg(poses.T_femur_tibia, T_femur_acs, T_tibia_acs)
     grid = flexion_grid_deg(cfg.models.curve_range_deg, cfg.models.curve_step_deg)
     try:
         kin, curves, gaps = predict_subject(
             subject, models, poses.pose_names, th, poses.T_femur_tibia, poses.T_femur_patella,
-            T_facs, T_tacs, T_pacs, grid, pf_translations=cfg.kinematics.pf_translations,
+            T_femur_acs, T_tibia_acs, T_patella_acs, grid,
+            pf_translations=cfg.kinematics.pf_translations,
         )
     except ModelError as exc:
         raise exc.with_subject(subject) from None
@@ -132,9 +153,9 @@ def run(cfg: StudyConfig, paths: StudyPaths, subject: str) -> dict[str, Any]:
         poses.pose_names,
     )
     checks["implausible"] += sideways_checks(kin, calibration_pose_pair(cfg))
-    write_csv(paths.subject_kinematics(subject), kin)
-    write_csv(paths.subject_curves(subject), curves)
-    write_json(paths.prediction_checks(subject), checks)
+    write_table(paths.subject_kinematics(subject), kin)
+    write_table(paths.subject_curves(subject), curves)
+    write_prediction_checks(paths.prediction_checks(subject), checks)
     return {
         "models": list(models),
         "pf_translations": cfg.kinematics.pf_translations,
@@ -149,19 +170,15 @@ def run(cfg: StudyConfig, paths: StudyPaths, subject: str) -> dict[str, Any]:
     }
 
 
-def gather(cfg: StudyConfig, paths: StudyPaths, subjects: list[str]) -> dict[str, Any]:
+def gather(cfg: StageConfig, paths: StudyPaths, subjects: list[str]) -> dict[str, Any]:
     """Concatenate the per-subject kinematics and curves of ``subjects`` into the study tables."""
     kin, cur = [], []
     for s in subjects:
         for src, dest in ((paths.subject_kinematics(s), kin), (paths.subject_curves(s), cur)):
-            if not src.is_file():
-                raise InputError(src, "per-subject predict output is missing",
-                                 f"run `kneepipe predict --subject {s}`")
-            dest.append(pd.read_csv(src, dtype={"subject": str, "pose": str},
-                                    keep_default_na=False, na_values={"value": [""]}))
+            dest.append(read_stage_table(src, f"run `kneepipe predict --subject {s}`"))
     empty = pd.DataFrame(columns=list(COLUMNS))
     kin_all = pd.concat(kin, ignore_index=True) if kin else empty
     cur_all = pd.concat(cur, ignore_index=True) if cur else empty
-    write_csv(paths.kinematics, kin_all)
-    write_csv(paths.curves, cur_all)
+    write_table(paths.kinematics, kin_all)
+    write_table(paths.curves, cur_all)
     return {"subjects": list(subjects), "rows": len(kin_all), "curve_rows": len(cur_all)}

@@ -86,8 +86,8 @@ from ..geometry.projection import Projection, projection_from_geometry
 from ..geometry.silhouette import SilhouetteMesh, outline_from_mesh
 from ..geometry.transforms import check_transform
 from ..interrupt import checkpoint
-from ..io.artefacts import read_acs_frames
-from ..io.atomic import write_figure, write_json
+from ..io.artefacts import read_acs_frames, write_registered_pose
+from ..io.atomic import write_figure
 from ..kinematics.jcs import PF_MEASURES, measures_from_relative_poses, tf_flexion_deg
 from ..log import get_logger
 from ..paths import StudyPaths
@@ -118,7 +118,7 @@ def settings(cfg: StudyConfig) -> StageConfig:
     return stage_config(cfg, READS, STAGE)
 
 
-def inputs(cfg: StudyConfig, paths: StudyPaths, subject: str) -> list[Path]:
+def inputs(cfg: StageConfig, paths: StudyPaths, subject: str) -> list[Path]:
     """Canonical meshes, outlines and landmarks, and any initial-pose files of the subject."""
     files = [paths.canonical_mesh(subject, b) for b in BONES]
     files.append(paths.canonical_outlines(subject))
@@ -131,7 +131,7 @@ def inputs(cfg: StudyConfig, paths: StudyPaths, subject: str) -> list[Path]:
     return files
 
 
-def outputs(cfg: StudyConfig, paths: StudyPaths, subject: str) -> list[Path]:
+def outputs(cfg: StageConfig, paths: StudyPaths, subject: str) -> list[Path]:
     """One JSON per active pose, and the QC overlays when ``registration.qc_figures``."""
     out = [paths.registered_pose(subject, p) for p in cfg.active_poses]
     if cfg.registration.qc_figures:
@@ -353,7 +353,7 @@ def _register_independent(
     )
 
 
-def run(cfg: StudyConfig, paths: StudyPaths, subject: str) -> dict:
+def run(cfg: StageConfig, paths: StudyPaths, subject: str) -> dict:
     """Register every bone of every active pose of one subject; write JSON and QC (atomic)."""
     t_start = time.perf_counter()
     reg = cfg.registration
@@ -434,7 +434,7 @@ def run(cfg: StudyConfig, paths: StudyPaths, subject: str) -> dict:
         doc: dict[str, Any] = {"bones": bones_out, "checks": checks}
         if missing:
             doc["missing"] = missing
-        write_json(paths.registered_pose(subject, pose), doc)
+        write_registered_pose(paths.registered_pose(subject, pose), doc)
         if reg.qc_figures:
             for view in VIEWS:
                 _qc_figure(
@@ -476,21 +476,22 @@ def _record_pf_changes(
     """
     if isinstance(acs, str) or not {"femur", "patella", "tibia"} <= set(bones_out):
         return
-    W = {b: np.asarray(e["T_world_bone"], dtype=float) for b, e in bones_out.items()}
+    T_world_by_bone = {b: np.asarray(e["T_world_bone"], dtype=float) for b, e in bones_out.items()}
 
-    def pf(world: dict[str, np.ndarray]) -> np.ndarray:
-        inv = np.linalg.inv(world["femur"])
+    def pf(T_world: dict[str, np.ndarray]) -> np.ndarray:
+        T_femur_world = np.linalg.inv(T_world["femur"])
         m = measures_from_relative_poses(
-            inv @ world["tibia"], inv @ world["patella"], *acs, pf_translations=pf_translations
+            T_femur_world @ T_world["tibia"], T_femur_world @ T_world["patella"], *acs,
+            pf_translations=pf_translations,
         )[0]
         return m[: len(PF_MEASURES)]
 
-    base = pf(W)
+    base = pf(T_world_by_bone)
     for bone in ("femur", "patella"):
         comp = bones_out[bone].get("competitor")
         if not comp or comp.get("T_world_bone") is None:
             continue
-        alt = pf({**W, bone: np.asarray(comp["T_world_bone"], dtype=float)})
+        alt = pf({**T_world_by_bone, bone: np.asarray(comp["T_world_bone"], dtype=float)})
         change = alt - base
         angular = np.isin(PF_MEASURES, ("flexion", "rotation", "tilt"))
         change[angular] = (change[angular] + 180.0) % 360.0 - 180.0
@@ -517,17 +518,20 @@ def _plausibility(
     """The pose's ``checks`` entry (bone contacts, TF flexion) and its ``flags`` per bone."""
     if "femur" not in bones_out:
         return {"flags": {}, "note": "femur not registered: no plausibility check"}
-    T_f = np.asarray(bones_out["femur"]["T_world_bone"])
+    T_world_femur = np.asarray(bones_out["femur"]["T_world_bone"])
     contacts = {
-        b: contact(surfaces["femur"], surfaces[b], T_f, np.asarray(bones_out[b]["T_world_bone"]))
+        b: contact(
+            surfaces["femur"], surfaces[b], T_world_femur, np.asarray(bones_out[b]["T_world_bone"])
+        )
         for b in ("patella", "tibia")
         if b in bones_out
     }
     tf_flex = None
     out: dict[str, Any] = {}
     if "tibia" in bones_out and not isinstance(acs, str):
-        T_ft = np.linalg.inv(T_f) @ np.asarray(bones_out["tibia"]["T_world_bone"])
-        tf_flex = float(tf_flexion_deg(T_ft[None], acs[0], acs[1])[0])
+        T_world_tibia = np.asarray(bones_out["tibia"]["T_world_bone"])
+        T_femur_tibia = np.linalg.inv(T_world_femur) @ T_world_tibia
+        tf_flex = float(tf_flexion_deg(T_femur_tibia[None], acs[0], acs[1])[0])
     elif isinstance(acs, str):
         out["note"] = f"TF flexion not checked: {acs}"
     out.update(

@@ -18,7 +18,6 @@ Reads the files written by ``kneepipe evaluate`` (``rmse.csv`` ... ``descriptive
 
 from __future__ import annotations
 
-import json
 from importlib import resources
 from pathlib import Path
 
@@ -29,8 +28,10 @@ from kneepipe.config import VIEWS, StudyConfig
 from kneepipe.errors import InputError
 from kneepipe.io.atomic import write_csv, write_figure, write_text
 from kneepipe.io.html_report import write_html_report
+from kneepipe.io.study_files import read_evaluation_meta
+from kneepipe.io.tables import read_curves, read_kinematics
 from kneepipe.models import leave_one_out_model_ids
-from kneepipe.paths import evaluation_file, report_file
+from kneepipe.paths import StudyPaths, evaluation_file, report_file
 from kneepipe.qc import QC_COLUMNS
 from kneepipe.stats import tables as tb
 
@@ -63,13 +64,7 @@ def read_evaluation(evaluation_dir: Path) -> tuple[dict[str, pd.DataFrame], dict
             frames[name] = pd.DataFrame()
         except pd.errors.ParserError as exc:
             raise InputError(path, f"not a readable CSV ({exc})", fix) from None
-    meta_path = evaluation_dir / "meta.json"
-    if not meta_path.is_file():
-        raise InputError(meta_path, "evaluation meta.json not found", fix)
-    try:
-        meta = json.loads(meta_path.read_text(encoding="utf-8"))
-    except json.JSONDecodeError as exc:
-        raise InputError(meta_path, f"invalid JSON ({exc})", fix) from None
+    meta = read_evaluation_meta(evaluation_dir / "meta.json", fix).document()
     for name in ("rmse", "mean_diff", "predictive", "descriptives"):
         if "category" in frames[name]:
             frames[name]["category"] = frames[name]["category"].fillna("")
@@ -394,29 +389,12 @@ def write_figure3(fig, out_dir: Path) -> dict[str, Path]:
 
 
 def _read_tidy(path: Path, what: str) -> pd.DataFrame:
-    from kneepipe.stages.evaluate import read_kinematics
-
     if not Path(path).is_file():
         raise InputError(
             path, f"{what} not found", f"give an existing {what} or leave the option out"
         )
     if what == "curves table":
-        try:
-            data = pd.read_csv(path, dtype={"subject": str, "source": str, "measure": str})
-        except (pd.errors.EmptyDataError, pd.errors.ParserError) as exc:
-            raise InputError(
-                path, f"not a readable CSV ({exc})", "regenerate it with kneepipe predict"
-            ) from None
-        for col in ("source", "tf_flexion_deg", "measure", "value"):
-            if col not in data:
-                raise InputError(
-                    path, f"missing column '{col}'", "curves.csv has the kinematics columns", col
-                )
-            if col in ("tf_flexion_deg", "value") and not pd.api.types.is_numeric_dtype(data[col]):
-                raise InputError(
-                    path, f"column '{col}' is not numeric", "give numbers in mm / deg", col
-                )
-        return data
+        return read_curves(path, "regenerate it with `kneepipe predict --force`")
     return read_kinematics(path)
 
 
@@ -521,7 +499,7 @@ def settings(cfg: StudyConfig) -> StageConfig:
     return stage_config(cfg, READS, STAGE)
 
 
-def inputs(cfg, paths, subjects: list[str]) -> list[Path]:
+def inputs(cfg: StageConfig, paths: StudyPaths, subjects: list[str]) -> list[Path]:
     """The evaluation tables, meta.json, and predict/curves.csv when it exists."""
     files = [evaluation_file(paths.evaluate_dir, n) for n in EVALUATION_TABLES]
     files.append(paths.evaluate_dir / "meta.json")
@@ -534,7 +512,7 @@ def inputs(cfg, paths, subjects: list[str]) -> list[Path]:
     return files
 
 
-def outputs(cfg, paths, subjects: list[str]) -> list[Path]:
+def outputs(cfg: StageConfig, paths: StudyPaths, subjects: list[str]) -> list[Path]:
     """Every table in three formats and figure3.png / .svg."""
     out = [report_file(paths.report_dir, n, f) for n in TABLE_NAMES for f in FORMATS]
     out += [report_file(paths.report_dir, "qc", f) for f in ("csv", "md")]
@@ -542,7 +520,9 @@ def outputs(cfg, paths, subjects: list[str]) -> list[Path]:
     return out + [report_file(paths.report_dir, "figure3", f) for f in ("png", "svg")]
 
 
-def _pictures(cfg, paths, subjects: list[str]) -> dict[str, list[tuple[str, Path]]]:
+def _pictures(
+    cfg: StageConfig, paths: StudyPaths, subjects: list[str]
+) -> dict[str, list[tuple[str, Path]]]:
     """Per subject: its registration QC overlays and its trochlea picture, where they exist."""
     out = {}
     for s in subjects:
@@ -556,7 +536,7 @@ def _pictures(cfg, paths, subjects: list[str]) -> dict[str, list[tuple[str, Path
     return out
 
 
-def _provenance(cfg, subjects: list[str]) -> dict[str, str]:
+def _provenance(cfg: StageConfig, subjects: list[str]) -> dict[str, str]:
     from kneepipe import __version__
     from kneepipe.config import config_hash
     from kneepipe.numerics import numerics_report
@@ -577,7 +557,7 @@ def _provenance(cfg, subjects: list[str]) -> dict[str, str]:
     }
 
 
-def run(cfg, paths, subjects: list[str]) -> dict:
+def run(cfg: StageConfig, paths: StudyPaths, subjects: list[str]) -> dict:
     """Write the study's report; returns a summary."""
     curves = paths.curves if paths.curves.is_file() else None
     page = {

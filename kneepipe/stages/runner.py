@@ -51,6 +51,7 @@ from ..interrupt import checkpoint
 from ..io.atomic import make_output_folder, write_json
 from ..io.lock import die_with_parent, study_lock
 from ..io.register_summary import write_summary as write_register_summary
+from ..io.study_files import write_excluded_subjects
 from ..log import get_logger
 from ..numerics import numerics_report
 from ..paths import StudyPaths
@@ -377,7 +378,7 @@ def _run_study_locked(
     if study_stages:
         ok_subjects, excluded = _subjects_for_study(paths, subjects, results)
         if not opts.dry_run:
-            write_json(paths.excluded_subjects, {"excluded": excluded})
+            write_excluded_subjects(paths.excluded_subjects, excluded)
         blocked = ""
         for stage in study_stages:
             if blocked:

@@ -83,6 +83,7 @@ from ..geometry.transforms import relative_transform
 from ..io.artefacts import read_json_artefact, read_registered_pose
 from ..io.atomic import write_figure, write_json
 from ..io.meshes import read_canonical_surface
+from ..io.trochlea_fits import write_trochlea_fits
 from ..trochlea.axes import (
     AXIS_SURFACES,
     CENTRE_SENSITIVITY_WARN_MM_PER_MM,
@@ -551,7 +552,7 @@ def run(cfg: Any, paths: Any, subject: str) -> dict:
         },
     }
     write_json(paths.trochlea_selections(subject), sel_doc)
-    write_json(paths.trochlea_fits(subject), fits_doc)
+    write_trochlea_fits(paths.trochlea_fits(subject), fits_doc)
     qc_figure(
         paths.trochlea_qc(subject),
         femur.vertices,
