@@ -33,7 +33,10 @@ from pydantic import BaseModel, ConfigDict, PrivateAttr, ValidationError
 from ..errors import InputError
 from .atomic import dumps_json, write_text
 
-__all__ = ["Artefact", "ArtefactPart", "read_artefact", "read_json_artefact", "write_artefact"]
+__all__ = [
+    "Artefact", "ArtefactPart", "parse_json", "read_artefact", "read_json_artefact",
+    "write_artefact",
+]  # fmt: skip
 
 A = TypeVar("A", bound="Artefact")
 #: the key a future format change adds to the files it writes (absent: version 1)
@@ -64,6 +67,32 @@ class Artefact(ArtefactPart):
         return _in_order_of(out, self._read) if self._read is not None else out
 
 
+def parse_json(
+    path: Path, text: str, problem: str = "not valid JSON", fix: str = "fix the JSON syntax"
+) -> Any:
+    """The parsed JSON of a file's text (the one JSON parser of kneepipe's readers).
+
+    Parameters
+    ----------
+    path : Path
+        The file, named in the error.
+    text : str
+        Its text.
+    problem, fix : str
+        The words of the error ("not valid JSON", "fix the JSON syntax"); the parser's own
+        message (its first 100 characters: line and column) follows ``problem``.
+
+    Raises
+    ------
+    InputError
+        The text is not JSON (or nested too deeply to parse).
+    """
+    try:
+        return json.loads(text)
+    except (ValueError, RecursionError) as exc:
+        raise InputError(path, f"{problem} ({str(exc)[:100]})", fix) from None
+
+
 def read_json_artefact(path: Path, what: str, fix: str) -> Any:
     """The parsed JSON of an artefact (the one JSON reader of the pipeline's own files).
 
@@ -85,9 +114,10 @@ def read_json_artefact(path: Path, what: str, fix: str) -> Any:
     if not path.is_file():
         raise InputError(path, f"{what} is missing", fix)
     try:
-        return json.loads(path.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
         raise InputError(path, f"{what} is not valid JSON ({exc})", fix) from None
+    return parse_json(path, text, f"{what} is not valid JSON", fix)
 
 
 def read_artefact(cls: type[A], path: Path, fix: str, missing_fix: str | None = None) -> A:

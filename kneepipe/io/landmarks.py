@@ -33,7 +33,6 @@ from __future__ import annotations
 import csv
 import difflib
 import io
-import json
 import math
 from collections.abc import Mapping
 from pathlib import Path
@@ -43,6 +42,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from kneepipe.errors import InputError
+from kneepipe.io._schema import parse_json
 from kneepipe.io.atomic import write_json
 from kneepipe.kinematics.landmarks import LANDMARKS, landmark_point
 
@@ -140,13 +140,6 @@ def _decode(path: Path) -> str:
     return text
 
 
-def _load_json(path: Path, text: str) -> Any:
-    try:
-        return json.loads(text)
-    except (ValueError, RecursionError) as exc:
-        raise InputError(path, f"invalid JSON: {str(exc)[:120]}", "fix the JSON syntax") from None
-
-
 def _group(
     path: Path, rows: list[tuple[str, str, list[float], str]]
 ) -> dict[str, dict[str, FloatArray]]:
@@ -194,8 +187,8 @@ def _to_ras(pt: list[float], system: str) -> list[float]:
 # ---------------------------------------------------------------------------------------------
 # readers
 # ---------------------------------------------------------------------------------------------
-def _read_json(path: Path) -> tuple[Landmarks, dict[str, dict[str, str]] | None]:
-    doc = _load_json(path, _decode(path))
+def _landmarks_from_json(path: Path) -> tuple[Landmarks, dict[str, dict[str, str]] | None]:
+    doc = parse_json(path, _decode(path), "invalid JSON")
     if not isinstance(doc, dict):
         raise InputError(path, "the top level must be an object", 'write {"landmarks": {...}}')
     if "units" in doc and doc["units"] != "mm":
@@ -321,7 +314,7 @@ def _read_fcsv(path: Path) -> Landmarks:
 
 
 def _read_mrk_json(path: Path) -> Landmarks:
-    doc = _load_json(path, _decode(path))
+    doc = parse_json(path, _decode(path), "invalid JSON")
     if not isinstance(doc, dict) or not isinstance(doc.get("markups"), list):
         raise InputError(
             path, "not a Slicer markups file", "expected {'markups': [...]}", "markups"
@@ -374,7 +367,7 @@ def read_landmark_file(path: str | Path) -> tuple[Landmarks, dict[str, dict[str,
     if name.endswith(".mrk.json"):
         landmarks = _read_mrk_json(path)
     elif name.endswith(".json"):
-        landmarks, sources = _read_json(path)
+        landmarks, sources = _landmarks_from_json(path)
     elif name.endswith(".csv"):
         landmarks = _read_csv(path)
     elif name.endswith(".fcsv"):

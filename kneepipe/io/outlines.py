@@ -60,7 +60,6 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 import math
 import warnings
 from dataclasses import dataclass, field
@@ -71,6 +70,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..errors import InputError
+from ._schema import parse_json
 
 MIN_POINTS = 10
 #: Refuse outlines that would resample to more points than this (a unit error, not a bone).
@@ -164,7 +164,9 @@ def read_outline(
     if sfx == ".csv":
         outline = _read_csv(path, default_pixel_mm)
     elif sfx == ".json":
-        outline = _read_json(path, default_pixel_mm, {"view": view, "bone": bone, "pose": pose})
+        outline = _outline_from_json(
+            path, default_pixel_mm, {"view": view, "bone": bone, "pose": pose}
+        )
     elif sfx in IMAGE_SUFFIXES:
         px = mask_pixel_mm if mask_pixel_mm is not None else default_pixel_mm
         outline = _read_mask(path, px)
@@ -436,14 +438,10 @@ def _read_csv(path: Path, default_pixel_mm: float | None) -> Outline:
     return Outline(polylines, closed, path.name, units, pixel_mm)
 
 
-def _read_json(path: Path, default_pixel_mm: float | None, expected: dict[str, str | None]
-               ) -> Outline:
-    text = _read_text(path)
-    try:
-        doc = json.loads(text)
-    except (json.JSONDecodeError, RecursionError, ValueError) as exc:
-        raise InputError(path, f"not valid JSON ({str(exc)[:100]})",
-                         "fix the JSON syntax") from None
+def _outline_from_json(
+    path: Path, default_pixel_mm: float | None, expected: dict[str, str | None]
+) -> Outline:
+    doc = parse_json(path, _read_text(path))
     if not isinstance(doc, dict):
         raise InputError(path, "expected a JSON object with 'polylines'",
                          'write {"units": "mm", "closed": false, "polylines": [[[u, v], ...]]}')
@@ -496,12 +494,7 @@ def _read_mask(path: Path, default_pixel_mm: float | None) -> Outline:
     side = mask_sidecar_path(path)
     meta: dict[str, Any] = {}
     if side.is_file():
-        text = _read_text(side)
-        try:
-            meta = json.loads(text)
-        except (json.JSONDecodeError, RecursionError, ValueError) as exc:
-            raise InputError(side, f"not valid JSON ({str(exc)[:100]})",
-                             "fix the JSON syntax") from None
+        meta = parse_json(side, _read_text(side))
         if not isinstance(meta, dict):
             raise InputError(side, "expected a JSON object",
                              'write {"pixel_mm": ..., "c0": ..., "r0": ...}')

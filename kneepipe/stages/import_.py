@@ -69,6 +69,7 @@ from ..config import BONES, SIDES, VIEWS, StudyConfig
 from ..errors import InputError
 from ..geometry.transforms import mirror_matrix
 from ..io.atomic import write_json
+from ..io.canonical_outlines import write_canonical_outlines
 from ..io.landmarks import read_landmarks
 from ..io.meshes import MeshReport, decimated, read_mesh, write_mesh
 from ..io.outlines import Outline, read_outline
@@ -101,12 +102,12 @@ def settings(cfg: StudyConfig) -> StageConfig:
     return stage_config(cfg, READS, STAGE)
 
 
-def inputs(cfg: StudyConfig, paths: StudyPaths, subject: str) -> list[Path]:
+def inputs(cfg: StageConfig, paths: StudyPaths, subject: str) -> list[Path]:
     """Every input file of the subject except ``truth/``."""
     return paths.inputs(subject).all_files()
 
 
-def outputs(cfg: StudyConfig, paths: StudyPaths, subject: str) -> list[Path]:
+def outputs(cfg: StageConfig, paths: StudyPaths, subject: str) -> list[Path]:
     """The canonical files written for ``subject``."""
     return [
         *(paths.canonical_mesh(subject, b) for b in BONES),
@@ -116,7 +117,7 @@ def outputs(cfg: StudyConfig, paths: StudyPaths, subject: str) -> list[Path]:
     ]
 
 
-def run(cfg: StudyConfig, paths: StudyPaths, subject: str) -> dict[str, Any]:
+def run(cfg: StageConfig, paths: StudyPaths, subject: str) -> dict[str, Any]:
     """Import one subject; returns ``{"summary": one line, ...}``.
 
     Raises
@@ -180,7 +181,7 @@ class ImportedSubject:
         )
 
 
-def import_subject(cfg: StudyConfig, paths: StudyPaths, subject: str) -> ImportedSubject:
+def import_subject(cfg: StageConfig, paths: StudyPaths, subject: str) -> ImportedSubject:
     """Read and validate every input of ``subject``; return the canonical data in memory.
 
     Raises
@@ -254,7 +255,7 @@ def mirror_record() -> dict[str, Any]:
     }
 
 
-def _resolve_side(cfg: StudyConfig, inp: SubjectInputs, subject: str) -> tuple[str, str, list[str]]:
+def _resolve_side(cfg: StageConfig, inp: SubjectInputs, subject: str) -> tuple[str, str, list[str]]:
     notes: list[str] = []
     yaml_side = None
     if inp.subject_yaml.is_file():
@@ -291,7 +292,7 @@ def _resolve_side(cfg: StudyConfig, inp: SubjectInputs, subject: str) -> tuple[s
 
 
 def _read_meshes(
-    cfg: StudyConfig, inp: SubjectInputs
+    cfg: StageConfig, inp: SubjectInputs
 ) -> tuple[
     dict[str, trimesh.Trimesh],
     dict[str, MeshReport],
@@ -349,7 +350,7 @@ def _read_meshes(
 
 
 def _label_for(
-    cfg: StudyConfig, volume: Any, bone: str, path: Path
+    cfg: StageConfig, volume: Any, bone: str, path: Path
 ) -> tuple[int | None, str | None]:
     """The bone's label value (and segment name): by segment name in a 3D Slicer segmentation
     unless study.yaml sets ``import.label_map`` itself, else from ``import.label_map``."""
@@ -385,7 +386,7 @@ def _decimate(
 
 
 def _read_outlines(
-    cfg: StudyConfig, inp: SubjectInputs, dicom: dict[str, dict[str, Any]]
+    cfg: StageConfig, inp: SubjectInputs, dicom: dict[str, dict[str, Any]]
 ) -> dict[str, dict[str, dict[str, Outline]]]:
     out: dict[str, dict[str, dict[str, Outline]]] = {}
     suffixes = "/".join(OUTLINE_SUFFIXES)
@@ -738,7 +739,8 @@ def _write_subject(paths: StudyPaths, subject: str, imported: ImportedSubject) -
         # the same file names as the final folder, inside the temporary folder
         for bone in BONES:
             write_mesh(tmp / paths.canonical_mesh(subject, bone).name, imported.meshes[bone])
-        write_json(tmp / paths.canonical_outlines(subject).name, outlines_dict(imported))
+        write_canonical_outlines(tmp / paths.canonical_outlines(subject).name,
+                                 outlines_dict(imported))
         write_json(
             tmp / paths.canonical_landmarks(subject).name,
             {"units": "mm", "landmarks": imported.landmarks, "source": imported.landmark_sources},

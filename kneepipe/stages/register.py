@@ -88,6 +88,7 @@ from ..geometry.transforms import check_transform
 from ..interrupt import checkpoint
 from ..io.artefacts import read_acs_frames, write_registered_pose
 from ..io.atomic import write_figure
+from ..io.canonical_outlines import read_canonical_outlines
 from ..kinematics.jcs import PF_MEASURES, measures_from_relative_poses, tf_flexion_deg
 from ..log import get_logger
 from ..paths import StudyPaths
@@ -151,15 +152,8 @@ def _load_mesh(path: Path) -> SilhouetteMesh:
 
 
 def _load_outlines(path: Path) -> dict:
-    if not path.is_file():
-        raise InputError(path, "canonical outlines missing", "run `kneepipe import` first")
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-        return data["outlines"]
-    except (ValueError, KeyError, TypeError) as exc:
-        raise InputError(
-            path, f"invalid outlines file ({exc})", "re-run `kneepipe import`", "outlines"
-        ) from exc
+    """``{pose: {view: {bone: {"closed", "polylines", ...}}}}`` of a canonical outlines.json."""
+    return read_canonical_outlines(path).document()["outlines"]
 
 
 def _load_init(path: Path) -> dict[str, np.ndarray]:

@@ -50,6 +50,7 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
 from kneepipe import qc  # noqa: E402
+from kneepipe.io.tables import read_kinematics  # noqa: E402
 from kneepipe.models import build_available_models  # noqa: E402
 from kneepipe.models.predict import flexion_grid_deg, predict_subject  # noqa: E402
 from kneepipe.stages import calibrate, evaluate  # noqa: E402
@@ -78,7 +79,7 @@ def unit(measure: str) -> str:
 # --------------------------------------------------------------------------------------------
 def pipeline_table(cfg, paths, subjects: list[str]) -> tuple[pd.DataFrame, qc.Exclusions]:
     """The study's kinematics table and what its QC takes out of the statistics."""
-    data = evaluate.read_kinematics(paths.kinematics)
+    data = read_kinematics(paths.kinematics)
     data = data[data["subject"].isin(subjects)]
     decided = evaluate.study_qc(cfg, paths, subjects)
     return qc.drop_excluded(data, decided), decided

@@ -38,6 +38,8 @@ import pandas as pd  # noqa: E402
 import trimesh  # noqa: E402
 
 from kneepipe.config import BONES, load_config  # noqa: E402
+from kneepipe.io.artefacts import read_registered_pose_file  # noqa: E402
+from kneepipe.io.tables import read_kinematics  # noqa: E402
 from kneepipe.paths import StudyPaths  # noqa: E402
 from kneepipe.registration.ambiguity import pose_distance  # noqa: E402
 
@@ -79,7 +81,7 @@ def bone_pose_table(cfg, paths: StudyPaths) -> pd.DataFrame:
             f = paths.registered_pose(s, pose)
             if not f.is_file():
                 continue
-            doc = json.loads(f.read_text())
+            doc = read_registered_pose_file(f).document()
             for bone, e in doc["bones"].items():
                 rot, mtre = pose_distance(
                     verts[bone], np.asarray(truth[pose][bone]), np.asarray(e["T_world_bone"])
@@ -103,7 +105,7 @@ def bone_pose_table(cfg, paths: StudyPaths) -> pd.DataFrame:
 
 
 def pf_table(cfg, paths: StudyPaths, bones: pd.DataFrame) -> pd.DataFrame:
-    kin = pd.read_csv(paths.kinematics)
+    kin = read_kinematics(paths.kinematics)
     kin = kin[(kin.source == "EOS") & kin.measure.isin(PF)]
     truth = pd.concat(
         [pd.read_csv(paths.inputs(s).truth_dir / "kinematics.csv") for s in kin.subject.unique()]

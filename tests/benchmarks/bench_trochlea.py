@@ -48,7 +48,8 @@ REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO))
 
 from kneepipe.geometry.fits import cylinder_from_points  # noqa: E402
-from kneepipe.io.artefacts import read_registered_pose  # noqa: E402
+from kneepipe.io.artefacts import read_registered_pose, read_registered_pose_file  # noqa: E402
+from kneepipe.io.trochlea_fits import read_trochlea_fits  # noqa: E402
 
 try:
     from skspatial.objects import Cylinder
@@ -413,7 +414,7 @@ def study_fits(study: Path) -> None:
         if not fits_path.is_file():
             print(f"{s}: no {fits_path.name} (the stage failed or did not run): skipped")
             continue
-        fits = json.loads(fits_path.read_text())
+        fits = read_trochlea_fits(fits_path, s).document()
         truth = json.loads((paths.inputs(s).truth_dir / "trochlea.json").read_text())
         flagged_inputs = registration_flags(cfg, paths, s)
         for name, axis in fits["axes"].items():
@@ -481,7 +482,6 @@ def study_fits(study: Path) -> None:
 
 def registration_flags(cfg, paths, subject: str) -> list[str]:
     """``"<pose> <bone>"`` of every flagged registration at the subject's calibration poses."""
-    import json
 
     from kneepipe.stages import trochlea as stage
 
@@ -489,8 +489,8 @@ def registration_flags(cfg, paths, subject: str) -> list[str]:
     for pose in stage._calibration_pair(cfg):
         f = paths.registered_pose(subject, pose)
         if f.is_file():
-            for bone, b in json.loads(f.read_text())["bones"].items():
-                if b.get("flagged"):
+            for bone, b in read_registered_pose_file(f).bones.items():
+                if b.flagged:
                     out.append(f"{pose} {bone}")
     return out
 

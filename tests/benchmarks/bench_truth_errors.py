@@ -19,6 +19,7 @@ REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO))
 
 from kneepipe.config import StudyConfig, load_config  # noqa: E402
+from kneepipe.io.tables import read_kinematics  # noqa: E402
 from kneepipe.paths import StudyPaths  # noqa: E402
 
 PF = ["ml", "ap", "si", "flexion", "rotation", "tilt"]
@@ -53,7 +54,7 @@ def rmse_table(kin: pd.DataFrame, truth: pd.DataFrame, poses, measures) -> pd.Da
 
 def main() -> None:
     cfg, paths = run_study(sys.argv)
-    kin = pd.read_csv(paths.kinematics)
+    kin = read_kinematics(paths.kinematics)
     truth = pd.concat(
         [pd.read_csv(paths.inputs(s).truth_dir / "kinematics.csv") for s in kin["subject"].unique()]
     )

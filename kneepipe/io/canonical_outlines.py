@@ -1,0 +1,53 @@
+"""``import/<s>/outlines.json``: the imported outlines, as register reads them (reader and writer).
+
+Schema (detector mm referred to the isocentre plane, ``(u, v)``; docs/contributing.md)::
+
+    {"outlines": {pose: {view: {bone: {"closed": bool, "polylines": [[[u, v], ...], ...],
+                                      "source": str}}}},
+     "mirrored": bool, "mirror": {...} | null, "units": "mm", "frame": "detector_isocentre",
+     "spacing_mm": float}
+
+``outlines`` is the contract; the other keys describe the import and are optional when reading
+(a test study may give the outlines alone).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, Literal
+
+from ._schema import Artefact, ArtefactPart, read_artefact, write_artefact
+
+
+class OutlineEntry(ArtefactPart):
+    """One bone's outline in one view: polylines of ``(u, v)`` points (mm)."""
+
+    closed: bool
+    polylines: list[list[tuple[float, float]]]
+    source: str | None = None
+
+
+class CanonicalOutlines(Artefact):
+    """A subject's ``import/<s>/outlines.json`` (module docstring)."""
+
+    WHAT = "canonical outlines"
+
+    outlines: dict[str, dict[str, dict[str, OutlineEntry]]]
+    mirrored: bool | None = None
+    mirror: dict[str, Any] | None = None
+    units: Literal["mm"] = "mm"
+    frame: Literal["detector_isocentre"] = "detector_isocentre"
+    spacing_mm: float | None = None
+
+
+def read_canonical_outlines(path: Path, subject: str | None = None) -> CanonicalOutlines:
+    """Read and validate an ``outlines.json`` (InputError naming the field and the fix)."""
+    who = f" --subject {subject}" if subject else ""
+    return read_artefact(CanonicalOutlines, path, f"re-run `kneepipe import --force{who}`",
+                         f"run `kneepipe import{who}` first")
+
+
+def write_canonical_outlines(path: Path, doc: CanonicalOutlines | Mapping[str, Any]) -> Path:
+    """Validate and atomically write an ``outlines.json``."""
+    return write_artefact(CanonicalOutlines, path, doc)
