@@ -642,9 +642,28 @@ def _require_stage(stage: str) -> Any:
     help="Projection model of the rendered outlines.",
 )
 @click.option("--masks", is_flag=True, help="Also write binary outline masks (PNG).")
+@click.option(
+    "--images",
+    is_flag=True,
+    help="Also render the radiographs (eos/<pose>/<view>.dcm; about a minute per subject).",
+)
+@click.option(
+    "--image-format",
+    type=click.Choice(["dicom", "tiff"]),
+    default="dicom",
+    show_default=True,
+    help="Radiograph file format (TIFF with a JSON sidecar; DICOM needs kneepipe[dicom]).",
+)
 @click.option("--quiet/--verbose", "quiet", default=None, help="Less or more output.")
 def synth(
-    out: Path, n_subjects: int, seed: int, projection: str, masks: bool, quiet: bool | None
+    out: Path,
+    n_subjects: int,
+    seed: int,
+    projection: str,
+    masks: bool,
+    images: bool,
+    image_format: str,
+    quiet: bool | None,
 ) -> None:
     """Generate a synthetic lunge cohort with ground truth in OUT.
 
@@ -660,6 +679,11 @@ def synth(
         sys.exit(StageNotBuilt.exit_code)
     with _exit_on_error():
         folders = generate_cohort(out, n_subjects, seed, projection=projection, write_masks=masks)
+        if images:
+            from .synth.radiograph import render_cohort
+
+            written = render_cohort(out, seed, image_format=image_format)
+            click.echo(f"wrote {len(written)} radiograph(s)", err=True)
     click.echo(f"wrote {len(folders)} subject(s) and {out / 'study.yaml'}", err=True)
 
 

@@ -126,15 +126,40 @@ def path_length_image(
     n_r = np.maximum(r_hi - r_lo + 1, 0)
     pairs = n_c * n_r
     image = np.zeros(grid.n_rows * grid.n_cols)
-    for idx in _chunks(pairs, PAIRS_PER_CHUNK):
+    chunks = _chunks(pairs, PAIRS_PER_CHUNK)
+    if not chunks:
+        return image.reshape(grid.n_rows, grid.n_cols)
+    # the rays of the pixels any triangle can reach: a window of the grid
+    some = pairs > 0
+    row0, row1 = r_lo[some].min(), r_hi[some].max() + 1
+    col0, col1 = c_lo[some].min(), c_hi[some].max() + 1
+    rays = _ray_frames(projection, grid, slice(row0, row1), slice(col0, col1))
+    width = col1 - col0
+    for idx in chunks:
         k = pairs[idx]
         t_of = np.repeat(idx, k)
         local = np.arange(k.sum()) - np.repeat(np.cumsum(k) - k, k)
-        cols = c_lo[t_of] + local % n_c[t_of]
         rows = r_lo[t_of] + local // n_c[t_of]
-        signed_t = _signed_crossings(tri[t_of], cols, rows, projection, grid)
-        np.add.at(image, rows * grid.n_cols + cols, signed_t)
+        cols = c_lo[t_of] + local % n_c[t_of]
+        ray = (rows - row0) * width + (cols - col0)
+        signed_t = _signed_crossings(tri[t_of], *(r[ray] for r in rays))
+        image += np.bincount(rows * grid.n_cols + cols, weights=signed_t, minlength=image.size)
     return image.reshape(grid.n_rows, grid.n_cols)
+
+
+def _ray_frames(
+    projection: Projection, grid: DetectorGrid, rows: slice, cols: slice
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """Per pixel of the window ``rows`` x ``cols`` (flattened, row-major): the ray's origin on
+    the source, its unit direction ``d`` and two unit vectors ``e1``, ``e2`` across it,
+    ``(e1, e2, d)`` right-handed."""
+    uu, vv = np.meshgrid(grid.u_mm[cols], grid.v_mm[rows])
+    origin, d = projection.back_project(np.column_stack([uu.ravel(), vv.ravel()]))
+    across = np.cross(d, np.array([0.0, 0.0, 1.0]))
+    flat = np.linalg.norm(across, axis=1) < 1e-9  # a vertical ray (no view has one)
+    across[flat] = np.cross(d[flat], np.array([1.0, 0.0, 0.0]))
+    e1 = across / np.linalg.norm(across, axis=1, keepdims=True)
+    return origin, d, e1, np.cross(d, e1)
 
 
 def _chunks(pairs: NDArray[np.int64], budget: int) -> list[NDArray[np.int64]]:
@@ -147,43 +172,31 @@ def _chunks(pairs: NDArray[np.int64], budget: int) -> list[NDArray[np.int64]]:
 
 
 def _signed_crossings(
-    tri: FloatArray,
-    cols: NDArray[np.int64],
-    rows: NDArray[np.int64],
-    projection: Projection,
-    grid: DetectorGrid,
+    tri: FloatArray, origin: FloatArray, d: FloatArray, e1: FloatArray, e2: FloatArray
 ) -> FloatArray:
-    """``+t`` (leaving), ``-t`` (entering) or 0 (missing) for each (triangle, pixel) pair.
+    """``+t`` (leaving), ``-t`` (entering) or 0 (missing) for each (triangle, ray) pair.
 
-    ``tri`` (k, 3, 3) world mm; the ray from the projection's source through the pixel centre;
-    ``t`` in mm from the source. The test is done in the plane across the ray, with the 2-D
-    edge functions of the triangle's vertices (exactly antisymmetric in floating point, so two
-    triangles sharing an edge see it with opposite signs) and, where a ray passes exactly
-    through an edge or a vertex (marching-cubes vertices lie on grid planes, pixel rows too),
-    a simulation-of-simplicity tie-break: the ray is taken shifted by ``(eps, eps^2)``, so
-    that exactly one of the triangles around the edge or vertex counts it.
+    ``tri`` (k, 3, 3) world mm; each ray (``origin``, unit ``d``, across it ``e1``, ``e2``:
+    (k, 3)); ``t`` in mm from the source. The test is done in the plane across the ray, with
+    the 2-D edge functions of the triangle's vertices (exactly antisymmetric in floating
+    point, so two triangles sharing an edge see it with opposite signs) and, where a ray
+    passes exactly through an edge or a vertex (marching-cubes vertices lie on grid planes,
+    pixel rows too), a simulation-of-simplicity tie-break: the ray is taken shifted by
+    ``(eps, eps^2)``, so that exactly one of the triangles around the edge or vertex counts it.
     """
-    u = (cols - grid.c0) * grid.pixel_mm
-    v = (grid.r0 - rows) * grid.pixel_mm
-    origin, d = projection.back_project(np.column_stack([u, v]))
-    across = np.cross(d, np.array([0.0, 0.0, 1.0]))
-    flat = np.linalg.norm(across, axis=1) < 1e-9  # a vertical ray (no view has one)
-    across[flat] = np.cross(d[flat], np.array([1.0, 0.0, 0.0]))
-    e1 = across / np.linalg.norm(across, axis=1, keepdims=True)
-    e2 = np.cross(d, e1)  # (e1, e2, d) right-handed: 2-D area = outward normal . d
     rel = tri - origin[:, None, :]
     x = np.einsum("kvi,ki->kv", rel, e1)
     y = np.einsum("kvi,ki->kv", rel, e2)
     z = np.einsum("kvi,ki->kv", rel, d)
-    edges = [_edge_sign(x[:, i], y[:, i], x[:, j], y[:, j]) for i, j in ((1, 2), (2, 0), (0, 1))]
-    w = [x[:, i] * y[:, j] - y[:, i] * x[:, j] for i, j in ((1, 2), (2, 0), (0, 1))]
-    area = w[0] + w[1] + w[2]
+    ends = ((1, 2), (2, 0), (0, 1))
+    edges = [_edge_sign(x[:, i], y[:, i], x[:, j], y[:, j]) for i, j in ends]
+    w = [x[:, i] * y[:, j] - y[:, i] * x[:, j] for i, j in ends]
+    area = w[0] + w[1] + w[2]  # (e1, e2, d) right-handed: area = outward normal . d
     hit = (area != 0) & (
         ((edges[0] > 0) & (edges[1] > 0) & (edges[2] > 0))
         | ((edges[0] < 0) & (edges[1] < 0) & (edges[2] < 0))
     )
-    safe = np.where(hit, area, 1.0)
-    t = (w[0] * z[:, 0] + w[1] * z[:, 1] + w[2] * z[:, 2]) / safe
+    t = (w[0] * z[:, 0] + w[1] * z[:, 1] + w[2] * z[:, 2]) / np.where(hit, area, 1.0)
     return np.where(hit & (t > 0.0), np.sign(area) * t, 0.0)
 
 

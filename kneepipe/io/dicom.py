@@ -224,3 +224,77 @@ def _pair(path: Path, value: Any, kw: str) -> tuple[float, float] | None:
         raise InputError(path, f"{kw} must be two positive numbers", "fix the DICOM header",
                          field=kw)
     return (items[0], items[1])
+
+
+def write_eos_dicom(
+    path: str | Path,
+    pixels: NDArray[np.uint16],
+    *,
+    pixel_mm: float,
+    source_isocentre_mm: float,
+    source_detector_mm: float,
+    rescale_slope: float = 1.0,
+    rescale_intercept: float = 0.0,
+    description: str = "kneepipe synthetic EOS radiograph",
+) -> Path:
+    """Write a 16-bit EOS-like radiograph as a DICOM DX image (atomically).
+
+    Parameters
+    ----------
+    path : str or Path
+    pixels : (rows, columns) uint16
+        Stored values, row 0 at the top.
+    pixel_mm : float
+        Pitch at the isocentre plane (``PixelSpacing``); ``ImagerPixelSpacing`` is written as
+        ``pixel_mm * D / f`` (the detector-plane pitch), so either reading gives ``pixel_mm``.
+    source_isocentre_mm, source_detector_mm : float
+        f and D (``DistanceSourceToIsocenter``, ``DistanceSourceToDetector``).
+    rescale_slope, rescale_intercept : float
+        ``RescaleSlope`` / ``RescaleIntercept``: what a stored value means.
+    description : str
+        ``SeriesDescription``. No patient attribute is written.
+
+    Raises
+    ------
+    InputError
+        pydicom missing (with the fix).
+    """
+    try:
+        from pydicom.dataset import Dataset, FileMetaDataset
+        from pydicom.uid import ExplicitVRLittleEndian, generate_uid
+    except ImportError as exc:
+        raise InputError(path, "writing DICOM needs pydicom",
+                         'pip install "kneepipe[dicom]"') from exc
+    from io import BytesIO
+
+    from .atomic import write_bytes
+
+    image = np.ascontiguousarray(pixels, dtype=np.uint16)
+    meta = FileMetaDataset()
+    meta.MediaStorageSOPClassUID = "1.2.840.10008.5.1.4.1.1.1.1"  # digital X-ray, presentation
+    meta.MediaStorageSOPInstanceUID = generate_uid()
+    meta.TransferSyntaxUID = ExplicitVRLittleEndian
+    ds = Dataset()
+    ds.file_meta = meta
+    ds.SOPClassUID = meta.MediaStorageSOPClassUID
+    ds.SOPInstanceUID = meta.MediaStorageSOPInstanceUID
+    ds.Modality = "DX"
+    ds.SeriesDescription = description
+    ds.PixelSpacing = [float(pixel_mm), float(pixel_mm)]
+    imager = float(pixel_mm) * source_detector_mm / source_isocentre_mm
+    ds.ImagerPixelSpacing = [imager, imager]
+    ds.DistanceSourceToIsocenter = float(source_isocentre_mm)
+    ds.DistanceSourceToDetector = float(source_detector_mm)
+    ds.RescaleSlope = float(rescale_slope)
+    ds.RescaleIntercept = float(rescale_intercept)
+    ds.Rows, ds.Columns = image.shape
+    ds.SamplesPerPixel = 1
+    ds.PhotometricInterpretation = "MONOCHROME2"
+    ds.BitsAllocated = 16
+    ds.BitsStored = 16
+    ds.HighBit = 15
+    ds.PixelRepresentation = 0
+    ds.PixelData = image.tobytes()
+    buffer = BytesIO()
+    ds.save_as(buffer, enforce_file_format=True)
+    return write_bytes(path, buffer.getvalue())
