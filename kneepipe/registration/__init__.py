@@ -5,7 +5,9 @@ files and calls these.
 
 * :class:`ViewData` (traced points of one view) and :func:`outline_residuals`: the cost
   (:mod:`.cost`);
-* :func:`refine_pose`: Levenberg-Marquardt with a documented stopping rule (:mod:`.optimise`);
+* :func:`refine_pose`: Levenberg-Marquardt with a documented stopping rule (:mod:`.optimise`),
+  its options (iterations, tolerance, Huber scale, outline error model) one
+  :class:`RefineOptions` shared by every entry point;
   :func:`refine_correlated`: the final re-fit with the outline error correlation estimated from
   the residuals (:func:`estimate_error_model`; feasible generalised least squares);
 * :func:`auto_register`: registration with no initial pose, :func:`register_from`: from a given
@@ -31,6 +33,7 @@ from .init import (
 from .optimise import (
     ERROR_CORRELATED_FRACTION,
     ERROR_CORRELATION_MM,
+    RefineOptions,
     RegistrationResult,
     ViewFit,
     estimate_error_model,
@@ -46,6 +49,7 @@ from .placement import translate_to_outlines
 __all__ = [
     "ERROR_CORRELATED_FRACTION",
     "ERROR_CORRELATION_MM",
+    "RefineOptions",
     "RegistrationResult",
     "Residuals",
     "ViewData",

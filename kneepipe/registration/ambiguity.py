@@ -32,7 +32,7 @@ the others when their ``z`` before refinement is below ``REFINE_BELOW_Z``.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -40,7 +40,17 @@ from numpy.typing import NDArray
 from ..geometry.silhouette import SilhouetteMesh
 from ..geometry.transforms import rotation_angle_rad
 from .cost import ViewData
-from .optimise import ESTIMATE_MIN_FRACTION, RegistrationResult, estimate_error_model, refine_pose
+from .optimise import (
+    DEFAULT_REFINE,
+    ERROR_CORRELATED_FRACTION,
+    ERROR_CORRELATION_MM,
+    ESTIMATE_MIN_FRACTION,
+    FTOL,
+    RefineOptions,
+    RegistrationResult,
+    estimate_error_model,
+    refine_pose,
+)
 
 FloatArray = NDArray[np.float64]
 
@@ -160,8 +170,7 @@ def closest_competitor(
     best: RegistrationResult,
     minima: Sequence[RegistrationResult],
     *,
-    robust_scale_mm: float = 1.0,
-    refine_kw: dict | None = None,
+    options: RefineOptions = DEFAULT_REFINE,
 ) -> Competitor | None:
     """The distinct competing minimum with the smallest separation, or None when there is none.
 
@@ -174,16 +183,27 @@ def closest_competitor(
     minima : sequence of RegistrationResult
         Every refinement of the search (``info["minima"]`` of
         :func:`kneepipe.registration.auto_register`).
-    robust_scale_mm : float
-        Huber scale of the cost (mm).
-    refine_kw : dict, optional
-        Options of :func:`kneepipe.registration.refine_pose` for refining the competitors
-        (the search's tolerance and iteration limits).
+    options : RefineOptions
+        The search's options: its Huber scale (mm) scores the minima, and the competitors are
+        refined with its iteration limits and tolerance under the independent-error cost (the
+        fixed error model and ``ftol`` are replaced by none and ``FTOL``: the full stopping rule).
+
+    Returns
+    -------
+    Competitor or None
+        The competing minimum with the smallest separation ``z``, poses ``T_world_bone``
+        (bone-mesh frame -> world, mm); None when the winner has no residuals or no distinct
+        minimum survives its refinement.
     """
     if best.residuals is None:
         return None
-    kw = dict(refine_kw or {}, robust_scale_mm=robust_scale_mm, pre_align=False)
-    kw.pop("ftol", None)
+    robust_scale_mm = options.robust_scale_mm
+    competing = replace(
+        options,
+        ftol=FTOL,
+        error_correlation_mm=ERROR_CORRELATION_MM,
+        error_correlated_fraction=ERROR_CORRELATED_FRACTION,
+    )
     error_model = estimate_error_model(best.residuals, views, robust_scale_mm)
     cands = [
         (separation(best, c, views, robust_scale_mm, error_model), c)
@@ -195,7 +215,7 @@ def closest_competitor(
     for k, (z_coarse, cand) in enumerate(cands):
         if k > 0 and z_coarse >= REFINE_BELOW_Z:
             break
-        alt = refine_pose(smesh, views, cand.T_world_bone, **kw)
+        alt = refine_pose(smesh, views, cand.T_world_bone, options=competing, pre_align=False)
         rot, mtre = pose_distance(smesh.vertices, best.T_world_bone, alt.T_world_bone)
         if rot < DISTINCT_DEG and mtre < DISTINCT_MM:  # refined into the winner's basin
             continue

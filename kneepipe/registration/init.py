@@ -52,17 +52,13 @@ from scipy.spatial.transform import Rotation
 from ..geometry.silhouette import SilhouetteMesh
 from ..geometry.transforms import rotation_angle_rad
 from .cost import ViewData
-from .optimise import (
-    ERROR_CORRELATED_FRACTION,
-    ERROR_CORRELATION_MM,
-    TOLERANCE_MM,
-    RegistrationResult,
-    refine_pose,
-)
+from .optimise import DEFAULT_REFINE, RefineOptions, RegistrationResult, refine_pose
 from .placement import open_end_gap_uv, translate_to_outlines
 
 FloatArray = NDArray[np.float64]
-
+#: Flat-cost test (``RefineOptions.ftol``) of the search's candidate refinements and restarts:
+#: a coarse stop, the winner is then refined with the caller's ``options.ftol``.
+SEARCH_FTOL = 1e-3
 
 
 def outline_direction_world(views: Sequence[ViewData]) -> FloatArray:
@@ -198,7 +194,7 @@ def _polish(
     smesh: SilhouetteMesh,
     views: Sequence[ViewData],
     best: RegistrationResult,
-    kw: dict,
+    options: RefineOptions,
     angle_deg: float,
     minima: list[RegistrationResult] | None = None,
 ) -> tuple[RegistrationResult, int]:
@@ -223,7 +219,7 @@ def _polish(
             D = np.eye(4)
             D[:3, :3] = R
             D[:3, 3] = c - R @ c
-            res = refine_pose(smesh, views, D @ T, **kw)
+            res = refine_pose(smesh, views, D @ T, options=options)
             n += 1
             if minima is not None:
                 minima.append(res)
@@ -235,10 +231,13 @@ def _polish(
 
 
 def _finish(
-    smesh: SilhouetteMesh, views: Sequence[ViewData], best: RegistrationResult, kw_full: dict
+    smesh: SilhouetteMesh,
+    views: Sequence[ViewData],
+    best: RegistrationResult,
+    options: RefineOptions,
 ) -> RegistrationResult:
     """Refine the winner with the full stopping rule; iterations add up over its chain."""
-    final = refine_pose(smesh, views, best.T_world_bone, pre_align=False, **kw_full)
+    final = refine_pose(smesh, views, best.T_world_bone, options=options, pre_align=False)
     if final.cost > best.cost:  # cannot happen by construction (accepted steps only lower it)
         final = dataclasses.replace(best, iterations=0, evaluations=0)
     final.iterations += best.iterations
@@ -262,23 +261,24 @@ def auto_register(
     smesh: SilhouetteMesh,
     views: Sequence[ViewData],
     *,
+    options: RefineOptions = DEFAULT_REFINE,
     n_starts: int = 24,
     n_refine: int = 3,
     extra_rotations: Sequence[ArrayLike] = (),
     flag_rms_mm: float = 1.0,
-    max_iterations: int = 60,
-    tolerance_mm: float = TOLERANCE_MM,
-    robust_scale_mm: float = 1.0,
     polish_deg: float = 20.0,
-    error_correlation_mm: float = ERROR_CORRELATION_MM,
-    error_correlated_fraction: float = ERROR_CORRELATED_FRACTION,
 ) -> RegistrationResult:
     """Register a bone with no initial pose (see the module docstring).
 
     Parameters
     ----------
     smesh : SilhouetteMesh
+        The bone (bone-mesh frame, mm).
     views : sequence of ViewData
+        One or two views with traced points (detector mm).
+    options : RefineOptions
+        Options of every refinement (:func:`refine_pose`); the candidates and restarts stop
+        at ``SEARCH_FTOL``, the winner's final refinement at ``options.ftol``.
     n_starts : int
         Orientations per long-axis direction (half per sign of the axis).
     n_refine : int
@@ -286,12 +286,9 @@ def auto_register(
     extra_rotations : sequence of (3, 3) float
         More candidate orientations (e.g. the neighbouring pose's result), always refined first.
     flag_rms_mm : float
-        RMS above which the fallback search runs.
-    max_iterations, tolerance_mm, robust_scale_mm, error_correlation_mm, \
-    error_correlated_fraction :
-        Passed to :func:`refine_pose`.
+        RMS (mm) above which the fallback search runs.
     polish_deg : float
-        Rotation of the restarts around the winner (step 6 of the module docstring).
+        Rotation of the restarts around the winner (deg; step 6 of the module docstring).
 
     Returns
     -------
@@ -307,14 +304,7 @@ def auto_register(
     t0 = time.perf_counter()
     n_spin = max(n_starts // 2, 2)
     elongated = _elongated(smesh)
-    kw_full = dict(
-        max_iterations=max_iterations,
-        tolerance_mm=tolerance_mm,
-        robust_scale_mm=robust_scale_mm,
-        error_correlation_mm=error_correlation_mm,
-        error_correlated_fraction=error_correlated_fraction,
-    )
-    kw = dict(kw_full, ftol=1e-3)  # candidates and restarts: coarse stop, winner refined after
+    search = dataclasses.replace(options, ftol=SEARCH_FTOL)  # winner refined after
     best: RegistrationResult | None = None
     minima: list[RegistrationResult] = []
     n_scored = n_refined = 0
@@ -341,19 +331,19 @@ def auto_register(
             starts = [scored[i][1] for i in range(len(extra_rotations))]
         starts += _distinct_best(scored, n_refine if elongated and tier == 0 else 2 * n_refine)
         for T_start in starts:
-            res = refine_pose(smesh, views, T_start, **kw)
+            res = refine_pose(smesh, views, T_start, options=search)
             n_refined += 1
             minima.append(res)
             if best is None or res.cost < best.cost:
                 best = res
         if best is not None:
-            best, n_more = _polish(smesh, views, best, kw, polish_deg, minima)
+            best, n_more = _polish(smesh, views, best, search, polish_deg, minima)
             n_refined += n_more
         if best is not None and best.converged and best.rms_mm <= flag_rms_mm:
             break
     if best is None:  # pragma: no cover - at least one candidate is always refined
         raise RuntimeError("no candidate pose was refined")
-    best = _finish(smesh, views, best, kw_full)
+    best = _finish(smesh, views, best, options)
     n_refined += 1
     best.init = "auto"
     best.info = {
@@ -370,12 +360,8 @@ def register_from(
     views: Sequence[ViewData],
     T_start: ArrayLike,
     *,
-    max_iterations: int = 60,
-    tolerance_mm: float = TOLERANCE_MM,
-    robust_scale_mm: float = 1.0,
+    options: RefineOptions = DEFAULT_REFINE,
     polish_deg: float = 20.0,
-    error_correlation_mm: float = ERROR_CORRELATION_MM,
-    error_correlated_fraction: float = ERROR_CORRELATED_FRACTION,
 ) -> RegistrationResult:
     """Register from a given start (init file, neighbouring pose): refine, polish, refine again.
 
@@ -385,12 +371,14 @@ def register_from(
     Parameters
     ----------
     smesh : SilhouetteMesh
+        The bone (bone-mesh frame, mm).
     views : sequence of ViewData
+        One or two views with traced points (detector mm).
     T_start : (4, 4) float
-        Starting pose, bone-mesh -> world, mm.
-    max_iterations, tolerance_mm, robust_scale_mm, error_correlation_mm, \
-    error_correlated_fraction :
-        Passed to :func:`refine_pose`.
+        Starting pose ``T_world_bone``: bone-mesh frame -> world, mm.
+    options : RefineOptions
+        As for :func:`auto_register`: the first refinement and the restarts stop at
+        ``SEARCH_FTOL``, the final one at ``options.ftol``.
     polish_deg : float
         Rotation of the polishing restarts (deg).
 
@@ -399,17 +387,10 @@ def register_from(
     RegistrationResult
         ``info`` holds the number of refinements and ``minima`` (as for :func:`auto_register`).
     """
-    kw_full = dict(
-        max_iterations=max_iterations,
-        tolerance_mm=tolerance_mm,
-        robust_scale_mm=robust_scale_mm,
-        error_correlation_mm=error_correlation_mm,
-        error_correlated_fraction=error_correlated_fraction,
-    )
-    kw = dict(kw_full, ftol=1e-3)
-    best = refine_pose(smesh, views, T_start, **kw)
+    search = dataclasses.replace(options, ftol=SEARCH_FTOL)
+    best = refine_pose(smesh, views, T_start, options=search)
     minima = [best]
-    best, n = _polish(smesh, views, best, kw, polish_deg, minima)
-    best = _finish(smesh, views, best, kw_full)
+    best, n = _polish(smesh, views, best, search, polish_deg, minima)
+    best = _finish(smesh, views, best, options)
     best.info = {"refined": n + 2, "minima": minima}
     return best

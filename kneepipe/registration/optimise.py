@@ -84,7 +84,7 @@ The size of a step is the largest displacement it gives any point of the bone,
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -110,6 +110,72 @@ TOLERANCE_MM = 1e-2
 #: (:func:`refine_correlated`, ``registration.estimate_outline_error``; module docstring).
 ERROR_CORRELATION_MM = 0.0
 ERROR_CORRELATED_FRACTION = 0.75
+
+
+@dataclass(frozen=True)
+class RefineOptions:
+    """Options of one Levenberg-Marquardt refinement, shared by the registration entry points.
+
+    :func:`refine_pose`, :func:`refine_correlated`,
+    :func:`kneepipe.registration.auto_register`, :func:`kneepipe.registration.register_from`
+    and :func:`kneepipe.registration.ambiguity.closest_competitor` take one of these; the
+    defaults are those of study.yaml ``registration`` (``kneepipe.config.RegistrationSettings``).
+    Validated on construction (ValueError naming the field).
+
+    Attributes
+    ----------
+    max_iterations : int
+        Most accepted LM steps (the fit also stops after ``3 * max_iterations`` evaluations).
+    tolerance_mm : float
+        Step size (largest displacement of any bone point, mm) below which the fit has
+        converged (stopping rule of the module docstring; default ``TOLERANCE_MM``).
+    robust_scale_mm : float
+        Huber scale ``k`` of the cost (mm).
+    ftol : float
+        Relative cost change that counts as flat (stopping rule; default ``FTOL``). The
+        automatic search stops its many candidate refinements at ``SEARCH_FTOL`` and refines the
+        winner with this one.
+    sample_mm, cell_mm : float
+        Outline sampling of the projected mesh (mm;
+        :func:`kneepipe.geometry.silhouette.outline_from_mesh`).
+    error_correlation_mm : float
+        Correlation length of the FIXED outline error model (mm, :meth:`ViewData.whitener`);
+        0 (default ``ERROR_CORRELATION_MM``) = independent errors. Views without
+        ``polyline_id`` are never whitened. :func:`refine_correlated` replaces both error-model
+        fields by the model it estimates.
+    error_correlated_fraction : float
+        Fraction of the outline error variance that is correlated, in [0, 1).
+    """
+
+    max_iterations: int = 60
+    tolerance_mm: float = TOLERANCE_MM
+    robust_scale_mm: float = 1.0
+    ftol: float = FTOL
+    sample_mm: float = 0.25
+    cell_mm: float = 0.35
+    error_correlation_mm: float = ERROR_CORRELATION_MM
+    error_correlated_fraction: float = ERROR_CORRELATED_FRACTION
+
+    def __post_init__(self) -> None:
+        checks = (
+            ("max_iterations", self.max_iterations >= 1, ">= 1"),
+            ("tolerance_mm", self.tolerance_mm > 0, "> 0"),
+            ("robust_scale_mm", self.robust_scale_mm > 0, "> 0"),
+            ("ftol", self.ftol >= 0, ">= 0"),
+            ("sample_mm", self.sample_mm > 0, "> 0"),
+            ("cell_mm", self.cell_mm > 0, "> 0"),
+            ("error_correlation_mm", self.error_correlation_mm >= 0, ">= 0"),
+            ("error_correlated_fraction", 0 <= self.error_correlated_fraction < 1, "in [0, 1)"),
+        )
+        for name, ok, need in checks:
+            if not ok:
+                raise ValueError(
+                    f"RefineOptions.{name} must be {need}, got {getattr(self, name)!r}"
+                )
+
+
+#: The default options (study.yaml defaults), the default argument of every entry point.
+DEFAULT_REFINE = RefineOptions()
 
 
 def whitened(
@@ -233,15 +299,8 @@ def refine_pose(
     views: Sequence[ViewData],
     T_init: ArrayLike,
     *,
-    max_iterations: int = 60,
-    tolerance_mm: float = TOLERANCE_MM,
-    robust_scale_mm: float = 1.0,
-    sample_mm: float = 0.25,
-    cell_mm: float = 0.35,
+    options: RefineOptions = DEFAULT_REFINE,
     pre_align: bool = True,
-    ftol: float = FTOL,
-    error_correlation_mm: float = ERROR_CORRELATION_MM,
-    error_correlated_fraction: float = ERROR_CORRELATED_FRACTION,
     initial_residuals: Residuals | None = None,
 ) -> RegistrationResult:
     """Refine a pose by Levenberg-Marquardt (see the module docstring).
@@ -253,25 +312,14 @@ def refine_pose(
     views : sequence of ViewData
         One or two views with traced points (detector mm).
     T_init : (4, 4) float
-        Starting pose, bone-mesh -> world, mm.
-    max_iterations : int
-        Most accepted LM steps.
-    tolerance_mm : float
-        Step size (largest bone displacement, mm) below which the fit has converged.
-    robust_scale_mm : float
-        Huber scale (mm).
-    sample_mm, cell_mm : float
-        Outline sampling (:func:`kneepipe.geometry.silhouette.outline_from_mesh`).
+        Starting pose ``T_world_bone``: bone-mesh frame -> world, mm.
+    options : RefineOptions
+        Iteration limits, stopping rule, Huber scale, outline sampling and the fixed outline
+        error model (correlation 0 = independent errors).
     pre_align : bool
         First shift the start by a few translation-only 2-D ICP steps
         (:func:`kneepipe.registration.placement.translate_to_outlines`), kept when it lowers
         the cost: widens the capture range in translation at the price of about two evaluations.
-    ftol : float
-        Relative cost change that counts as flat (stopping rule; default ``FTOL``). The automatic
-        search uses 1e-3 for its many candidate refinements, then refines the winner with FTOL.
-    error_correlation_mm, error_correlated_fraction : float
-        Outline error model (:meth:`ViewData.whitener`); correlation 0 = independent errors.
-        Views without ``polyline_id`` are never whitened.
     initial_residuals : Residuals, optional
         :func:`outline_residuals` (with Jacobian, same sampling) already computed at ``T_init``
         about its bone centroid, e.g. ``RegistrationResult.residuals`` of a previous fit: saves
@@ -280,16 +328,16 @@ def refine_pose(
     Returns
     -------
     RegistrationResult
+        ``T_world_bone`` the found pose (bone-mesh frame -> world, mm), with the stopping
+        rule's ``converged``, the counts and the covariance of the final step.
     """
     if not views or any(len(v.points_uv_mm) == 0 for v in views):
         raise ValueError("views must be non-empty and every view needs traced points")
-    if max_iterations < 1 or tolerance_mm <= 0 or robust_scale_mm <= 0:
-        raise ValueError("need max_iterations >= 1, tolerance_mm > 0, robust_scale_mm > 0")
-    if not (error_correlation_mm >= 0 and 0 <= error_correlated_fraction < 1):
-        raise ValueError("need error_correlation_mm >= 0 and 0 <= error_correlated_fraction < 1")
     T = np.array(T_init, dtype=float)
-    k = float(robust_scale_mm)
-    wk = (k, float(error_correlation_mm), float(error_correlated_fraction))
+    max_iterations, tolerance_mm, ftol = options.max_iterations, options.tolerance_mm, options.ftol
+    sample_mm, cell_mm = options.sample_mm, options.cell_mm
+    k = float(options.robust_scale_mm)
+    wk = (k, float(options.error_correlation_mm), float(options.error_correlated_fraction))
 
     def evaluate(
         T_: FloatArray, res_: Residuals | None = None
@@ -516,12 +564,7 @@ def refine_correlated(
     views: Sequence[ViewData],
     T_fit: ArrayLike,
     *,
-    max_iterations: int = 60,
-    tolerance_mm: float = TOLERANCE_MM,
-    robust_scale_mm: float = 1.0,
-    sample_mm: float = 0.25,
-    cell_mm: float = 0.35,
-    ftol: float = FTOL,
+    options: RefineOptions = DEFAULT_REFINE,
     residuals: Residuals | None = None,
 ) -> RegistrationResult:
     """Re-fit a converged independent-error pose with the outline error model estimated from it.
@@ -535,10 +578,15 @@ def refine_correlated(
 
     Parameters
     ----------
+    smesh : SilhouetteMesh
+        The bone (bone-mesh frame, mm).
+    views : sequence of ViewData
+        One or two views with traced points (detector mm).
     T_fit : (4, 4) float
-        Independent-error optimum (bone-mesh -> world, mm), e.g. from :func:`refine_pose`.
-    max_iterations, tolerance_mm, robust_scale_mm, sample_mm, cell_mm, ftol :
-        As for :func:`refine_pose`.
+        Independent-error optimum ``T_world_bone`` (bone-mesh frame -> world, mm), e.g. from
+        :func:`refine_pose`.
+    options : RefineOptions
+        As for :func:`refine_pose`; its error-model fields are replaced by the estimate.
     residuals : Residuals, optional
         The residuals at ``T_fit`` (``RegistrationResult.residuals`` of the fit that found it,
         same sampling): saves re-evaluating them.
@@ -553,27 +601,20 @@ def refine_correlated(
     res = residuals
     computed = res is None or res.J is None
     if computed:
-        res = outline_residuals(smesh, T, views, c, sample_mm=sample_mm, cell_mm=cell_mm)
-    est = estimate_error_model(res, views, robust_scale_mm)
+        res = outline_residuals(
+            smesh, T, views, c, sample_mm=options.sample_mm, cell_mm=options.cell_mm
+        )
+    est = estimate_error_model(res, views, options.robust_scale_mm)
     used = est["correlated_fraction"] >= ESTIMATE_MIN_FRACTION
     if used:
-        out = refine_pose(
-            smesh,
-            views,
-            T,
-            max_iterations=max_iterations,
-            tolerance_mm=tolerance_mm,
-            robust_scale_mm=robust_scale_mm,
-            sample_mm=sample_mm,
-            cell_mm=cell_mm,
-            pre_align=False,
-            ftol=ftol,
+        model = replace(
+            options,
             error_correlation_mm=est["correlation_mm"],
             error_correlated_fraction=est["correlated_fraction"],
-            initial_residuals=res,
         )
+        out = refine_pose(smesh, views, T, options=model, pre_align=False, initial_residuals=res)
     else:
-        rw, Jw, cost = whitened(res, views, robust_scale_mm, 0.0, 0.0)
+        rw, Jw, cost = whitened(res, views, options.robust_scale_mm, 0.0, 0.0)
         out = RegistrationResult(
             T,
             0,

@@ -92,6 +92,7 @@ from ..kinematics.jcs import PF_MEASURES, measures_from_relative_poses, tf_flexi
 from ..log import get_logger
 from ..paths import StudyPaths
 from ..registration import (
+    RefineOptions,
     RegistrationResult,
     ViewData,
     auto_register,
@@ -260,6 +261,17 @@ def _uncertainty(res: RegistrationResult, smesh: SilhouetteMesh) -> dict | None:
     return {k: round(v, 6) for k, v in u.items()}
 
 
+def _refine_options(reg: Any) -> RefineOptions:
+    """The refinement options of study.yaml ``registration`` (``RegistrationSettings``)."""
+    return RefineOptions(
+        max_iterations=reg.max_iterations,
+        tolerance_mm=reg.tolerance_mm,
+        robust_scale_mm=reg.robust_scale_mm,
+        error_correlation_mm=reg.outline_error_correlation_mm,
+        error_correlated_fraction=reg.outline_error_correlated_fraction,
+    )
+
+
 def register_bone(
     smesh: SilhouetteMesh,
     views: list[ViewData],
@@ -277,26 +289,14 @@ def register_bone(
     (:func:`kneepipe.registration.ambiguity.closest_competitor`) or None.
     """
     res = _register_independent(smesh, views, reg, T_file=T_file, T_neighbour=T_neighbour)
-    competitor = closest_competitor(
-        smesh,
-        views,
-        res,
-        res.info.get("minima", []),
-        robust_scale_mm=reg.robust_scale_mm,
-        refine_kw={"max_iterations": reg.max_iterations, "tolerance_mm": reg.tolerance_mm},
-    )
+    options = _refine_options(reg)
+    competitor = closest_competitor(smesh, views, res, res.info.get("minima", []), options=options)
     res.info.pop("minima", None)  # large; the competitor is what is kept
     res.info["competitor"] = competitor
     if not reg.estimate_outline_error or reg.outline_error_correlation_mm > 0:
         return res
     fine = refine_correlated(
-        smesh,
-        views,
-        res.T_world_bone,
-        max_iterations=reg.max_iterations,
-        tolerance_mm=reg.tolerance_mm,
-        robust_scale_mm=reg.robust_scale_mm,
-        residuals=res.residuals,
+        smesh, views, res.T_world_bone, options=options, residuals=res.residuals
     )
     fine.init = res.init
     fine.info["competitor"] = competitor
@@ -314,15 +314,9 @@ def _register_independent(
     T_file: np.ndarray | None = None,
     T_neighbour: np.ndarray | None = None,
 ) -> RegistrationResult:
-    kw = dict(
-        max_iterations=reg.max_iterations,
-        tolerance_mm=reg.tolerance_mm,
-        robust_scale_mm=reg.robust_scale_mm,
-        error_correlation_mm=reg.outline_error_correlation_mm,
-        error_correlated_fraction=reg.outline_error_correlated_fraction,
-    )
+    options = _refine_options(reg)
     if T_file is not None:
-        res = register_from(smesh, views, T_file, **kw)
+        res = register_from(smesh, views, T_file, options=options)
         res.init = "file"
         fits = res.converged and all(f.rms_mm <= reg.flag_rms_mm for f in res.views.values())
         if fits or reg.init == "file":
@@ -334,7 +328,7 @@ def _register_independent(
             n_starts=reg.n_starts,
             extra_rotations=[T_file[:3, :3]],
             flag_rms_mm=reg.flag_rms_mm,
-            **kw,
+            options=options,
         )
         alt.info["minima"] = alt.info.get("minima", []) + res.info.get("minima", [])
         if alt.cost < res.cost:
@@ -349,7 +343,7 @@ def _register_independent(
         n_starts=reg.n_starts,
         extra_rotations=extra,
         flag_rms_mm=reg.flag_rms_mm,
-        **kw,
+        options=options,
     )
 
 

@@ -45,7 +45,7 @@ from kneepipe.config import BONES, VIEWS, load_config  # noqa: E402
 from kneepipe.geometry.projection import projection_from_geometry  # noqa: E402
 from kneepipe.geometry.transforms import rotation_angle_rad  # noqa: E402
 from kneepipe.paths import StudyPaths  # noqa: E402
-from kneepipe.registration import ViewData  # noqa: E402
+from kneepipe.registration import ViewData, refine_correlated  # noqa: E402
 from kneepipe.stages import register as stage  # noqa: E402
 
 MOVED_MM = 0.01
@@ -72,19 +72,12 @@ def _perturbed(views: list[ViewData], eps_mm: float, seed: int) -> list[ViewData
 
 def _both_fits(smesh, views, reg) -> tuple[np.ndarray, np.ndarray]:
     """(independent-error fit, the stage's fit) poses."""
-    from kneepipe.registration import refine_correlated
 
     ind = stage._register_independent(smesh, views, reg)
     if not reg.estimate_outline_error or reg.outline_error_correlation_mm > 0:
         return ind.T_world_bone, ind.T_world_bone
     fine = refine_correlated(
-        smesh,
-        views,
-        ind.T_world_bone,
-        max_iterations=reg.max_iterations,
-        tolerance_mm=reg.tolerance_mm,
-        robust_scale_mm=reg.robust_scale_mm,
-        residuals=ind.residuals,
+        smesh, views, ind.T_world_bone, options=stage._refine_options(reg), residuals=ind.residuals
     )
     return ind.T_world_bone, fine.T_world_bone
 

@@ -68,6 +68,7 @@ from synthetic_bones import (  # noqa: E402
 from kneepipe.geometry.projection import Projection  # noqa: E402
 from kneepipe.geometry.silhouette import SilhouetteMesh  # noqa: E402
 from kneepipe.registration import (  # noqa: E402
+    RefineOptions,
     ViewData,
     auto_register,
     refine_correlated,
@@ -83,7 +84,7 @@ TARGETS = {"femur": (0.2, 0.3), "tibia": (0.2, 0.3), "patella": (0.3, 0.8)}
 BONES = ("femur", "tibia", "patella")
 SPACING_MM = [1.0]  # traced-point spacing (set by --spacing)
 #: refine_pose / auto_register / register_from options (set by --error-correlation)
-REFINE_KW: dict = {}
+REFINE = [RefineOptions()]
 WHITE_ONLY = [False]
 #: re-fit with the estimated outline error model (off with --independent or a fixed model)
 ESTIMATE = [True]
@@ -157,7 +158,7 @@ def _independent_cost(sm: SilhouetteMesh, views: list[ViewData], T: np.ndarray) 
     """Huber cost (mm^2) of a pose under the independent-error model, the same for any pose."""
     c = T[:3, :3] @ sm.centre + T[:3, 3]
     res = outline_residuals(sm, T, views, c)
-    return whitened(res, views, REFINE_KW.get("robust_scale_mm", 1.0), 0.0, 0.0)[2]
+    return whitened(res, views, REFINE[0].robust_scale_mm, 0.0, 0.0)[2]
 
 
 def run_case(
@@ -172,13 +173,13 @@ def run_case(
     V = sm.vertices
     # automatic (no initial pose)
     c0 = _cpu()
-    res = _final(sm, views, auto_register(sm, views, **REFINE_KW))
+    res = _final(sm, views, auto_register(sm, views, options=REFINE[0]))
     rec["sec_auto"].append(_cpu() - c0)
     e = (mtre_mm(V, T, res.T_world_bone), rotation_error_deg(T, res.T_world_bone))
     rec["auto_mtre"].append(e[0])
     rec["auto_rot"].append(e[1])
     rec["auto_ok"].append(_success(bone, *e))
-    ref = _final(sm, views, refine_pose(sm, views, T, **REFINE_KW))  # optimum near the truth
+    ref = _final(sm, views, refine_pose(sm, views, T, options=REFINE[0]))  # optimum near the truth
     # automatic search found a worse minimum than the one next to the truth (a search failure);
     # both poses scored by one cost (the final costs belong to two different estimated models)
     rec["auto_worse"].append(
@@ -189,7 +190,7 @@ def run_case(
     rec["auto_same"].append(mtre_mm(V, ref.T_world_bone, res.T_world_bone) <= 0.25)
     # refinement from 5 mm / 5 deg
     c0 = _cpu()
-    r5_first = refine_pose(sm, views, perturb(T, rng, 5.0, 5.0, sm.centre), **REFINE_KW)
+    r5_first = refine_pose(sm, views, perturb(T, rng, 5.0, 5.0, sm.centre), options=REFINE[0])
     r5 = _final(sm, views, r5_first)
     rec["sec_refine"].append(_cpu() - c0)
     # both fits' evaluations (the correlated re-fit counts only its own)
@@ -199,12 +200,12 @@ def run_case(
     for r in (10.0, 20.0):
         for _ in range(n_capture):
             rr_start = perturb(T, rng, r, r, sm.centre)
-            rr = _final(sm, views, refine_pose(sm, views, rr_start, **REFINE_KW))
+            rr = _final(sm, views, refine_pose(sm, views, rr_start, options=REFINE[0]))
             e = (mtre_mm(V, T, rr.T_world_bone), rotation_error_deg(T, rr.T_world_bone))
             rec[f"cap{int(r)}"].append(_success(bone, *e))
             rec[f"same{int(r)}"].append(mtre_mm(V, ref.T_world_bone, rr.T_world_bone) < 0.25)
             c0 = _cpu()
-            rp = _final(sm, views, register_from(sm, views, rr_start, **REFINE_KW))
+            rp = _final(sm, views, register_from(sm, views, rr_start, options=REFINE[0]))
             rec["sec_from"].append(_cpu() - c0)
             e = (mtre_mm(V, T, rp.T_world_bone), rotation_error_deg(T, rp.T_world_bone))
             rec[f"pcap{int(r)}"].append(_success(bone, *e))
@@ -475,7 +476,7 @@ def main() -> None:
     WHITE_ONLY[0] = a.white_only
     ESTIMATE[0] = not a.independent and a.error_correlation is None
     if a.error_correlation is not None:
-        REFINE_KW.update(
+        REFINE[0] = RefineOptions(
             error_correlation_mm=a.error_correlation[0],
             error_correlated_fraction=a.error_correlation[1],
         )

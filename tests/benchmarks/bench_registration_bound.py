@@ -64,6 +64,7 @@ from kneepipe.config import load_config  # noqa: E402
 from kneepipe.geometry.projection import projection_from_geometry  # noqa: E402
 from kneepipe.geometry.silhouette import SilhouetteMesh  # noqa: E402
 from kneepipe.registration import (  # noqa: E402
+    RefineOptions,
     ViewData,
     refine_correlated,
     refine_pose,
@@ -139,7 +140,7 @@ def main() -> None:
     out = {b: {k: ([], []) for k in keys} for b in BONES}
     subjects = sorted(p for p in (a.cohort / "subjects").iterdir() if (p / "eos").is_dir())
     subjects = subjects[: a.subjects] if a.subjects else subjects
-    kw = {"robust_scale_mm": reg.robust_scale_mm, "tolerance_mm": reg.tolerance_mm}
+    options = RefineOptions(robust_scale_mm=reg.robust_scale_mm, tolerance_mm=reg.tolerance_mm)
     for subj in subjects:
         truth = json.loads((subj / "truth" / "poses.json").read_text())
         meshes = {
@@ -165,8 +166,10 @@ def main() -> None:
                     mt, rot = error_draws(P, Vw, c, rng)
                     out[b][key][0].append(mt)
                     out[b][key][1].append(rot)
-                ind = refine_pose(sm, views, T, **kw)
-                fin = refine_correlated(sm, views, ind.T_world_bone, residuals=ind.residuals, **kw)
+                ind = refine_pose(sm, views, T, options=options)
+                fin = refine_correlated(
+                    sm, views, ind.T_world_bone, options=options, residuals=ind.residuals
+                )
                 for key, r in (("fit_ind", ind), ("fit_stage", fin)):
                     out[b][key][0].append([mtre_mm(sm.vertices, T, r.T_world_bone)])
                     out[b][key][1].append([rotation_error_deg(T, r.T_world_bone)])

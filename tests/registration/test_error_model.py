@@ -14,6 +14,7 @@ from kneepipe.errors import ConfigError
 from kneepipe.geometry.projection import Projection
 from kneepipe.geometry.silhouette import SilhouetteMesh
 from kneepipe.registration import (
+    RefineOptions,
     ViewData,
     estimate_error_model,
     outline_residuals,
@@ -115,24 +116,23 @@ def test_recovery_with_and_without_error_model(ell: float) -> None:
     T = true_pose("femur", 3)
     views = _raster_views(m, T, "top")
     start = perturb(T, np.random.default_rng(4), 5.0, 5.0, sm.centre)
-    kw = dict(error_correlation_mm=ell, error_correlated_fraction=0.5)
-    res = refine_pose(sm, views, start, **kw)
+    options = RefineOptions(error_correlation_mm=ell, error_correlated_fraction=0.5)
+    res = refine_pose(sm, views, start, options=options)
     assert res.converged
     assert mtre_mm(sm.vertices, T, res.T_world_bone) <= 0.01
     assert rotation_error_deg(T, res.T_world_bone) <= 0.02
-    res2 = register_from(sm, views, start, **kw)
+    res2 = register_from(sm, views, start, options=options)
     assert mtre_mm(sm.vertices, T, res2.T_world_bone) <= 0.01
 
 
 def test_refine_rejects_bad_error_model() -> None:
-    m = long_bone_mesh("femur")
-    sm = SilhouetteMesh.from_trimesh(m)
-    T = true_pose("femur", 3)
-    views = _raster_views(m, T, "top")
-    with pytest.raises(ValueError):
-        refine_pose(sm, views, T, error_correlated_fraction=1.0, error_correlation_mm=5.0)
-    with pytest.raises(ValueError):
-        refine_pose(sm, views, T, error_correlation_mm=-1.0)
+    with pytest.raises(ValueError, match="error_correlated_fraction"):
+        RefineOptions(error_correlated_fraction=1.0, error_correlation_mm=5.0)
+    with pytest.raises(ValueError, match="error_correlation_mm"):
+        RefineOptions(error_correlation_mm=-1.0)
+    for bad in ({"max_iterations": 0}, {"tolerance_mm": 0.0}, {"robust_scale_mm": -1.0}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            RefineOptions(**bad)
 
 
 def test_registration_settings_validated(tmp_path: Path) -> None:

@@ -11,7 +11,13 @@ import trimesh
 
 from kneepipe.geometry.projection import Projection
 from kneepipe.geometry.silhouette import SilhouetteMesh, outline_from_mesh
-from kneepipe.registration import ViewData, auto_register, points_from_polylines, refine_pose
+from kneepipe.registration import (
+    RefineOptions,
+    ViewData,
+    auto_register,
+    points_from_polylines,
+    refine_pose,
+)
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from synthetic_bones import (
@@ -85,7 +91,7 @@ def test_exact_recovery_self_consistent(bones: dict, kind: str) -> None:
         assert res.converged
         assert mtre_mm(sm.vertices, T, res.T_world_bone) <= 0.01
         # polished to a tight tolerance the optimum is exact: cost and Jacobian agree
-        res = refine_pose(sm, views, start, tolerance_mm=1e-7, ftol=1e-12)
+        res = refine_pose(sm, views, start, options=RefineOptions(tolerance_mm=1e-7, ftol=1e-12))
         assert res.converged
         assert all(f.rms_mm < 1e-6 for f in res.views.values())
 
