@@ -1,6 +1,7 @@
 """Anatomical frames and joint coordinate systems (pure, vectorised; no file I/O).
 
-* :mod:`kneepipe.kinematics.landmarks`: canonical landmark names, patches, automatic estimates.
+* :mod:`kneepipe.kinematics.landmark_names`: canonical landmark names and patches;
+  :mod:`kneepipe.kinematics.landmarks`: automatic estimates.
 * :mod:`kneepipe.kinematics.acs`: femur / patella / tibia anatomical frames, side checks, and the
   left-to-right mirroring.
 * :mod:`kneepipe.kinematics.jcs`: PF (paper Fig. 1) and TF (Grood & Suntay) six-measure kinematics,
@@ -39,11 +40,8 @@ from kneepipe.kinematics.jcs import (
     relative_acs_from_jcs,
     tf_measures_from_poses,
 )
-from kneepipe.kinematics.landmarks import (
-    LANDMARKS,
-    estimate_landmarks,
-    landmark_point,
-)
+from kneepipe.kinematics.landmark_names import LANDMARKS, landmark_point
+from kneepipe.kinematics.landmarks import estimate_landmarks
 
 __all__ = [
     "GIMBAL_COS_TOL",

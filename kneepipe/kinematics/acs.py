@@ -38,7 +38,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from kneepipe.geometry.transforms import check_transform, make_transform, mirror_matrix
-from kneepipe.kinematics.landmarks import LANDMARKS, landmark_point
+from kneepipe.kinematics.landmark_names import LANDMARKS, landmark_point
 
 FloatArray = NDArray[np.float64]
 

@@ -1,8 +1,9 @@
-"""Bony landmarks: canonical names, patches, and automatic estimates from a bone mesh.
+"""Bony landmarks estimated from a bone mesh; the canonical names and the patch rule re-exported.
 
 A landmark is a point or a patch of points in its bone's mesh (MRI) frame, mm; a patch stands for
 its mean (the paper averaged a selected STL patch). Canonical names (docs/formats.md) are in
-:data:`LANDMARKS`.
+:data:`LANDMARKS` and the patch rule is :func:`landmark_point`, both defined in
+:mod:`kneepipe.kinematics.landmark_names` (which :mod:`.acs` uses too) and re-exported here.
 
 Automatic estimation (:func:`estimate_landmarks`) is a fallback for landmarks missing from file.
 Its rules are geometric and HONEST ABOUT WHAT THEY NEED: a bone mesh in an arbitrary MRI frame
@@ -21,22 +22,11 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from kneepipe.errors import InputError
+from kneepipe.geometry.transforms import check_transform
+from kneepipe.kinematics.acs import acs_from_landmarks
+from kneepipe.kinematics.landmark_names import LANDMARKS, landmark_point
 
 FloatArray = NDArray[np.float64]
-
-LANDMARKS: dict[str, tuple[str, ...]] = {
-    "femur": ("medial_epicondyle", "lateral_epicondyle", "hip_centre"),
-    "patella": ("superior", "inferior", "medial", "lateral", "tendon_origin"),
-    "tibia": (
-        "medial_condyle",
-        "lateral_condyle",
-        "medial_malleolus",
-        "lateral_malleolus",
-        "ankle_centre",
-        "tuberosity",
-    ),
-}
-"""Canonical landmark names per bone (docs/formats.md)."""
 
 FULL_LENGTH_MIN_MM: float = 250.0
 """A femur/tibia mesh at least this long along its long axis is treated as full length."""
@@ -51,44 +41,6 @@ __all__ = [
     "estimate_landmarks",
     "landmark_point",
 ]
-
-
-def landmark_point(value: ArrayLike) -> FloatArray:
-    """The point a landmark stands for: itself, or the mean of a patch.
-
-    Parameters
-    ----------
-    value : (3,) or (k, 3) float
-        One point or a patch of ``k >= 1`` points (mm, any one frame).
-
-    Returns
-    -------
-    (3,) float
-        A new array.
-
-    Raises
-    ------
-    ValueError
-        Wrong shape, an empty patch, or non-finite values.
-
-    Examples
-    --------
-    >>> landmark_point([[0, 0, 0], [2, 4, 6]]).tolist()
-    [1.0, 2.0, 3.0]
-    """
-    try:
-        p = np.array(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(
-            f"a landmark must be numbers [x, y, z] or [[x, y, z], ...]: {exc}"
-        ) from None
-    if p.ndim == 2 and p.shape[1] == 3 and p.shape[0] >= 1:
-        p = p.mean(axis=0)
-    if p.shape != (3,):
-        raise ValueError(f"a landmark must have shape (3,) or (k, 3) with k >= 1, got {p.shape}")
-    if not np.all(np.isfinite(p)):
-        raise ValueError("a landmark contains NaN or inf")
-    return p
 
 
 def _algebraic_sphere(points: ArrayLike) -> tuple[FloatArray, float, float]:
@@ -170,11 +122,7 @@ def _orientation(
 ) -> FloatArray:
     """(3, 3) rotation whose columns are approximate x (anterior), y (superior), z (lateral)."""
     if hint_T_mesh_acs is not None:
-        from kneepipe.geometry.transforms import check_transform
-
         return check_transform(hint_T_mesh_acs, "hint_T_mesh_acs")[:3, :3].copy()
-    from kneepipe.kinematics.acs import acs_from_landmarks  # local: acs imports this module
-
     try:
         return acs_from_landmarks(bone, known)[:3, :3]
     except ValueError:
