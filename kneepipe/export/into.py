@@ -102,14 +102,14 @@ def _generic_knee_at_zero(model: Any) -> np.ndarray:
     model.getCoordinateSet().get(KNEE_COORDINATE).setValue(state, 0.0, False)
     model.realizePosition(state)
     bodies = model.getBodySet()
-    X_gf = _transform_to_numpy(bodies.get("femur_r").getTransformInGround(state))
-    X_gt = _transform_to_numpy(bodies.get("tibia_r").getTransformInGround(state))
-    return invert_transform(X_gf) @ X_gt
+    X_ground_femur = _transform_to_numpy(bodies.get("femur_r").getTransformInGround(state))
+    X_ground_tibia = _transform_to_numpy(bodies.get("tibia_r").getTransformInGround(state))
+    return invert_transform(X_ground_femur) @ X_ground_tibia
 
 
-def _offset_frame(osim: Any, name: str, body: Any, T_m: np.ndarray) -> Any:
+def _offset_frame(osim: Any, name: str, body: Any, T_body_frame_m: np.ndarray) -> Any:
     frame = osim.PhysicalOffsetFrame(name, body, osim.Transform(
-        osim.Rotation(_rotation(osim, T_m[:3, :3])), _vec3(osim, T_m[:3, 3])))
+        osim.Rotation(_rotation(osim, T_body_frame_m[:3, :3])), _vec3(osim, T_body_frame_m[:3, 3])))
     return frame
 
 
@@ -120,9 +120,9 @@ def _rotation(osim: Any, R: np.ndarray) -> Any:
     return rot
 
 
-def _set_frame(osim: Any, frame: Any, T_m: np.ndarray) -> None:
-    frame.set_translation(_vec3(osim, T_m[:3, 3]))
-    frame.set_orientation(_vec3(osim, Rotation.from_matrix(T_m[:3, :3]).as_euler("XYZ")))
+def _set_frame(osim: Any, frame: Any, T_body_frame_m: np.ndarray) -> None:
+    frame.set_translation(_vec3(osim, T_body_frame_m[:3, 3]))
+    frame.set_orientation(_vec3(osim, Rotation.from_matrix(T_body_frame_m[:3, :3]).as_euler("XYZ")))
 
 
 def _knee_functions(osim: Any, knee: Any, table: JointTable) -> None:

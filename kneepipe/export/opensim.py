@@ -298,11 +298,11 @@ def poses_in_femur(model: Any, state: Any, flexion_deg: np.ndarray) -> tuple[np.
     for th in np.asarray(flexion_deg, dtype=float):
         coord.setValue(state, float(np.radians(th)), True)
         model.realizePosition(state)
-        X_gf = _transform_to_numpy(femur.getTransformInGround(state))
-        inv_f = np.linalg.inv(X_gf)
+        X_ground_femur = _transform_to_numpy(femur.getTransformInGround(state))
+        inv_f = np.linalg.inv(X_ground_femur)
         out_t.append(inv_f @ _transform_to_numpy(tibia.getTransformInGround(state)))
         out_p.append(inv_f @ _transform_to_numpy(patella.getTransformInGround(state)))
-    T_t, T_p = np.stack(out_t), np.stack(out_p)
-    T_t[:, :3, 3] /= MM_TO_M
-    T_p[:, :3, 3] /= MM_TO_M
-    return T_t, T_p
+    T_femur_tibia, T_femur_patella = np.stack(out_t), np.stack(out_p)
+    T_femur_tibia[:, :3, 3] /= MM_TO_M
+    T_femur_patella[:, :3, 3] /= MM_TO_M
+    return T_femur_tibia, T_femur_patella

@@ -106,10 +106,10 @@ def _check_against_curves(
     if not np.array_equal(np.sort(table.index.to_numpy()), knots[on_grid]):
         raise InputError(path, f"model {model_id!r}: the curve's angles are not the models.json "
                          "model's (curves.csv is out of date)", fix, "tf_flexion_deg")
-    T_ft = bone_poses_from_table(tables.tf, acs["femur"], acs["tibia"])[on_grid]
-    T_fp = bone_poses_from_table(tables.pf, acs["femur"], acs["patella"])[on_grid]
-    mine = measures_from_relative_poses(T_ft, T_fp, acs["femur"], acs["tibia"], acs["patella"],
-                                        pf_translations=pf_translations)
+    T_femur_tibia = bone_poses_from_table(tables.tf, acs["femur"], acs["tibia"])[on_grid]
+    T_femur_patella = bone_poses_from_table(tables.pf, acs["femur"], acs["patella"])[on_grid]
+    mine = measures_from_relative_poses(T_femur_tibia, T_femur_patella, acs["femur"], acs["tibia"],
+                                        acs["patella"], pf_translations=pf_translations)
     theirs = table.reindex(columns=list(MEASURES)).to_numpy()
     diff = np.abs(mine - theirs)
     if not np.all(np.isfinite(theirs)) or np.nanmax(diff) > CURVES_TOL:

@@ -134,19 +134,19 @@ def model_poses(model: KneeModel, th_deg: ArrayLike) -> tuple[FloatArray, FloatA
     has no pose (as :mod:`kneepipe.models.predict` leaves those angles out of the curves)."""
     th = np.asarray(th_deg, dtype=float).ravel()
     try:
-        T_ft = model.tf.pose(th)
+        T_femur_tibia = model.tf.pose(th)
     except TFFlexionUnreachable:
-        T_ft = np.full((len(th), 4, 4), np.nan)
+        T_femur_tibia = np.full((len(th), 4, 4), np.nan)
         for i, t in enumerate(th):
             try:
-                T_ft[i] = model.tf.pose(np.array([t]))[0]
+                T_femur_tibia[i] = model.tf.pose(np.array([t]))[0]
             except TFFlexionUnreachable:
                 continue
-    T_fp = np.full_like(T_ft, np.nan)
-    ok = np.all(np.isfinite(T_ft), axis=(1, 2))
+    T_femur_patella = np.full_like(T_femur_tibia, np.nan)
+    ok = np.all(np.isfinite(T_femur_tibia), axis=(1, 2))
     if np.any(ok):
-        T_fp[ok] = model.pf.pose(th[ok], T_ft[ok], on_no_root="nan")
-    return T_ft, T_fp
+        T_femur_patella[ok] = model.pf.pose(th[ok], T_femur_tibia[ok], on_no_root="nan")
+    return T_femur_tibia, T_femur_patella
 
 
 def joint_table(
@@ -201,14 +201,16 @@ def knee_tables(
         The model is defined at fewer than two knots.
     """
     knots = export_knots_deg(grid_deg, model_breakpoints_deg(model))
-    T_ft, T_fp = model_poses(model, knots)
-    ok = np.all(np.isfinite(T_ft), axis=(1, 2)) & np.all(np.isfinite(T_fp), axis=(1, 2))
+    T_femur_tibia, T_femur_patella = model_poses(model, knots)
+    ok = np.all(np.isfinite(T_femur_tibia), axis=(1, 2)) & np.all(
+        np.isfinite(T_femur_patella), axis=(1, 2)
+    )
     if ok.sum() < 2:
         raise ValueError("the model is defined at fewer than two angles of the curve grid")
     kept = knots[ok]
     return KneeTables(
-        joint_table(kept, T_ft[ok], T_femur_acs, T_tibia_acs),
-        joint_table(kept, T_fp[ok], T_femur_acs, T_patella_acs),
+        joint_table(kept, T_femur_tibia[ok], T_femur_acs, T_tibia_acs),
+        joint_table(kept, T_femur_patella[ok], T_femur_acs, T_patella_acs),
         knots[~ok].tolist(),
     )
 

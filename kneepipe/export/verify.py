@@ -21,11 +21,11 @@ from .tables import model_poses
 
 
 def pose_errors(
-    T_a: ArrayLike, T_b: ArrayLike, T_child_acs: ArrayLike
+    T_femur_child_a: ArrayLike, T_femur_child_b: ArrayLike, T_child_acs: ArrayLike
 ) -> tuple[FloatArray, FloatArray]:
     """Per-pose (mm at the child ACS origin, deg) differences of two pose series (n, 4, 4), mm."""
-    A = np.asarray(T_a, dtype=float) @ np.asarray(T_child_acs, dtype=float)
-    B = np.asarray(T_b, dtype=float) @ np.asarray(T_child_acs, dtype=float)
+    A = np.asarray(T_femur_child_a, dtype=float) @ np.asarray(T_child_acs, dtype=float)
+    B = np.asarray(T_femur_child_b, dtype=float) @ np.asarray(T_child_acs, dtype=float)
     dist = np.linalg.norm(A[:, :3, 3] - B[:, :3, 3], axis=1)
     rel = np.swapaxes(A[:, :3, :3], 1, 2) @ B[:, :3, :3]
     return dist, np.degrees(Rotation.from_matrix(rel).magnitude())
@@ -81,9 +81,9 @@ def round_trip(
     mids = 0.5 * (knots[1:] + knots[:-1])
     out = []
     for th in (knots, mids):
-        T_t, T_p = poses_in_femur(model, state, th)
-        R_t, R_p = model_poses(knee, th)
-        dt, at = pose_errors(T_t, R_t, T_tibia_acs)
-        dp, ap = pose_errors(T_p, R_p, T_patella_acs)
+        T_femur_tibia_osim, T_femur_patella_osim = poses_in_femur(model, state, th)
+        T_femur_tibia_knee, T_femur_patella_knee = model_poses(knee, th)
+        dt, at = pose_errors(T_femur_tibia_osim, T_femur_tibia_knee, T_tibia_acs)
+        dp, ap = pose_errors(T_femur_patella_osim, T_femur_patella_knee, T_patella_acs)
         out.append((float(max(dt.max(), dp.max())), float(max(at.max(), ap.max()))))
     return RoundTrip(out[0][0], out[0][1], out[1][0], out[1][1], len(knots), len(mids))

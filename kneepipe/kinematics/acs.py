@@ -296,10 +296,10 @@ def is_patella_side_consistent(
         the femur's epicondyles). In any physiological pose the two ML axes are within a few tens
         of degrees of each other, so False means swapped patella (or femur) landmarks.
     """
-    Tfa = check_transform(T_femur_acs, "T_femur_acs")
-    Tpa = check_transform(T_patella_acs, "T_patella_acs")
-    Tfp = check_transform(np.asarray(T_femur_patella, dtype=float).reshape(-1, 4, 4))
-    R = np.swapaxes(Tfa[:3, :3], 0, 1) @ Tfp[:, :3, :3] @ Tpa[:3, :3]
+    T_femur_acs = check_transform(T_femur_acs, "T_femur_acs")
+    T_patella_acs = check_transform(T_patella_acs, "T_patella_acs")
+    T_femur_patella = check_transform(np.asarray(T_femur_patella, dtype=float).reshape(-1, 4, 4))
+    R = np.swapaxes(T_femur_acs[:3, :3], 0, 1) @ T_femur_patella[:, :3, :3] @ T_patella_acs[:3, :3]
     return R[:, 2, 2] > 0.0
 
 

@@ -501,23 +501,26 @@ def _raw_from_poses(
     femur_axes: bool = False,
 ) -> tuple[FloatArray, int]:
     names = ("T_world_femur", f"T_world_{distal}", "T_femur_acs", f"T_{distal}_acs")
-    Twf, Twd, Tfa, Tda = (
+    T_world_femur, T_world_distal, T_femur_acs, T_distal_acs = (
         _stack(T, nm)
         for T, nm in zip(
             (T_world_femur, T_world_distal, T_femur_acs, T_distal_acs), names, strict=True
         )
     )
-    n = _n_of(Twf, Twd, Tfa, Tda)
+    n = _n_of(T_world_femur, T_world_distal, T_femur_acs, T_distal_acs)
     if check:
         # ACS frames are few (usually one per subject): the full check is cheap.
-        check_transform(Tfa, names[2])
-        check_transform(Tda, names[3])
+        check_transform(T_femur_acs, names[2])
+        check_transform(T_distal_acs, names[3])
     out = np.empty((6, n))
     # Blocks of CHUNK poses keep every temporary in cache and bound the memory (about 1 kB per
     # pose pair at most), which also avoids first-touch page faults on huge temporaries.
     for start in range(0, n, CHUNK):
         sl = slice(start, min(start + CHUNK, n))
-        blocks = [T[sl] if T.ndim == 3 and T.shape[0] == n else T for T in (Twf, Twd, Tfa, Tda)]
+        blocks = [
+            T[sl] if T.ndim == 3 and T.shape[0] == n else T
+            for T in (T_world_femur, T_world_distal, T_femur_acs, T_distal_acs)
+        ]
         A = _components(blocks[0], blocks[2])
         B = _components(blocks[1], blocks[3])
         if check:
@@ -585,27 +588,34 @@ def _world_from_jcs(
 
     ``q`` are JCS components, or with ``femur_axes`` ``(d.z, d.x, d.y)`` in femur ACS axes.
     """
-    Twf = _stack(T_world_femur, "T_world_femur")
-    Tfa = _stack(T_femur_acs, "T_femur_acs")
-    Tda = _stack(T_distal_acs, f"T_{distal}_acs")
+    T_world_femur = _stack(T_world_femur, "T_world_femur")
+    T_femur_acs = _stack(T_femur_acs, "T_femur_acs")
+    T_distal_acs = _stack(T_distal_acs, f"T_{distal}_acs")
     if check:
-        for T, nm in ((Twf, "T_world_femur"), (Tfa, "T_femur_acs"), (Tda, f"T_{distal}_acs")):
+        for T, nm in (
+            (T_world_femur, "T_world_femur"),
+            (T_femur_acs, "T_femur_acs"),
+            (T_distal_acs, f"T_{distal}_acs"),
+        ):
             check_transform(T, nm)
-    n = _n_of(Twf, Tfa, Tda, q[:, :, None])  # q counts as a stack of len(q)
+    # q counts as a stack of len(q)
+    n = _n_of(T_world_femur, T_femur_acs, T_distal_acs, q[:, :, None])
     q = np.broadcast_to(q, (n, 3))
     angles_rad = np.broadcast_to(angles_rad, (n, 3))
-    Tda_inv = invert_transform(Tda)
+    T_acs_distal = invert_transform(T_distal_acs)
     out = np.empty((n, 4, 4))
     for start in range(0, n, CHUNK):  # blocks: cache-sized temporaries (see _raw_from_poses)
         sl = slice(start, min(start + CHUNK, n))
-        twf, tfa, tdi = (
-            T[sl] if T.ndim == 3 and T.shape[0] == n else T for T in (Twf, Tfa, Tda_inv)
+        T_world_femur_chunk, T_femur_acs_chunk, T_acs_distal_chunk = (
+            T[sl] if T.ndim == 3 and T.shape[0] == n else T
+            for T in (T_world_femur, T_femur_acs, T_acs_distal)
         )
         if femur_axes:
-            T_rel = _relative_acs_femur_axes(q[sl], angles_rad[sl])
+            T_facs_dacs = _relative_acs_femur_axes(q[sl], angles_rad[sl])
         else:
-            T_rel = relative_acs_from_jcs(q[sl], angles_rad[sl])
-        out[sl] = _compose(_compose(twf, tfa) @ T_rel, tdi)
+            T_facs_dacs = relative_acs_from_jcs(q[sl], angles_rad[sl])
+        T_world_facs = _compose(T_world_femur_chunk, T_femur_acs_chunk)
+        out[sl] = _compose(T_world_facs @ T_facs_dacs, T_acs_distal_chunk)
     return out
 
 
@@ -887,13 +897,13 @@ def measures_from_relative_poses(
     ValueError
         Unknown ``pf_translations``.
     """
-    Tt = np.asarray(T_femur_tibia, dtype=float).reshape(-1, 4, 4)
-    Tp = np.asarray(T_femur_patella, dtype=float).reshape(-1, 4, 4)
-    eye = np.broadcast_to(np.eye(4), Tt.shape)
+    T_femur_tibia = np.asarray(T_femur_tibia, dtype=float).reshape(-1, 4, 4)
+    T_femur_patella = np.asarray(T_femur_patella, dtype=float).reshape(-1, 4, 4)
+    eye = np.broadcast_to(np.eye(4), T_femur_tibia.shape)
     pf = pf_measures_from_poses(
-        eye, Tp, T_femur_acs, T_patella_acs, check=False, translations=pf_translations
+        eye, T_femur_patella, T_femur_acs, T_patella_acs, check=False, translations=pf_translations
     )
-    tf = tf_measures_from_poses(eye, Tt, T_femur_acs, T_tibia_acs, check=False)
+    tf = tf_measures_from_poses(eye, T_femur_tibia, T_femur_acs, T_tibia_acs, check=False)
     return np.concatenate([pf, tf], axis=1)
 
 
@@ -914,6 +924,6 @@ def tf_flexion_deg(
     (k,) float
         Flexion, deg.
     """
-    Tt = np.asarray(T_femur_tibia, dtype=float).reshape(-1, 4, 4)
-    eye = np.broadcast_to(np.eye(4), Tt.shape)
-    return tf_measures_from_poses(eye, Tt, T_femur_acs, T_tibia_acs)[:, 0]
+    T_femur_tibia = np.asarray(T_femur_tibia, dtype=float).reshape(-1, 4, 4)
+    eye = np.broadcast_to(np.eye(4), T_femur_tibia.shape)
+    return tf_measures_from_poses(eye, T_femur_tibia, T_femur_acs, T_tibia_acs)[:, 0]

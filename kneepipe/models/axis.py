@@ -194,8 +194,8 @@ class AxisJoint:
             Measured TF flexion (deg) of the calibration pose.
         """
         A = check_transform(T_parent_axis, "T_parent_axis")
-        T_ref = check_transform(T_parent_child_ref, "T_parent_child_ref")
-        C = invert_transform(A) @ T_ref
+        T_parent_child_ref = check_transform(T_parent_child_ref, "T_parent_child_ref")
+        C = invert_transform(A) @ T_parent_child_ref
         th = float(theta_ref_deg)
         return cls(A, A.copy(), C, C.copy(), th, th, 0.0, 0.0, moving=False)
 

@@ -315,8 +315,8 @@ class KneeModel:
 
     def pose(self, tf_flexion_deg: ArrayLike) -> tuple[FloatArray, FloatArray]:
         """``(T_femur_tibia, T_femur_patella)``, each (n, 4, 4), femur mesh frame, mm."""
-        T_ft = self.tf.pose(tf_flexion_deg)
-        return T_ft, self.pf.pose(tf_flexion_deg, T_ft)
+        T_femur_tibia = self.tf.pose(tf_flexion_deg)
+        return T_femur_tibia, self.pf.pose(tf_flexion_deg, T_femur_tibia)
 
     def held_out_poses(self) -> tuple[str, ...]:
         """Poses at which the TF or the PF part is evaluated leave-one-pose-out."""

@@ -219,10 +219,10 @@ class TFCoupledTranslation(TFModel):
             raise ValueError(f"coupling_sd must be finite, got {coupling_sd!r}")
         self.scale = float(scale)
         self.F = check_transform(T_femur_frame, "T_femur_frame")
-        self.T_ref = check_transform(T_femur_tibia_ref, "T_femur_tibia_ref")
+        self.T_femur_tibia_ref = check_transform(T_femur_tibia_ref, "T_femur_tibia_ref")
         self.theta_ref_deg = float(theta_ref_deg)
         G0_inv = invert_transform(self.generic_pose(np.array([self.theta_ref_deg]))[0])
-        self._post = G0_inv @ invert_transform(self.F) @ self.T_ref
+        self._post = G0_inv @ invert_transform(self.F) @ self.T_femur_tibia_ref
 
     def generic_pose(self, tf_flexion_deg: ArrayLike) -> FloatArray:
         """``G(theta)`` (n, 4, 4): the scaled generic tibia frame in the femur frame (mm)."""
@@ -290,7 +290,7 @@ class TFCoupledTranslation(TFModel):
             "ty_m": self.ty.y.tolist(),
             "scale": self.scale,
             "T_femur_frame": self.F.tolist(),
-            "T_femur_tibia_ref": self.T_ref.tolist(),
+            "T_femur_tibia_ref": self.T_femur_tibia_ref.tolist(),
             "theta_ref_deg": self.theta_ref_deg,
             "coupling_sd": self.coupling_sd,
             "sd_fraction": self.sd_fraction,

@@ -538,8 +538,8 @@ def fourbar_prior(data: CalibrationData, placement: str = "centre") -> FourBarGe
 def tibia_points_in_knee_frame(data: CalibrationData) -> FloatArray:
     """(k, 3) float: the tibia ACS origin at each pose in the femur ACS (``K``; mm)."""
     o_t = data.T_tibia_acs[:, 3]
-    T_k = invert_transform(data.T_femur_acs)
-    return np.einsum("ij,njk,k->ni", T_k, data.T_femur_tibia, o_t)[:, :3]
+    T_acs_femur = invert_transform(data.T_femur_acs)
+    return np.einsum("ij,njk,k->ni", T_acs_femur, data.T_femur_tibia, o_t)[:, :3]
 
 
 class TFFourBar(TFModel):
@@ -587,14 +587,14 @@ class TFFourBar(TFModel):
     ) -> None:
         self.geometry = geometry
         self.K = check_transform(T_femur_acs, "T_femur_acs")
-        self.T_ref = check_transform(T_femur_tibia_ref, "T_femur_tibia_ref")
+        self.T_femur_tibia_ref = check_transform(T_femur_tibia_ref, "T_femur_tibia_ref")
         self.theta_ref_deg = float(theta_ref_deg)
         self.prior = prior
         self.weight = float(weight)
         self.singular_values = (None if singular_values is None
                                 else np.asarray(singular_values, dtype=float))
         self.rms_mm = float(rms_mm)
-        self._post = invert_transform(self.K) @ self.T_ref
+        self._post = invert_transform(self.K) @ self.T_femur_tibia_ref
 
     def planar_pose(self, tf_flexion_deg: ArrayLike) -> FloatArray:
         """``P`` (n, 4, 4): the tibia's copy of ``K`` in the femur's (mm)."""
@@ -670,7 +670,7 @@ class TFFourBar(TFModel):
                                 else self.singular_values.tolist()),
             "rms_mm": self.rms_mm,
             "T_femur_acs": self.K.tolist(),
-            "T_femur_tibia_ref": self.T_ref.tolist(),
+            "T_femur_tibia_ref": self.T_femur_tibia_ref.tolist(),
             "theta_ref_deg": self.theta_ref_deg,
         }
 

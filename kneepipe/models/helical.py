@@ -80,8 +80,17 @@ def functional_axis_frame(
     return axis_frame_from_points(centre - d, centre + d, y)
 
 
-def helical_axis_between(T_a: FloatArray, T_b: FloatArray, what: str) -> tuple[FloatArray, ...]:
-    """Finite helical axis of a bone moving from pose ``T_a`` to ``T_b`` (each (4, 4), femur).
+def helical_axis_between(
+    T_femur_bone_a: FloatArray, T_femur_bone_b: FloatArray, what: str
+) -> tuple[FloatArray, ...]:
+    """Finite helical axis of a bone moving from pose ``T_femur_bone_a`` to ``T_femur_bone_b``.
+
+    Parameters
+    ----------
+    T_femur_bone_a, T_femur_bone_b : (4, 4) float
+        The bone's mesh frame -> femur mesh frame (mm) at the two poses.
+    what : str
+        The bone, for the error message (``"the tibia"``).
 
     Returns
     -------
@@ -95,7 +104,7 @@ def helical_axis_between(T_a: FloatArray, T_b: FloatArray, what: str) -> tuple[F
     ModelError
         If the rotation is under :data:`MIN_HELICAL_ANGLE_DEG` (no usable axis).
     """
-    D = T_b @ invert_transform(T_a)
+    D = T_femur_bone_b @ invert_transform(T_femur_bone_a)
     fh = finite_helical_axes(D[None, :3, :3], D[None, :3, 3])
     angle = float(np.degrees(fh.angle[0]))
     if angle < MIN_HELICAL_ANGLE_DEG:

@@ -62,10 +62,16 @@ def tendon_length_from_poses(
     tuberosity_tibia : (3,) float
         Tendon insertion, tibia mesh frame, mm.
     """
-    Tp = np.asarray(T_femur_patella, dtype=float).reshape(-1, 4, 4)
-    Tt = np.asarray(T_femur_tibia, dtype=float).reshape(-1, 4, 4)
-    p = Tp[:, :3, :3] @ np.asarray(tendon_origin_patella, dtype=float) + Tp[:, :3, 3]
-    q = Tt[:, :3, :3] @ np.asarray(tuberosity_tibia, dtype=float) + Tt[:, :3, 3]
+    T_femur_patella = np.asarray(T_femur_patella, dtype=float).reshape(-1, 4, 4)
+    T_femur_tibia = np.asarray(T_femur_tibia, dtype=float).reshape(-1, 4, 4)
+    p = (
+        T_femur_patella[:, :3, :3] @ np.asarray(tendon_origin_patella, dtype=float)
+        + T_femur_patella[:, :3, 3]
+    )
+    q = (
+        T_femur_tibia[:, :3, :3] @ np.asarray(tuberosity_tibia, dtype=float)
+        + T_femur_tibia[:, :3, 3]
+    )
     return np.linalg.norm(p - q, axis=-1)
 
 
@@ -145,14 +151,14 @@ class _TendonPF(PFModel):
         raising (used for figure curves).
         """
         th = np.atleast_1d(np.asarray(tf_flexion_deg, dtype=float))
-        Tt = np.asarray(T_femur_tibia, dtype=float).reshape(-1, 4, 4)
-        if Tt.shape[0] != th.shape[0]:
+        T_femur_tibia = np.asarray(T_femur_tibia, dtype=float).reshape(-1, 4, 4)
+        if T_femur_tibia.shape[0] != th.shape[0]:
             raise ValueError(
-                f"T_femur_tibia must have shape ({th.shape[0]}, 4, 4), got {Tt.shape}"
+                f"T_femur_tibia must have shape ({th.shape[0]}, 4, 4), got {T_femur_tibia.shape}"
             )
         if on_no_root not in ("raise", "nan"):
             raise ValueError(f"on_no_root must be 'raise' or 'nan', got {on_no_root!r}")
-        A, C, alpha, beta, valid = self._sinusoid(th, Tt)
+        A, C, alpha, beta, valid = self._sinusoid(th, T_femur_tibia)
         if not np.all(valid) and on_no_root == "raise":
             raise NoTendonRootError(self.name, th[~valid])
         phi = wrap_near(alpha + self.branch * beta, 0.0)
@@ -163,9 +169,9 @@ class _TendonPF(PFModel):
     # ---- calibration helpers ---------------------------------------------------------------
     @staticmethod
     def _branch_at(
-        model: _TendonPF, th: float, T_ft: FloatArray, phi_expected: float, where: str
+        model: _TendonPF, th: float, T_femur_tibia: FloatArray, phi_expected: float, where: str
     ) -> int:
-        _A, _C, alpha, beta, valid = model._sinusoid(np.array([th]), T_ft[None])
+        _A, _C, alpha, beta, valid = model._sinusoid(np.array([th]), T_femur_tibia[None])
         if not valid[0]:  # cannot happen for a measured pose (it IS a root); numerical guard
             raise NoTendonRootError(model.name, [th], detail=f" at the calibration pose {where}")
         err_plus = abs(wrap_near(alpha[0] + beta[0] - phi_expected, 0.0))
@@ -173,9 +179,11 @@ class _TendonPF(PFModel):
         return 1 if err_plus <= err_minus else -1
 
     @staticmethod
-    def _root_separation_deg(model: _TendonPF, th: FloatArray, T_ft: FloatArray) -> FloatArray:
+    def _root_separation_deg(
+        model: _TendonPF, th: FloatArray, T_femur_tibia: FloatArray
+    ) -> FloatArray:
         """Angle (deg) between the two tendon roots ``alpha +- beta`` at each flexion."""
-        _A, _C, _alpha, beta, _valid = model._sinusoid(np.asarray(th, float), T_ft)
+        _A, _C, _alpha, beta, _valid = model._sinusoid(np.asarray(th, float), T_femur_tibia)
         two_b = np.mod(2.0 * np.degrees(beta), 360.0)
         return np.minimum(two_b, 360.0 - two_b)
 

@@ -138,14 +138,14 @@ def predicted_patella_poses(
     tf_poses = _tf_poses(models, th)
     out = {}
     for model_id, km in models.items():
-        T_ft = tf_poses[id(km.tf)]
-        T_fp = np.full_like(T_ft, np.nan)
-        ok = np.all(np.isfinite(T_ft), axis=(1, 2))
-        T_fp[ok] = km.pf.pose(th[ok], T_ft[ok], on_no_root="nan")
+        T_femur_tibia = tf_poses[id(km.tf)]
+        T_femur_patella = np.full_like(T_femur_tibia, np.nan)
+        ok = np.all(np.isfinite(T_femur_tibia), axis=(1, 2))
+        T_femur_patella[ok] = km.pf.pose(th[ok], T_femur_tibia[ok], on_no_root="nan")
         if pose_names is not None and km.held_out_poses():
             names = np.asarray(pose_names, dtype=object)
-            _, T_fp = _leave_one_pose_out(km, names, th, T_ft, T_fp)
-        out[model_id] = T_fp
+            _, T_femur_patella = _leave_one_pose_out(km, names, th, T_femur_tibia, T_femur_patella)
+        out[model_id] = T_femur_patella
     return out
 
 
@@ -161,26 +161,31 @@ def _pose_each_or_nan(tf: object, th: FloatArray) -> FloatArray:
 
 
 def _leave_one_pose_out(
-    km: KneeModel, pose_names: np.ndarray, th: FloatArray, T_ft: FloatArray, T_fp: FloatArray
+    km: KneeModel,
+    pose_names: np.ndarray,
+    th: FloatArray,
+    T_femur_tibia: FloatArray,
+    T_femur_patella: FloatArray,
 ) -> tuple[FloatArray, FloatArray]:
     """Replace the rows of the held-out poses by the model calibrated without each of them.
 
-    ``T_ft``, ``T_fp`` (k, 4, 4) are the all-poses model at the measured flexions ``th`` (k,);
-    returns copies in which the row of every pose in ``km.held_out_poses()`` is predicted by
-    ``km.without_pose(pose)`` (NaN where it cannot reach that flexion or close its tendon).
+    ``T_femur_tibia``, ``T_femur_patella`` (k, 4, 4) are the all-poses model at the measured
+    flexions ``th`` (k,); returns copies in which the row of every pose in
+    ``km.held_out_poses()`` is predicted by ``km.without_pose(pose)`` (NaN where it cannot reach
+    that flexion or close its tendon).
     """
-    T_ft, T_fp = T_ft.copy(), T_fp.copy()
+    T_femur_tibia, T_femur_patella = T_femur_tibia.copy(), T_femur_patella.copy()
     held = set(km.held_out_poses())
     for i, pose in enumerate(pose_names):
         if pose not in held:
             continue
         sub = km.without_pose(str(pose))
         t = th[i : i + 1]
-        T_ft[i] = _pose_each_or_nan(sub.tf, t)[0]
-        T_fp[i] = np.nan
-        if np.all(np.isfinite(T_ft[i])):
-            T_fp[i] = sub.pf.pose(t, T_ft[i : i + 1], on_no_root="nan")[0]
-    return T_ft, T_fp
+        T_femur_tibia[i] = _pose_each_or_nan(sub.tf, t)[0]
+        T_femur_patella[i] = np.nan
+        if np.all(np.isfinite(T_femur_tibia[i])):
+            T_femur_patella[i] = sub.pf.pose(t, T_femur_tibia[i : i + 1], on_no_root="nan")[0]
+    return T_femur_tibia, T_femur_patella
 
 
 def predict_subject(
@@ -255,20 +260,22 @@ def predict_subject(
     missing: dict[str, list[str]] = {}
     names = np.asarray(pose_names, dtype=object)
     for model_id, km in models.items():
-        T_ft = tf_at_poses[id(km.tf)]
-        T_fp = np.full_like(T_ft, np.nan)
-        tf_ok = np.all(np.isfinite(T_ft), axis=(1, 2))
-        T_fp[tf_ok] = km.pf.pose(th[tf_ok], T_ft[tf_ok], on_no_root="nan")
+        T_femur_tibia = tf_at_poses[id(km.tf)]
+        T_femur_patella = np.full_like(T_femur_tibia, np.nan)
+        tf_ok = np.all(np.isfinite(T_femur_tibia), axis=(1, 2))
+        T_femur_patella[tf_ok] = km.pf.pose(th[tf_ok], T_femur_tibia[tf_ok], on_no_root="nan")
         if km.held_out_poses():
-            T_ft, T_fp = _leave_one_pose_out(km, names, th, T_ft, T_fp)
-        reach = np.all(np.isfinite(T_fp), axis=(1, 2))
+            T_femur_tibia, T_femur_patella = _leave_one_pose_out(
+                km, names, th, T_femur_tibia, T_femur_patella
+            )
+        reach = np.all(np.isfinite(T_femur_patella), axis=(1, 2))
         if not np.all(reach):
             missing[model_id] = [str(p) for p in names[~reach]]
-        T_ft, T_fp = T_ft[reach], T_fp[reach]
+        T_femur_tibia, T_femur_patella = T_femur_tibia[reach], T_femur_patella[reach]
         blocks.append(
             tidy_from_measures(
                 subject, model_id, list(names[reach]), th[reach],
-                measures_from_relative_poses(T_ft, T_fp, *acs, **opt),
+                measures_from_relative_poses(T_femur_tibia, T_femur_patella, *acs, **opt),
             )
         )
         T_ft_g = tf_on_grid[id(km.tf)]

@@ -92,14 +92,14 @@ def synthetic_subject(seed: int = 0, *, subject: str = "SYN") -> tuple[Calibrati
 
     names = tuple(NOMINAL_POSES)
     measured = np.array([NOMINAL_POSES[p] for p in names]) + rng.uniform(-4.0, 4.0, len(names))
-    T_ft = T_femur_tibia(measured)
-    T_fp = T_femur_patella(measured)
+    T_femur_tibia_by_pose = T_femur_tibia(measured)
+    T_femur_patella_by_pose = T_femur_patella(measured)
     # Small registration noise on the "measured" poses (not on the flexion they define).
     noise = np.stack(
         [make_transform(Rotation.from_rotvec(rng.normal(0, 0.004, 3)).as_matrix(),
                         rng.normal(0, 0.2, 3)) for _ in names]
     )
-    T_fp = T_fp @ noise
+    T_femur_patella_by_pose = T_femur_patella_by_pose @ noise
 
     def in_mesh(T_bone_acs: FloatArray, pts_acs: dict[str, list[float]]) -> dict[str, FloatArray]:
         jitter = {
@@ -141,8 +141,8 @@ def synthetic_subject(seed: int = 0, *, subject: str = "SYN") -> tuple[Calibrati
     data = CalibrationData(
         pose_names=names,
         tf_flexion_deg=measured,
-        T_femur_tibia=T_ft,
-        T_femur_patella=T_fp,
+        T_femur_tibia=T_femur_tibia_by_pose,
+        T_femur_patella=T_femur_patella_by_pose,
         extension_pose="EOS_0",
         flexion_pose="EOS_90",
         T_femur_acs=T_femur_acs,

@@ -110,11 +110,29 @@ class Competitor:
         }
 
 
-def pose_distance(vertices: FloatArray, T_a: FloatArray, T_b: FloatArray) -> tuple[float, float]:
-    """(rotation angle deg, mTRE mm) between two poses of one mesh (``vertices``, bone mm)."""
-    a = vertices @ T_a[:3, :3].T + T_a[:3, 3]
-    b = vertices @ T_b[:3, :3].T + T_b[:3, 3]
-    angle = float(np.rad2deg(rotation_angle_rad(T_a[:3, :3].T @ T_b[:3, :3])))
+def pose_distance(
+    vertices: FloatArray, T_world_bone_a: FloatArray, T_world_bone_b: FloatArray
+) -> tuple[float, float]:
+    """Rotation angle and mean vertex displacement between two poses of one mesh.
+
+    Parameters
+    ----------
+    vertices : (n, 3) float
+        The mesh's vertices, bone-mesh frame (mm).
+    T_world_bone_a, T_world_bone_b : (4, 4) float
+        The two poses, bone-mesh frame -> world (mm).
+
+    Returns
+    -------
+    rotation_deg : float
+        Angle of the relative rotation ``R_a^T R_b`` (deg).
+    mtre_mm : float
+        Mean distance between each vertex's two world positions (mm).
+    """
+    a = vertices @ T_world_bone_a[:3, :3].T + T_world_bone_a[:3, 3]
+    b = vertices @ T_world_bone_b[:3, :3].T + T_world_bone_b[:3, 3]
+    R_bone_a_bone_b = T_world_bone_a[:3, :3].T @ T_world_bone_b[:3, :3]
+    angle = float(np.rad2deg(rotation_angle_rad(R_bone_a_bone_b)))
     return angle, float(np.mean(np.linalg.norm(a - b, axis=1)))
 
 

@@ -239,10 +239,10 @@ def apply_increment(
     d = np.asarray(delta, dtype=float)
     c = np.asarray(centre_world_mm, dtype=float)
     R = Rotation.from_rotvec(d[:3]).as_matrix()
-    Td = np.eye(4)
-    Td[:3, :3] = R
-    Td[:3, 3] = c + d[3:] - R @ c
-    out = Td @ T
+    T_delta = np.eye(4)
+    T_delta[:3, :3] = R
+    T_delta[:3, 3] = c + d[3:] - R @ c
+    out = T_delta @ T
     # re-orthonormalise the rotation (long chains of increments accumulate rounding)
     u, _, vt = np.linalg.svd(out[:3, :3])
     out[:3, :3] = u @ vt

@@ -353,14 +353,14 @@ def refine_pose(
     res, cost, centre, rw, Jw = evaluate(T, initial_residuals)
     n_eval, n_iter = (0 if initial_residuals is not None else 1), 0
     if pre_align:
-        T_sh, _ = translate_to_outlines(smesh, views, T[:3, :3], t_start_mm=T[:3, 3])
+        T_shifted, _ = translate_to_outlines(smesh, views, T[:3, :3], t_start_mm=T[:3, 3])
         n_eval += 1
         try:
-            res_sh, cost_sh, c_sh, rw_sh, Jw_sh = evaluate(T_sh)
+            res_sh, cost_sh, c_sh, rw_sh, Jw_sh = evaluate(T_shifted)
         except ValueError:
             cost_sh = np.inf
         if cost_sh < cost:
-            T, res, cost, centre, rw, Jw = T_sh, res_sh, cost_sh, c_sh, rw_sh, Jw_sh
+            T, res, cost, centre, rw, Jw = T_shifted, res_sh, cost_sh, c_sh, rw_sh, Jw_sh
     lam = 1e-3
     converged = False
     while n_iter < max_iterations and n_eval < 3 * max_iterations:

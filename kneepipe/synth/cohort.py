@@ -106,8 +106,8 @@ class _Seated:
     tibia: trimesh.Trimesh
     lm: dict[str, dict[str, FloatArray]]  # canonical
     acs: dict[str, FloatArray]  # canonical T_<bone>c_acs
-    T_fp: FloatArray  # (n_poses, 4, 4) patella canonical in femur canonical
-    T_ft: FloatArray  # tibia canonical in femur canonical
+    T_femur_patella: FloatArray  # (n_poses, 4, 4) patella canonical in femur canonical
+    T_femur_tibia: FloatArray  # tibia canonical in femur canonical
     pf_gap: FloatArray
     tf_gap: FloatArray
     pt_gap: FloatArray
@@ -136,12 +136,12 @@ def _seat(rng: np.random.Generator, subject_id: str, target_faces: int) -> tuple
         tf_pair = kinematics.BonePair(femur, tibia)
         pt_pair = kinematics.BonePair(tibia, patella)
         n = len(kin.poses)
-        T_fp, T_ft = np.empty((n, 4, 4)), np.empty((n, 4, 4))
+        T_femur_patella, T_femur_tibia = np.empty((n, 4, 4)), np.empty((n, 4, 4))
         pf, tf = kin.pf.copy(), kin.tf.copy()
         tendon = np.empty(n)
         try:
             for i in range(n):
-                tf[i, 5], T_ft[i] = kinematics.seat_tibia(
+                tf[i, 5], T_femur_tibia[i] = kinematics.seat_tibia(
                     tf_pair,
                     tf[i],
                     kin.tf_gap_mm[i],
@@ -150,33 +150,38 @@ def _seat(rng: np.random.Generator, subject_id: str, target_faces: int) -> tuple
                     start=-35.0 * shape.scale,
                 )
             # EOS_0 as sampled fixes the tendon length; every other pose is seated on it
-            pf[0, 1], T_fp[0] = kinematics.seat_patella(
+            pf[0, 1], T_femur_patella[0] = kinematics.seat_patella(
                 pf_pair, pf[0], kin.pf_gap_mm[0], acs["femur"], acs["patella"]
             )
-            tendon[0] = _tendon_length(lm, T_fp[0], T_ft[0])
+            tendon[0] = _tendon_length(lm, T_femur_patella[0], T_femur_tibia[0])
             for i in range(1, n):
-                pf[i, 2], pf[i, 1], T_fp[i] = kinematics.seat_patella_on_tendon(
+                pf[i, 2], pf[i, 1], T_femur_patella[i] = kinematics.seat_patella_on_tendon(
                     pf_pair,
                     pf[i],
                     kin.pf_gap_mm[i],
                     acs["femur"],
                     acs["patella"],
-                    functools.partial(_tendon_length, lm, T_ft=T_ft[i]),
+                    functools.partial(_tendon_length, lm, T_femur_tibia=T_femur_tibia[i]),
                     tendon[0] * (1.0 + kin.tendon_strain[i]),
                     start_si=pf[_nearest_solved(tf[:, 0], i), 2],
                 )
-                tendon[i] = _tendon_length(lm, T_fp[i], T_ft[i])
+                tendon[i] = _tendon_length(lm, T_femur_patella[i], T_femur_tibia[i])
             for i in range(n):
-                pt = pt_pair.distance(invert_transform(T_ft[i]) @ T_fp[i])
+                pt = pt_pair.distance(invert_transform(T_femur_tibia[i]) @ T_femur_patella[i])
                 if pt < 2.0:
                     raise RuntimeError(f"patella within {pt:.2f} mm of the tibia at {kin.poses[i]}")
         except RuntimeError as exc:
             last_error = str(exc)
             continue
         # independent re-check of every constraint on the final meshes
-        pf_gap = np.array([pf_pair.distance(T_fp[i]) for i in range(n)])
-        tf_gap = np.array([tf_pair.distance(T_ft[i]) for i in range(n)])
-        pt_gap = np.array([pt_pair.distance(invert_transform(T_ft[i]) @ T_fp[i]) for i in range(n)])
+        pf_gap = np.array([pf_pair.distance(T_femur_patella[i]) for i in range(n)])
+        tf_gap = np.array([tf_pair.distance(T_femur_tibia[i]) for i in range(n)])
+        pt_gap = np.array(
+            [
+                pt_pair.distance(invert_transform(T_femur_tibia[i]) @ T_femur_patella[i])
+                for i in range(n)
+            ]
+        )
         for i, pose in enumerate(kin.poses):
             lo, hi = kinematics.PF_GAP_LIMITS_MM
             if not lo <= pf_gap[i] <= hi:
@@ -201,8 +206,8 @@ def _seat(rng: np.random.Generator, subject_id: str, target_faces: int) -> tuple
             tibia,
             lm,
             acs,
-            T_fp,
-            T_ft,
+            T_femur_patella,
+            T_femur_tibia,
             pf_gap,
             tf_gap,
             pt_gap,
@@ -220,13 +225,16 @@ def _nearest_solved(flexion_deg: FloatArray, i: int) -> int:
 
 
 def _tendon_length(
-    lm: dict[str, dict[str, FloatArray]], T_fp: FloatArray, T_ft: FloatArray
+    lm: dict[str, dict[str, FloatArray]], T_femur_patella: FloatArray, T_femur_tibia: FloatArray
 ) -> float:
     """Patellar-tendon length (mm): patellar ``tendon_origin`` to tibial ``tuberosity``
     landmarks, both posed in the femur canonical frame (the models' own definition)."""
     return float(
         tendon_length_from_poses(
-            T_fp, T_ft, lm["patella"]["tendon_origin"], lm["tibia"]["tuberosity"]
+            T_femur_patella,
+            T_femur_tibia,
+            lm["patella"]["tendon_origin"],
+            lm["tibia"]["tuberosity"],
         )[0]
     )
 
@@ -248,7 +256,7 @@ def sample_seated_pf(rng: np.random.Generator, target_faces: int = 6000) -> tupl
     pf = np.array(
         [
             kinematics.femoral_axes_from_pose(
-                seated.T_fp[i], seated.acs["femur"], seated.acs["patella"]
+                seated.T_femur_patella[i], seated.acs["femur"], seated.acs["patella"]
             )
             for i in range(len(seated.kin.poses))
         ]
@@ -328,14 +336,14 @@ def generate_subject(
 
     # ---- frames: canonical -> MRI (mesh frame) and -> world per EOS pose ---------------------
     T_mri_c = {"femur": _mri_frame(rng)}
-    T_mri_c["patella"] = T_mri_c["femur"] @ seated.T_fp[i_mri]
-    T_mri_c["tibia"] = T_mri_c["femur"] @ seated.T_ft[i_mri]
+    T_mri_c["patella"] = T_mri_c["femur"] @ seated.T_femur_patella[i_mri]
+    T_mri_c["tibia"] = T_mri_c["femur"] @ seated.T_femur_tibia[i_mri]
     theta = kin.tf[:n_eos, 0]
     T_world_fc = imaging.lunge_femur_poses(rng, theta, seated.acs["femur"][:3, 3])
     T_world_c = {
         "femur": T_world_fc,
-        "patella": T_world_fc @ seated.T_fp[:n_eos],
-        "tibia": T_world_fc @ seated.T_ft[:n_eos],
+        "patella": T_world_fc @ seated.T_femur_patella[:n_eos],
+        "tibia": T_world_fc @ seated.T_femur_tibia[:n_eos],
     }
     meshes = {"femur": seated.femur, "tibia": seated.tibia, "patella": seated.patella}
     T_world_mesh = {b: T_world_c[b] @ invert_transform(T_mri_c[b]) for b in BONES}
@@ -464,7 +472,9 @@ def generate_subject(
                         np.array(
                             [
                                 kinematics.femoral_axes_from_pose(
-                                    seated.T_fp[i], seated.acs["femur"], seated.acs["patella"]
+                                    seated.T_femur_patella[i],
+                                    seated.acs["femur"],
+                                    seated.acs["patella"],
                                 )
                                 for i in range(len(kin.poses))
                             ]
@@ -515,8 +525,8 @@ def _trochlea_truth(seated: _Seated, T_mri_fc: FloatArray) -> dict:
         field,
         lambda P: anatomy.patella_sdf(P / sc, sh) * sc,
         lambda P: anatomy.tibia_sdf(P / sc, sh, tub) * sc,
-        {p: seated.T_fp[poses.index(p)] for p in kinematics.POSES},
-        {p: seated.T_ft[poses.index(p)] for p in ("EOS_0", "EOS_90")},
+        {p: seated.T_femur_patella[poses.index(p)] for p in kinematics.POSES},
+        {p: seated.T_femur_tibia[poses.index(p)] for p in ("EOS_0", "EOS_90")},
         lm["lateral_epicondyle"] - lm["medial_epicondyle"],
         medial_trochlea,
         medial_condyle,
