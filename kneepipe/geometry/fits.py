@@ -991,7 +991,21 @@ def facet_centre(fit: CylinderFit, points: ArrayLike) -> FloatArray:
 
 
 def cylinder_residuals(fit: CylinderFit, points: ArrayLike) -> FloatArray:
-    """Signed residuals (n,) ``|(p - x0) x a| - r`` of points w.r.t. a fitted cylinder (mm)."""
+    """Signed residuals ``|(p - x0) x a| - r`` of points with respect to a fitted cylinder.
+
+    Parameters
+    ----------
+    fit : CylinderFit
+        The cylinder (``point`` ``x0``, unit ``direction`` ``a``, ``radius`` ``r``; mm, the fit's
+        frame).
+    points : (n, 3) float
+        Points in the same frame (mm).
+
+    Returns
+    -------
+    (n,) float
+        Distance from the axis minus the radius (mm): positive outside the cylinder.
+    """
     p = _check_points(points, "points", 1)
     q = p - fit.point
     return np.linalg.norm(np.cross(q, fit.direction), axis=1) - fit.radius

@@ -43,7 +43,20 @@ def _check_mesh(vertices: ArrayLike, faces: ArrayLike) -> tuple[FloatArray, IntA
 
 
 def face_normals(vertices: ArrayLike, faces: ArrayLike) -> FloatArray:
-    """Unit face normals (F, 3) from the winding (right-hand rule); zero for degenerate faces."""
+    """Unit face normals from the winding (right-hand rule).
+
+    Parameters
+    ----------
+    vertices : (V, 3) float
+        Mesh vertices (bone mesh frame, mm).
+    faces : (F, 3) int
+        Vertex indices per face, counter-clockwise seen from outside.
+
+    Returns
+    -------
+    (F, 3) float
+        Unit outward normals (same frame); zero rows for degenerate (zero-area) faces.
+    """
     v, f = _check_mesh(vertices, faces)
     cross = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
     norm = np.linalg.norm(cross, axis=1, keepdims=True)

@@ -179,7 +179,19 @@ class Projection:
 
 
 def projection_from_geometry(view: str, geometry: object) -> Projection:
-    """Build a :class:`Projection` from a ``config.ViewGeometry`` (or an object with its fields)."""
+    """Build a :class:`Projection` from a ``config.ViewGeometry`` (or an object with its fields).
+
+    Parameters
+    ----------
+    view : {"frontal", "lateral"}
+        The view.
+    geometry : object
+        With ``projection`` (kind), ``source_isocentre_mm`` and ``source_detector_mm`` (mm).
+
+    Returns
+    -------
+    Projection
+    """
     return Projection(
         view=view,
         kind=geometry.projection,

@@ -195,11 +195,25 @@ def face_facing(
 def silhouette_edge_mask(
     smesh: SilhouetteMesh, T_world_bone: ArrayLike, projection: Projection
 ) -> NDArray[np.bool_]:
-    """Silhouette edges: (E,) bool, True where the two faces turn opposite ways to the ray.
+    """Silhouette edges: True where the two faces of an edge turn opposite ways to the ray.
 
     A face is "front" when ``n . d > 0`` strictly; an edge-on face (``n . d == 0``, e.g. a flat cut
     cap parallel to the rays) counts as back, so the silhouette edges always form closed loops
     (the boundary of the front region). Boundary edges (one face) are always True.
+
+    Parameters
+    ----------
+    smesh : SilhouetteMesh
+        The bone (bone-mesh frame, mm) with its edge-face adjacency.
+    T_world_bone : (4, 4) float
+        Pose: bone-mesh frame -> world (mm).
+    projection : Projection
+        The view whose rays decide front and back.
+
+    Returns
+    -------
+    (E,) bool
+        Per edge of ``smesh.edges``.
     """
     front = face_facing(smesh, T_world_bone, projection) > 0.0
     f0, f1 = smesh.edge_faces[:, 0], smesh.edge_faces[:, 1]

@@ -18,6 +18,18 @@ FloatArray = NDArray[np.float64]
 def check_transform(T: ArrayLike, name: str = "T") -> FloatArray:
     """Validate a (..., 4, 4) rigid transform and return it as float64.
 
+    Parameters
+    ----------
+    T : (..., 4, 4) array-like
+        Transform(s) ``T_<to>_<from>`` (mm).
+    name : str
+        The argument's name, for the error message.
+
+    Returns
+    -------
+    (..., 4, 4) float
+        ``T`` as a float64 array (not a copy when it already is one).
+
     Raises
     ------
     ValueError
@@ -39,7 +51,21 @@ def check_transform(T: ArrayLike, name: str = "T") -> FloatArray:
 
 
 def make_transform(R: ArrayLike, t: ArrayLike) -> FloatArray:
-    """Build (..., 4, 4) transforms from rotations (..., 3, 3) and translations (..., 3)."""
+    """Build rigid transforms from rotations and translations.
+
+    Parameters
+    ----------
+    R : (..., 3, 3) float
+        Rotation blocks ``R_<to>_<from>``.
+    t : (..., 3) float
+        Translations: the ``<from>`` origin in the ``<to>`` frame (mm). Leading axes broadcast
+        with those of ``R``.
+
+    Returns
+    -------
+    (..., 4, 4) float
+        ``[[R, t], [0, 1]]``; nothing is validated.
+    """
     R = np.asarray(R, dtype=float)
     t = np.asarray(t, dtype=float)
     shape = np.broadcast_shapes(R.shape[:-2], t.shape[:-1])
@@ -51,7 +77,18 @@ def make_transform(R: ArrayLike, t: ArrayLike) -> FloatArray:
 
 
 def invert_transform(T: ArrayLike) -> FloatArray:
-    """Inverse of rigid transforms (..., 4, 4), using R^T rather than a general inverse."""
+    """Inverse of rigid transforms, using ``R^T`` rather than a general inverse.
+
+    Parameters
+    ----------
+    T : (..., 4, 4) float
+        Rigid transform(s) ``T_<to>_<from>`` (mm).
+
+    Returns
+    -------
+    (..., 4, 4) float
+        ``T_<from>_<to> = [[R^T, -R^T t], [0, 1]]``.
+    """
     T = np.asarray(T, dtype=float)
     R = T[..., :3, :3]
     t = T[..., :3, 3]
@@ -80,28 +117,82 @@ def apply_transform(T: ArrayLike, points: ArrayLike) -> FloatArray:
 
 
 def rotate_vectors(T: ArrayLike, vectors: ArrayLike) -> FloatArray:
-    """Rotate direction vectors (..., n, 3) by the rotation block of T (no translation)."""
+    """Rotate direction vectors by the rotation block of a transform (no translation).
+
+    Parameters
+    ----------
+    T : (4, 4) or (..., 4, 4) float
+        Transform(s) ``T_<to>_<from>``.
+    vectors : (n, 3) or (..., n, 3) float
+        Directions in the ``<from>`` frame (any unit).
+
+    Returns
+    -------
+    (..., n, 3) float
+        The directions in the ``<to>`` frame, lengths unchanged.
+    """
     T = np.asarray(T, dtype=float)
     return np.einsum("...ij,...nj->...ni", T[..., :3, :3], np.asarray(vectors, dtype=float))
 
 
 def relative_transform(T_world_a: ArrayLike, T_world_b: ArrayLike) -> FloatArray:
-    """Pose of B in A: ``T_a_b = inv(T_world_a) @ T_world_b`` (vectorised)."""
+    """Pose of B in A: ``T_a_b = inv(T_world_a) @ T_world_b`` (vectorised).
+
+    Parameters
+    ----------
+    T_world_a, T_world_b : (..., 4, 4) float
+        Poses of frames A and B in one world (mm); leading axes broadcast.
+
+    Returns
+    -------
+    (..., 4, 4) float
+        ``T_a_b``: B coordinates -> A coordinates (mm).
+    """
     return invert_transform(T_world_a) @ np.asarray(T_world_b, dtype=float)
 
 
 def rot_x(angle_rad: ArrayLike) -> FloatArray:
-    """Right-handed rotation matrices (..., 3, 3) about +x."""
+    """Right-handed rotation matrices about +x.
+
+    Parameters
+    ----------
+    angle_rad : float or (...,) float
+        Rotation angle(s), rad (positive counter-clockwise looking down +x).
+
+    Returns
+    -------
+    (..., 3, 3) float
+    """
     return _elementary(angle_rad, 0)
 
 
 def rot_y(angle_rad: ArrayLike) -> FloatArray:
-    """Right-handed rotation matrices (..., 3, 3) about +y."""
+    """Right-handed rotation matrices about +y.
+
+    Parameters
+    ----------
+    angle_rad : float or (...,) float
+        Rotation angle(s), rad (positive counter-clockwise looking down +y).
+
+    Returns
+    -------
+    (..., 3, 3) float
+    """
     return _elementary(angle_rad, 1)
 
 
 def rot_z(angle_rad: ArrayLike) -> FloatArray:
-    """Right-handed rotation matrices (..., 3, 3) about +z."""
+    """Right-handed rotation matrices about +z.
+
+    Parameters
+    ----------
+    angle_rad : float or (...,) float
+        Rotation angle(s), rad (positive counter-clockwise looking down +z).
+
+    Returns
+    -------
+    (..., 3, 3) float
+    """
     return _elementary(angle_rad, 2)
 
 
@@ -119,7 +210,19 @@ def _elementary(angle_rad: ArrayLike, axis: int) -> FloatArray:
 
 
 def axis_angle_matrix(axis: ArrayLike, angle_rad: ArrayLike) -> FloatArray:
-    """Rotation matrices (..., 3, 3) by ``angle_rad`` about unit ``axis`` (..., 3), right-handed."""
+    """Rotation matrices by ``angle_rad`` about ``axis``, right-handed.
+
+    Parameters
+    ----------
+    axis : (..., 3) float
+        Rotation axes (normalised here; any non-zero length).
+    angle_rad : float or (...,) float
+        Angles, rad; broadcast against the leading axes of ``axis``.
+
+    Returns
+    -------
+    (..., 3, 3) float
+    """
     axis = np.asarray(axis, dtype=float)
     axis = axis / np.linalg.norm(axis, axis=-1, keepdims=True)
     rotvec = axis * np.asarray(angle_rad, dtype=float)[..., None]
@@ -128,7 +231,19 @@ def axis_angle_matrix(axis: ArrayLike, angle_rad: ArrayLike) -> FloatArray:
 
 
 def rotation_angle_rad(R: ArrayLike) -> FloatArray:
-    """Angle (radians, 0..pi) of rotation matrices (..., 3, 3), robust near 0 and pi."""
+    """Angle of rotation matrices, robust near 0 and pi.
+
+    Parameters
+    ----------
+    R : (..., 3, 3) float
+        Rotation matrices (any frames).
+
+    Returns
+    -------
+    (...,) float
+        Angle in [0, pi] (rad), from ``atan2(|skew(R)| / 2, (tr R - 1) / 2)``, which is accurate
+        at both ends unlike ``arccos`` of the trace.
+    """
     R = np.asarray(R, dtype=float)
     # atan2 of |sin| and cos is accurate at both ends, unlike arccos of the trace alone.
     skew = np.stack(
@@ -204,7 +319,18 @@ def piecewise_interpolate_transforms(
 
 
 def transform_from_params(params: ArrayLike) -> FloatArray:
-    """Transforms from 6-vectors (..., 6) = (rotation vector rad (3), translation mm (3))."""
+    """Transforms from 6-vectors of rotation vector and translation.
+
+    Parameters
+    ----------
+    params : (..., 6) float
+        ``(rotation vector (3), rad; translation (3), mm)``.
+
+    Returns
+    -------
+    (..., 4, 4) float
+        ``[[R(rotvec), t], [0, 1]]``.
+    """
     p = np.asarray(params, dtype=float)
     flat = p.reshape(-1, 6)
     R = Rotation.from_rotvec(flat[:, :3]).as_matrix()
@@ -212,7 +338,18 @@ def transform_from_params(params: ArrayLike) -> FloatArray:
 
 
 def params_from_transform(T: ArrayLike) -> FloatArray:
-    """Inverse of :func:`transform_from_params`: (..., 4, 4) -> (..., 6)."""
+    """Inverse of :func:`transform_from_params`.
+
+    Parameters
+    ----------
+    T : (..., 4, 4) float
+        Rigid transforms (mm).
+
+    Returns
+    -------
+    (..., 6) float
+        ``(rotation vector (3), rad, norm <= pi; translation (3), mm)``.
+    """
     T = np.asarray(T, dtype=float)
     flat = T.reshape(-1, 4, 4)
     rv = Rotation.from_matrix(flat[:, :3, :3]).as_rotvec()
@@ -220,7 +357,18 @@ def params_from_transform(T: ArrayLike) -> FloatArray:
 
 
 def mirror_matrix(axis: int = 2) -> FloatArray:
-    """The 4x4 reflection that negates one coordinate (default z) of a mesh frame."""
+    """The 4x4 reflection that negates one coordinate of a mesh frame.
+
+    Parameters
+    ----------
+    axis : int
+        Coordinate to negate (0, 1, 2 = x, y, z); kneepipe mirrors left knees in z.
+
+    Returns
+    -------
+    (4, 4) float
+        ``diag(1, 1, 1, 1)`` with -1 at ``(axis, axis)`` (det -1: not a rigid transform).
+    """
     M = np.eye(4)
     M[axis, axis] = -1.0
     return M
