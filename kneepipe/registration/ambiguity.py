@@ -143,7 +143,22 @@ def distinct_minima(
 ) -> list[RegistrationResult]:
     """The minima distinct from ``best`` and from each other, lowest cost first.
 
-    Distinct: at least :data:`DISTINCT_DEG` rotation or :data:`DISTINCT_MM` mTRE apart.
+    Distinct: at least :data:`DISTINCT_DEG` rotation or :data:`DISTINCT_MM` mTRE apart
+    (:func:`pose_distance`).
+
+    Parameters
+    ----------
+    best : RegistrationResult
+        The winner of the search.
+    minima : sequence of RegistrationResult
+        Every refinement of the search (``info["minima"]``), poses bone-mesh frame -> world (mm).
+    vertices : (n, 3) float
+        The bone's mesh vertices, bone-mesh frame (mm).
+
+    Returns
+    -------
+    list of RegistrationResult
+        Taken from ``minima``, lowest ``cost`` first.
     """
     kept: list[RegistrationResult] = []
     for m in sorted(minima, key=lambda r: r.cost):
@@ -165,7 +180,25 @@ def separation(
     robust_scale_mm: float,
     error_model: dict,
 ) -> float:
-    """``z`` of the module docstring: ``(C_other - C_best) / SD`` (inf when the SD is 0)."""
+    """``z`` of the module docstring: ``(C_other - C_best) / SD``.
+
+    Parameters
+    ----------
+    best, other : RegistrationResult
+        Two minima with ``residuals`` evaluated on the same traced points (same ``view_slices``).
+    views : sequence of ViewData
+        The traced points (detector mm).
+    robust_scale_mm : float
+        Huber scale ``k`` of the cost (mm).
+    error_model : dict
+        :func:`kneepipe.registration.estimate_error_model` of ``best`` (``correlation_mm``,
+        ``correlated_fraction``, ``sd_mm``); correlated only from ``ESTIMATE_MIN_FRACTION``.
+
+    Returns
+    -------
+    float
+        The cost difference in SDs of its noise (dimensionless); inf when the SD is 0.
+    """
     k = float(robust_scale_mm)
     g = np.clip(other.residuals.r, -k, k) - np.clip(best.residuals.r, -k, k)
     correlated = error_model["correlated_fraction"] >= ESTIMATE_MIN_FRACTION

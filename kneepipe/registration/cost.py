@@ -234,7 +234,24 @@ class Residuals:
 def apply_increment(
     T_world_bone: ArrayLike, delta: ArrayLike, centre_world_mm: ArrayLike
 ) -> FloatArray:
-    """Left-apply a pose increment (see module docstring): returns ``T_delta @ T`` (4, 4)."""
+    """Left-apply a pose increment (see module docstring).
+
+    Parameters
+    ----------
+    T_world_bone : (4, 4) float
+        Current pose, bone-mesh frame -> world (mm).
+    delta : (6,) float
+        ``(omega (3), rad; nu (3), mm)``: rotation vector about ``centre_world_mm`` and
+        translation, both in world axes.
+    centre_world_mm : (3,) float
+        Rotation centre (world, mm), usually the bone centroid at the current pose.
+
+    Returns
+    -------
+    (4, 4) float
+        ``T_delta @ T_world_bone`` with ``T_delta = [[R, c + nu - R c], [0, 1]]``,
+        ``R = exp([omega]x)``; the rotation block re-orthonormalised.
+    """
     T = np.asarray(T_world_bone, dtype=float)
     d = np.asarray(delta, dtype=float)
     c = np.asarray(centre_world_mm, dtype=float)
@@ -395,6 +412,13 @@ def huber_psi(r: ArrayLike, scale_mm: float) -> tuple[FloatArray, FloatArray]:
     ``psi(r) = r`` inside ``scale_mm``, else ``sign(r) sqrt(2 k |r| - k^2)``, so that
     ``psi^2 / 2`` is the Huber loss (mm^2).
 
+    Parameters
+    ----------
+    r : (n,) float
+        Residuals (mm).
+    scale_mm : float
+        Huber scale ``k`` (mm).
+
     Returns
     -------
     psi : (n,) float
@@ -414,6 +438,19 @@ def huber_psi(r: ArrayLike, scale_mm: float) -> tuple[FloatArray, FloatArray]:
 
 
 def huber_weights(r: ArrayLike, scale_mm: float) -> FloatArray:
-    """IRLS weights of the Huber loss: ``min(1, scale / |r|)``."""
+    """IRLS weights of the Huber loss: ``min(1, scale / |r|)``.
+
+    Parameters
+    ----------
+    r : (n,) float
+        Residuals (mm).
+    scale_mm : float
+        Huber scale ``k`` (mm).
+
+    Returns
+    -------
+    (n,) float
+        Weights in (0, 1] (dimensionless).
+    """
     a = np.abs(np.asarray(r, dtype=float))
     return np.minimum(1.0, float(scale_mm) / np.maximum(a, 1e-300))

@@ -62,11 +62,22 @@ SEARCH_FTOL = 1e-3
 
 
 def outline_direction_world(views: Sequence[ViewData]) -> FloatArray:
-    """Unit world direction (3,) whose projections best match a 2-D direction in every view.
+    """Unit world direction whose projections best match a 2-D direction in every view.
 
     The 2-D direction is the major principal axis of the traced points (the shaft direction
-    towards the open ends is :func:`open_end_direction_world`). The result points up
-    (``z >= 0``).
+    towards the open ends is :func:`open_end_direction_world`). With two views the planes that
+    hold each view's direction and beam meet in the result; with one, it is that view's in-plane
+    direction.
+
+    Parameters
+    ----------
+    views : sequence of ViewData
+        One or two views with traced points (detector mm).
+
+    Returns
+    -------
+    (3,) float
+        Unit vector, world frame, pointing up (``z >= 0``).
     """
     planes, dirs = [], []
     for v in views:
@@ -88,15 +99,24 @@ def outline_direction_world(views: Sequence[ViewData]) -> FloatArray:
 
 
 def open_end_direction_world(views: Sequence[ViewData]) -> FloatArray | None:
-    """Signed unit world direction (3,) from the traced points towards the open (cut) end.
+    """Signed unit world direction from the traced points towards the open (cut) end.
 
     A long bone traced near the knee only: its shaft runs towards the open end, the widest gap
     of the traced outline (:func:`open_end_gap_uv`). Per view the 2-D vector from the traced
     centroid to the middle of that gap (detector mm) gives the world component along the view's
     ``u`` axis and, averaged over the views, the vertical one. The vectors are combined
     UNnormalised, so a view that sees the shaft foreshortened (a femur pointing at the frontal
-    source in deep flexion) adds a short component instead of a noisy unit direction. None
-    when no view has open polylines.
+    source in deep flexion) adds a short component instead of a noisy unit direction.
+
+    Parameters
+    ----------
+    views : sequence of ViewData
+        One or two views with traced points and polyline end points (detector mm).
+
+    Returns
+    -------
+    (3,) float or None
+        Unit vector, world frame; None when no view has open polylines (or the vectors cancel).
     """
     acc = np.zeros(3)
     n_v = 0
@@ -121,12 +141,22 @@ MIN_TAPER_RATIO = 1.3
 
 
 def shaft_direction_mesh(smesh: SilhouetteMesh) -> FloatArray | None:
-    """The mesh's longest principal axis signed towards its narrow end (bone frame, unit).
+    """The mesh's longest principal axis signed towards its narrow end.
 
     A distal femur or proximal tibia cut at the MRI field of view is wide at the joint (condyles,
     plateau) and narrow at the shaft: the median distance of the vertices from the axis in the
-    outer 30 % of its length at either end tells which end is the shaft. None when neither end
-    is at least :data:`MIN_TAPER_RATIO` times wider than the other (no shaft to tell).
+    outer 30 % of its length at either end tells which end is the shaft.
+
+    Parameters
+    ----------
+    smesh : SilhouetteMesh
+        The bone (bone-mesh frame, mm) with its principal ``axes`` and ``centre``.
+
+    Returns
+    -------
+    (3,) float or None
+        Unit vector, bone-mesh frame; None when neither end is at least
+        :data:`MIN_TAPER_RATIO` times wider than the other (no shaft to tell).
     """
     a1 = smesh.axes[:, 0]
     d = smesh.vertices - smesh.centre
@@ -153,17 +183,24 @@ def _basis_with(w: FloatArray) -> tuple[FloatArray, FloatArray]:
 def candidate_rotations(
     smesh: SilhouetteMesh, directions: Sequence[ArrayLike], n_spin: int, *, both_axes: bool
 ) -> list[FloatArray]:
-    """Rotations R_world_bone (3, 3) mapping a mesh principal axis onto +-each direction, spun.
+    """Rotations mapping a mesh principal axis onto +-each direction, spun about it.
 
     Parameters
     ----------
     smesh : SilhouetteMesh
+        The bone (bone-mesh frame, mm) with its principal ``axes`` (columns, a proper rotation).
     directions : sequence of (3,) float
-        World directions for the mesh's longest axis.
+        World directions for the mesh's longest axis (normalised here).
     n_spin : int
         Spins about each direction (equal steps over 360 deg).
     both_axes : bool
         Also map the second principal axis onto the directions.
+
+    Returns
+    -------
+    list of (3, 3) float
+        ``R_world_bone`` candidates: ``len(directions) * 2 * n_spin`` (twice that with
+        ``both_axes``), in the order direction, sign, spin, axis.
     """
     B = smesh.axes  # columns a1, a2, a3 (bone frame), proper rotation
     perms = [B]

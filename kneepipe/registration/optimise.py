@@ -187,6 +187,18 @@ def whitened(
 ) -> tuple[FloatArray, FloatArray | None, float]:
     """Whitened, IRLS-weighted residuals and Jacobian for the step, and the cost (module docstring).
 
+    Parameters
+    ----------
+    res : Residuals
+        Residuals ``r`` (mm) and Jacobian ``J`` (mm per (rad, mm)) of every traced point, stacked
+        per view (``view_slices``).
+    views : sequence of ViewData
+        The views, in the order of ``res.view_slices``.
+    robust_scale_mm : float
+        Huber scale ``k`` (mm).
+    error_correlation_mm, error_correlated_fraction : float
+        Outline error model of :meth:`ViewData.whitener` (correlation 0: not whitened).
+
     Returns
     -------
     rw : (N,) float
@@ -282,7 +294,21 @@ class RegistrationResult:
 
 
 def view_fits(res: Residuals, views: Sequence[ViewData]) -> dict[str, ViewFit]:
-    """Per-view RMS and 95th percentile of ``|r|`` (mm) at one evaluation."""
+    """Per-view RMS and 95th percentile of ``|r|`` at one evaluation.
+
+    Parameters
+    ----------
+    res : Residuals
+        Point-to-outline residuals (mm), stacked per view.
+    views : sequence of ViewData
+        The views, in the order of ``res.view_slices``.
+
+    Returns
+    -------
+    dict of str to ViewFit
+        By view name: RMS and 95th percentile (mm; NaN for a view without points) and the
+        number of traced points.
+    """
     out = {}
     for v, sl in zip(views, res.view_slices, strict=True):
         a = np.abs(res.r[sl])
@@ -421,15 +447,27 @@ def refine_pose(
 
 
 def pose_covariance(Jw: FloatArray | None, rw: FloatArray) -> FloatArray | None:
-    """Covariance (6, 6) of the pose increment from the (whitened) Jacobian at the optimum.
+    """Covariance of the pose increment from the (whitened) Jacobian at the optimum.
 
     ``Cov = s^2 (Jw^T Jw)^-1`` with ``s^2 = |rw|^2 / (N - 6)``, ``rw`` and ``Jw`` the weighted
     (or whitened) residuals and Jacobian of the last step (:func:`whitened`). This is the
     covariance of least squares when the error model of the fit is right: with the correlated
     re-fit (:func:`refine_correlated`) the whitening makes it so; a fit that assumed
     independent errors where they are correlated UNDER-states it (the sandwich term is
-    missing). Units: omega in rad, nu in mm. None when ``Jw`` is None, there are at most six
-    residuals or ``Jw^T Jw`` is singular.
+    missing).
+
+    Parameters
+    ----------
+    Jw : (N, 6) float or None
+        Weighted Jacobian (mm per (rad, mm)).
+    rw : (N,) float
+        Weighted residuals (mm).
+
+    Returns
+    -------
+    (6, 6) float or None
+        Of ``(omega (rad), nu (mm))`` about the bone centroid; None when ``Jw`` is None, there
+        are at most six residuals or ``Jw^T Jw`` is singular.
     """
     if Jw is None or len(rw) <= 6:
         return None
@@ -505,11 +543,21 @@ def estimate_error_model(res: Residuals, views: Sequence[ViewData], robust_scale
     the number of pairs: ``f`` in closed form for each ``l`` of ``ESTIMATE_LENGTHS_MM``, the
     ``l`` of smallest residual kept, ``f`` clipped to ``[0, ESTIMATE_MAX_FRACTION]``.
 
+    Parameters
+    ----------
+    res : Residuals
+        Residuals (mm) at the fitted pose, stacked per view.
+    views : sequence of ViewData
+        The views, in the order of ``res.view_slices``; views without ``polyline_id``
+        contribute nothing.
+    robust_scale_mm : float
+        Huber scale (mm): residuals are clipped to +-it.
+
     Returns
     -------
     dict
-        ``correlation_mm`` (l), ``correlated_fraction`` (f), ``sd_mm`` (s) and ``n_points``.
-        Views without ``polyline_id`` contribute nothing.
+        ``correlation_mm`` (l, mm), ``correlated_fraction`` (f), ``sd_mm`` (s, mm) and
+        ``n_points``; all zero but ``n_points`` when nothing could be estimated.
     """
     k = float(robust_scale_mm)
     lo, hi = ESTIMATE_LAGS_MM

@@ -25,18 +25,26 @@ _SCORE_CAP_MM = 5.0
 
 
 def open_end_gap_uv(view: ViewData) -> FloatArray | None:
-    """End points (2, 2) of the widest gap between the traced polyline ends (detector mm).
+    """End points of the widest gap between the traced polyline ends.
 
     A long bone's cut end leaves the widest gap of its traced outline (the shaft's projected
     width, 25-35 mm); stretches missing where two bones overlap leave narrower ones (4-15 mm in
-    the synthetic noise model) and must not be taken for it: on one subject of a 100-subject
-    cohort at EOS_0 four of the six polyline ends lay on the joint line, the mean end point
-    pointed the femur's shaft down and the tibia's up, and both were registered upside down.
-    Gaps pair each polyline end with the nearest end of another polyline, nearest pairs first;
-    a single polyline's gap lies between its own two ends. ``endpoints_uv_mm`` holds (start,
-    end) of each polyline in turn, as :func:`kneepipe.registration.view_from_polylines` writes
-    it (an odd count: every end is treated as its own polyline). None when the outline is
-    closed.
+    the synthetic noise model) and must not be taken for it (the mean of all ends can point the
+    shaft the wrong way when several ends lie on the joint line). Gaps pair each polyline end
+    with the nearest end of another polyline, nearest pairs first; a single polyline's gap lies
+    between its own two ends. ``endpoints_uv_mm`` holds (start, end) of each polyline in turn, as
+    :func:`kneepipe.registration.view_from_polylines` writes it (an odd count: every end is
+    treated as its own polyline).
+
+    Parameters
+    ----------
+    view : ViewData
+        One view's traced points and polyline end points (detector mm).
+
+    Returns
+    -------
+    (2, 2) float or None
+        The gap's two end points ``(u, v)`` (detector mm); None when the outline is closed.
     """
     e = view.endpoints_uv_mm
     if e is None or len(e) < 2:

@@ -70,15 +70,31 @@ def _depth_inside(a: Surface, b: Surface, T_a_b: FloatArray) -> float:
 def contact(
     femur: Surface, other: Surface, T_world_femur: FloatArray, T_world_other: FloatArray
 ) -> Contact:
-    """Gap and penetration of ``other`` against the femur at one pose (world mm poses)."""
-    T_f_o = invert_transform(np.asarray(T_world_femur, float)) @ np.asarray(T_world_other, float)
-    gap, _, _ = min_gap(femur, other, T_f_o)
+    """Gap and penetration of ``other`` against the femur at one pose.
+
+    Parameters
+    ----------
+    femur, other : Surface
+        The two bones' meshes, each in its own mesh frame (mm).
+    T_world_femur, T_world_other : (4, 4) float
+        Their poses, bone-mesh frame -> world (mm).
+
+    Returns
+    -------
+    Contact
+        ``gap_mm`` (smallest distance, mm) and ``penetration_mm`` (deepest vertex of either bone
+        inside the other, mm; computed only when the surfaces cross or nest).
+    """
+    T_femur_world = invert_transform(np.asarray(T_world_femur, float))
+    T_femur_other = T_femur_world @ np.asarray(T_world_other, float)
+    gap, _, _ = min_gap(femur, other, T_femur_other)
     # Surfaces that do not cross (gap > 0) are disjoint or nested; one vertex tells which, so
     # the vertex-wise depth (the slow part) is needed only when they cross or nest.
-    if gap > 0.0 and not _nested(femur, other, T_f_o):
+    if gap > 0.0 and not _nested(femur, other, T_femur_other):
         return Contact(gap, 0.0)
     depth = max(
-        _depth_inside(femur, other, T_f_o), _depth_inside(other, femur, invert_transform(T_f_o))
+        _depth_inside(femur, other, T_femur_other),
+        _depth_inside(other, femur, invert_transform(T_femur_other)),
     )
     return Contact(gap, depth)
 
