@@ -2,9 +2,9 @@
 
 A calibrated model predicts the patella at every pose from its TF flexion alone. Nothing in the
 model keeps the patella on the femur: a moving axis interpolated between the EFC and FFC with a
-rigid tendon can swing it several centimetres off the trochlea between the calibration poses
-(on the 100-subject cohort, seed 11, S087's ``ma-ma`` puts it 63 mm lateral at 35 deg of flexion
-with the TRUE poses and axes as its inputs). Such a prediction is the model's result and stays in
+rigid tendon can swing it several centimetres off the trochlea between the calibration poses,
+even with the true poses and axes as its inputs (an example is in CHANGELOG.md, "Module
+docstrings: measured figures moved here"). Such a prediction is the model's result and stays in
 its statistics (removing it would flatter the model), but it is reported, per model and pose, so
 that a pooled RMSE dominated by it is read as what it is.
 
@@ -15,18 +15,15 @@ Two tests, per model and pose:
   :data:`PF_GAP_MAX_MM`, or the patella inside the femur by more than
   :data:`PREDICTED_PENETRATION_MAX_MM`.
 * **Off the trochlea sideways** (:func:`sideways_checks`): a patella 40-60 mm lateral still
-  touches the femur (beside the lateral condyle), so the gap alone misses S087. The patella's
+  touches the femur (beside the lateral condyle), so the gap alone misses it. The patella's
   mediolateral translation (the ``ml`` measure) over a 0-90 deg lunge spans a few mm in healthy
   knees (about 2-8 mm; Katchburian et al. 2003, Clin Orthop 412:241, review of in vivo
   studies); a prediction more than :data:`ML_BEYOND_MEASURED_MM` (15 mm) outside the span of the
   subject's own measured ``ml`` at the two calibration poses is off the trochlea.
 
-The test is the registration's own (:mod:`kneepipe.registration.plausibility`): the smallest
-femur-patella distance above :data:`PF_GAP_MAX_MM` (the patella is off the femur), or the
-patella inside the femur by more than :data:`PREDICTED_PENETRATION_MAX_MM`. The measured poses
-interpenetrate by at most the registration's 1 mm limit; a model is allowed more (5 mm), since
-the paper's models are kinematic, not contact, models: a few mm of overlap is their known
-approximation, a patella through the trochlea is not.
+The measured poses interpenetrate by at most the registration's 1 mm limit; a model is allowed
+more (5 mm), since the paper's models are kinematic, not contact, models: a few mm of overlap is
+their known approximation, a patella through the trochlea is not.
 """
 
 from __future__ import annotations

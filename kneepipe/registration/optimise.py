@@ -12,32 +12,21 @@ the Huber loss) and ``W_view`` the whitening matrix of the outline error model
 Gaussian correlation length ``error_correlation_mm`` carrying ``error_correlated_fraction`` of
 the variance, the rest independent per point). With ``W = I`` (correlation 0) this is the plain
 Huber M-estimator, what :func:`refine_pose` does by default; :func:`refine_correlated` re-fits its
-result with the model estimated from the residuals.
+result with the model estimated from the residuals. The options of every entry point are one
+:class:`RefineOptions`.
 
-Measured on the synthetic cohort's default noise model (kneepipe.synth.imaging.NoiseModel:
-0.15 mm white + 0.3 mm correlated over 6 mm + pixel quantisation), 10-40 noise realisations per
-bone-pose: the pose error of the independent-error fit is variance, not bias (noise-free
-outlines recover the pose to 0.01 mm), dominated by the rotation about a long bone's axis and
-one of the patella's, and it is the sandwich covariance ``(J^T J)^-1 J^T Sigma J (J^T J)^-1`` of
-least squares under correlated outline error. Whitening needs residuals with ONE sign
-convention along the arc (:mod:`.cost` orients every normal outward): with the sign of the
-arbitrarily ordered mesh edge instead, the smooth error turned into one that jumps every few
-edges and the whitened fit was worse than plain least squares (the cause of the earlier
-"no gain"). With the outward convention, the generalised least squares fit of the generator's
-own model cuts the RMS error of the weakest rotation by 45-60 % (one Gauss-Newton step from the
-truth, 40 realisations; about the long axis femur 0.37 -> 0.20 deg, tibia 0.51 -> 0.19 deg;
-patella 3.1 -> 1.4 deg).
-But a FIXED model is fragile when the error is in fact independent: with 0.4 mm white error
-alone, a fixed 6 mm / 0.75 model multiplied the rotation error from the truth by 3.6 and,
-started 2 mm / 2 deg away, found whitened-cost minima 1-3 mm away (the whitened cost is flat
-along smooth misfits). Hence the default: fit with independent errors, estimate the error
-correlation from that fit's residuals (:func:`estimate_error_model`) and re-fit locally with it
-when it is correlated (:func:`refine_correlated`); a fixed model (``error_correlation_mm > 0``)
-remains an option. On the sample cohort (tests/benchmarks/bench_registration.py, 15 bone-poses
-per bone, automatic initialisation) this moved the median mTRE / rotation error from 0.29 mm /
-0.44 deg to 0.24 / 0.29 (femur), 0.21 / 0.35 to 0.19 / 0.25 (tibia), 0.77 / 2.8 to 0.58 / 2.4
-(patella); with 0.4 mm white error alone the estimate finds no correlation and the result is
-the independent-error fit's.
+Error model: the default is to fit with independent errors, estimate the error correlation from
+that fit's residuals (:func:`estimate_error_model`) and re-fit locally with it when it is
+correlated (:func:`refine_correlated`); a fixed model (``error_correlation_mm > 0``) remains an
+option. Why: tracing error is correlated along the arc, and the pose error of the
+independent-error fit is then the sandwich covariance ``(J^T J)^-1 J^T Sigma J (J^T J)^-1``,
+largest about a long bone's axis; the generalised least-squares fit with the right model
+reduces it. But a FIXED model is fragile when the error is in fact independent (the whitened
+cost is flat along smooth misfits, so a distant start wanders to a wrong minimum), hence the
+model is estimated, and the re-fit starts at the independent-error optimum. Whitening needs
+residuals with ONE sign convention along the arc (:mod:`.cost` orients every normal outward).
+The figures behind this are in CHANGELOG.md ("Module docstrings: measured figures moved
+here").
 
 Each evaluation recomputes the projected outline and the traced -> outline matches at the trial
 pose, so ``C`` is a proper function of the pose and a step is accepted only if it lowers ``C``.
@@ -58,25 +47,15 @@ The size of a step is the largest displacement it gives any point of the bone,
   ``TOLERANCE_MM`` = 0.01 mm), or the damped step was rejected while already smaller than
   ``tolerance_mm`` (no step that matters lowers the cost: a local minimum to within the
   tolerance), or the last step (accepted or rejected) changed the cost by less than ``FTOL`` =
-  1e-3 of its value: the matches of noisy traced points to a polyline outline make the cost
-  piecewise smooth with near-equal minima about 0.1 mm apart along weakly determined directions
-  (measured on the patella), and polishing below that level costs as many evaluations as the
-  whole descent without making the pose more accurate. Measured on the sample cohort (45
-  refinements per bone from 5 mm / 5 deg, independent-error fit then the correlated re-fit):
-  0.01 mm / 1e-3 against the earlier 1e-4 mm / 1e-4 took 6 + 7 instead of 12 + 12 evaluations,
-  with median / 95th-percentile errors unchanged within their sampling error (femur 0.26 / 0.42
-  mm either way, tibia 0.19 / 0.28-0.30 mm; the patella's flat optimum moves its median by
-  +-0.1 mm with any change of the stopping point);
+  1e-3 of its value. Why ``FTOL``: the matches of noisy traced points to a polyline outline make
+  the cost piecewise smooth with near-equal minima about 0.1 mm apart along weakly determined
+  directions, and polishing below that level costs as many evaluations as the whole descent
+  without making the pose more accurate;
 * converged without a trial: the decrease the local Gauss-Newton model promises for the next
   (damped) step, ``-(g . delta + delta . A delta / 2)``, is below ``FTOL`` of the model's cost
-  ``|rw|^2 / 2``. Near the optimum the noisy matches make most trial steps fail by a few 0.1 %
-  of the cost; without this test each fit spent 4-8 evaluations on rejected steps while lambda
-  grew x8 until the step fell below ``tolerance_mm``. Measured on the 10-subject cohort (150
-  refinements per bone from 5 mm / 5 deg, with the correlated re-fit): 6.5-7.5 instead of 12
-  evaluations, 0.044 / 0.048 / 0.029 s instead of 0.064 / 0.066 / 0.039 s (femur / tibia /
-  patella), median mTRE / rotation femur 0.215 / 0.257 against 0.225 / 0.288, tibia 0.190 /
-  0.276 against 0.182 / 0.264, patella 0.54 / 2.2 either way (differences within sampling
-  error);
+  ``|rw|^2 / 2``. Why: near the optimum the noisy matches make most trial steps fail by a few
+  0.1 % of the cost, and without this test each fit spent several evaluations on rejected steps
+  while lambda grew until the step fell below ``tolerance_mm``, for no gain in accuracy;
 * not converged: ``max_iterations`` LM iterations (accepted steps) or ``3 * max_iterations``
   cost evaluations were used up first.
 """
