@@ -60,17 +60,55 @@ def _registrar(registry: dict[str, type], kind: str, name: str) -> Callable[[_T]
 
 
 def register_tf_model(name: str) -> Callable[[_T], _T]:
-    """Class decorator: register a :class:`TFModel` subclass under ``name``."""
+    """Class decorator: register a :class:`TFModel` subclass under ``name``.
+
+    Parameters
+    ----------
+    name : str
+        The TF part of a model id (``'hinge'``, ``'ma'``, ...); must be new.
+
+    Returns
+    -------
+    callable
+        The decorator; it sets ``cls.name`` and returns the class unchanged.
+    """
     return _registrar(TF_MODELS, "TF", name)
 
 
 def register_pf_model(name: str) -> Callable[[_T], _T]:
-    """Class decorator: register a :class:`PFModel` subclass under ``name``."""
+    """Class decorator: register a :class:`PFModel` subclass under ``name``.
+
+    Parameters
+    ----------
+    name : str
+        The PF part of a model id (``'hinge'``, ``'ma'``, ...); must be new.
+
+    Returns
+    -------
+    callable
+        The decorator; it sets ``cls.name`` and returns the class unchanged.
+    """
     return _registrar(PF_MODELS, "PF", name)
 
 
 def split_model_id(model_id: str) -> tuple[str, str]:
-    """``'int-ma'`` -> ``('int', 'ma')``; ValueError naming the known models otherwise."""
+    """Split a model id into its registered TF and PF names.
+
+    Parameters
+    ----------
+    model_id : str
+        ``'<tf>-<pf>'``, e.g. ``'int-ma'``.
+
+    Returns
+    -------
+    tf, pf : str
+        E.g. ``('int', 'ma')``.
+
+    Raises
+    ------
+    ValueError
+        Not two parts, or a part is not a registered model (the message names the known ones).
+    """
     parts = str(model_id).split("-")
     if len(parts) != 2 or parts[0] not in TF_MODELS or parts[1] not in PF_MODELS:
         raise ValueError(
@@ -81,7 +119,26 @@ def split_model_id(model_id: str) -> tuple[str, str]:
 
 
 def build_tf_model(name: str, data: CalibrationData, **options: Any) -> TFModel:
-    """Calibrate the registered TF model ``name`` (subject named in any ModelError)."""
+    """Calibrate the registered TF model ``name``.
+
+    Parameters
+    ----------
+    name : str
+        A key of ``TF_MODELS``.
+    data : CalibrationData
+        One subject's measured poses, ACS frames, landmarks and fitted axes (femur mesh frame, mm).
+    **options
+        Model settings passed to ``calibrate`` (e.g. ``moving_axis_offset``).
+
+    Returns
+    -------
+    TFModel
+
+    Raises
+    ------
+    ModelError
+        The model cannot be calibrated on these data; it names ``data.subject``.
+    """
     if name not in TF_MODELS:
         raise ValueError(f"unknown TF model {name!r}; known: {sorted(TF_MODELS)}")
     try:
@@ -91,7 +148,26 @@ def build_tf_model(name: str, data: CalibrationData, **options: Any) -> TFModel:
 
 
 def build_pf_model(name: str, data: CalibrationData, **options: Any) -> PFModel:
-    """Calibrate the registered PF model ``name`` (subject named in any ModelError)."""
+    """Calibrate the registered PF model ``name``.
+
+    Parameters
+    ----------
+    name : str
+        A key of ``PF_MODELS``.
+    data : CalibrationData
+        One subject's measured poses, ACS frames, landmarks and fitted axes (femur mesh frame, mm).
+    **options
+        Model settings passed to ``calibrate``.
+
+    Returns
+    -------
+    PFModel
+
+    Raises
+    ------
+    ModelError
+        The model cannot be calibrated on these data; it names ``data.subject``.
+    """
     if name not in PF_MODELS:
         raise ValueError(f"unknown PF model {name!r}; known: {sorted(PF_MODELS)}")
     try:
@@ -111,6 +187,11 @@ def build_model(model_id: str, data: CalibrationData, **options: Any) -> KneeMod
         One subject's measured poses, ACS frames, landmarks and fitted axes.
     **options
         Model settings passed to every ``calibrate`` (e.g. ``moving_axis_offset``).
+
+    Returns
+    -------
+    KneeModel
+        The calibrated TF and PF parts.
     """
     tf, pf = split_model_id(model_id)
     return KneeModel(build_tf_model(tf, data, **options), build_pf_model(pf, data, **options))
@@ -119,7 +200,22 @@ def build_model(model_id: str, data: CalibrationData, **options: Any) -> KneeMod
 def build_models(
     model_ids: Iterable[str], data: CalibrationData, **options: Any
 ) -> dict[str, KneeModel]:
-    """Calibrate several models, each TF and PF part once (shared between combinations)."""
+    """Calibrate several models, each TF and PF part once (shared between combinations).
+
+    Parameters
+    ----------
+    model_ids : iterable of str
+        ``'<tf>-<pf>'`` ids.
+    data : CalibrationData
+        One subject's calibration data.
+    **options
+        Model settings passed to every ``calibrate``.
+
+    Returns
+    -------
+    dict of str to KneeModel
+        By model id, in the order given. Any ModelError propagates.
+    """
     ids = list(model_ids)
     pairs = [split_model_id(m) for m in ids]
     tfs = {tf: build_tf_model(tf, data, **options) for tf in dict.fromkeys(p[0] for p in pairs)}
@@ -137,6 +233,22 @@ def build_available_models(
     models that use it undefined; ``undefined`` maps each such model id to the reason. Missing
     inputs (:class:`MissingCalibrationData`: a landmark, an axis) are raised at once, and so is
     the first error when no model can be calibrated: the inputs are at fault, not a model.
+
+    Parameters
+    ----------
+    model_ids : iterable of str
+        ``'<tf>-<pf>'`` ids.
+    data : CalibrationData
+        One subject's calibration data.
+    **options
+        Model settings passed to every ``calibrate``.
+
+    Returns
+    -------
+    models : dict of str to KneeModel
+        The calibrated models, in the order given.
+    undefined : dict of str to str
+        Model id -> why it could not be calibrated (``"TF <name>: ..."`` / ``"PF <name>: ..."``).
     """
     ids = list(model_ids)
     pairs = [split_model_id(m) for m in ids]
@@ -169,7 +281,22 @@ def build_available_models(
 
 
 def model_from_dict(d: dict[str, Any]) -> TFModel | PFModel:
-    """Rebuild a TF or PF model from its ``to_dict()`` (models.json entry)."""
+    """Rebuild a TF or PF model from its ``to_dict()`` (models.json entry).
+
+    Parameters
+    ----------
+    d : dict
+        ``{"kind": "tf" | "pf", "name": str, "params": dict}``.
+
+    Returns
+    -------
+    TFModel or PFModel
+
+    Raises
+    ------
+    ValueError
+        Unknown kind or name.
+    """
     registry: dict[str, Any] = {"tf": TF_MODELS, "pf": PF_MODELS}.get(d.get("kind", ""), {})
     if d.get("name") not in registry:
         raise ValueError(
@@ -179,8 +306,21 @@ def model_from_dict(d: dict[str, Any]) -> TFModel | PFModel:
 
 
 def leave_one_out_model_ids(model_ids: Iterable[str]) -> list[str]:
-    """The ids among ``model_ids`` evaluated leave-one-pose-out (a part calibrated on evaluation
-    poses too; :mod:`kneepipe.models.loo`). Unknown ids are skipped."""
+    """The ids among ``model_ids`` evaluated leave-one-pose-out.
+
+    A model is, when its TF or PF part is calibrated on the evaluation poses too
+    (``uses_evaluation_poses``; :mod:`kneepipe.models.loo`).
+
+    Parameters
+    ----------
+    model_ids : iterable of str
+        ``'<tf>-<pf>'`` ids; unknown ids are skipped.
+
+    Returns
+    -------
+    list of str
+        In the order given.
+    """
     out = []
     for m in model_ids:
         tf, _, pf = str(m).partition("-")

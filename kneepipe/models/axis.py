@@ -48,7 +48,25 @@ OFFSET_MODES = ("interpolate", "fixed")
 
 
 def unit(v: ArrayLike, name: str = "vector") -> FloatArray:
-    """Normalise vectors (..., 3); ValueError naming ``name`` for a zero-length vector."""
+    """Normalise vectors.
+
+    Parameters
+    ----------
+    v : (..., 3) float
+        Vectors (any frame and unit).
+    name : str
+        What ``v`` is, for the error message.
+
+    Returns
+    -------
+    (..., 3) float
+        Unit vectors, same frame.
+
+    Raises
+    ------
+    ValueError
+        A vector shorter than 1e-12 (naming ``name``).
+    """
     v = np.asarray(v, dtype=float)
     n = np.linalg.norm(v, axis=-1, keepdims=True)
     if np.any(n < 1e-12):
@@ -90,7 +108,18 @@ def axis_frame_from_points(
 
 
 def rx_transforms(phi_rad: ArrayLike) -> FloatArray:
-    """Right-handed rotations (n, 4, 4) by ``phi_rad`` (n,) about +x, no translation."""
+    """Right-handed rotations about +x, as 4x4 transforms with no translation.
+
+    Parameters
+    ----------
+    phi_rad : float or (n,) float
+        Angles, rad (positive counter-clockwise looking down +x).
+
+    Returns
+    -------
+    (n, 4, 4) float
+        ``Rx(phi)`` (the axis-frame rotation of :class:`AxisJoint`).
+    """
     phi = np.atleast_1d(np.asarray(phi_rad, dtype=float))
     c, s = np.cos(phi), np.sin(phi)
     T = np.zeros((phi.shape[0], 4, 4))
@@ -104,7 +133,18 @@ def rx_transforms(phi_rad: ArrayLike) -> FloatArray:
 
 
 def twist_about_x_rad(R: ArrayLike) -> float:
-    """Twist angle (rad, -pi..pi) about +x of a rotation (3, 3) (swing-twist decomposition)."""
+    """Twist angle about +x of a rotation (swing-twist decomposition).
+
+    Parameters
+    ----------
+    R : (3, 3) float
+        A rotation matrix.
+
+    Returns
+    -------
+    float
+        ``2 atan2(q_x, q_w)`` of its quaternion, wrapped to [-pi, pi) (rad).
+    """
     qx, _qy, _qz, qw = Rotation.from_matrix(np.asarray(R, dtype=float)).as_quat()
     twist = 2.0 * np.arctan2(qx, qw)
     return float((twist + np.pi) % (2.0 * np.pi) - np.pi)
@@ -142,7 +182,18 @@ def solve_sinusoid(
 
 
 def wrap_near(phi: ArrayLike, ref: ArrayLike) -> FloatArray:
-    """``phi`` shifted by multiples of 2 pi to lie within pi of ``ref`` (rad)."""
+    """``phi`` shifted by multiples of 2 pi to lie within pi of ``ref``.
+
+    Parameters
+    ----------
+    phi, ref : float or (n,) float
+        Angles (rad); broadcast.
+
+    Returns
+    -------
+    (n,) float
+        ``ref + ((phi - ref + pi) mod 2 pi) - pi`` (rad), in ``[ref - pi, ref + pi)``.
+    """
     phi = np.asarray(phi, dtype=float)
     ref = np.asarray(ref, dtype=float)
     return ref + (phi - ref + np.pi) % (2.0 * np.pi) - np.pi

@@ -165,6 +165,11 @@ def sd_variant(
         Multiple of the SD (0: the curve itself).
     fraction : float
         ``f``, the SD as a fraction of the excursion ``|c - c0|``.
+
+    Returns
+    -------
+    (n,) float
+        The variant, same unit; equal to ``c0`` where ``c`` is.
     """
     g = k * fraction
     c = np.asarray(c, dtype=float)

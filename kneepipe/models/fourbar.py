@@ -210,7 +210,21 @@ def fourbar_pose(geometry: FourBarGeometry, theta_deg: ArrayLike) -> tuple[Float
 
 
 def instant_centre(geometry: FourBarGeometry, theta_deg: ArrayLike) -> FloatArray:
-    """(n, 2) float: the crossing of the cruciates (knee frame of the femur, unit of geometry)."""
+    """The crossing of the cruciates (instant centre of the four-bar) at each flexion.
+
+    Parameters
+    ----------
+    geometry : FourBarGeometry
+        Attachments at the reference configuration, knee frame ``K`` (femur ACS x-y).
+    theta_deg : (n,) float
+        Flexion from the reference configuration (deg, positive in flexion).
+
+    Returns
+    -------
+    (n, 2) float
+        The intersection of the lines ``A C'`` and ``B D'`` (femur's knee frame ``K``, the unit of
+        ``geometry``).
+    """
     R, t = fourbar_pose(geometry, theta_deg)
     A, B, C, D = geometry.points()
     Cp = t + np.einsum("nij,j->ni", R, C)
@@ -222,7 +236,21 @@ def instant_centre(geometry: FourBarGeometry, theta_deg: ArrayLike) -> FloatArra
 
 
 def fourbar_translation_curves(geometry: FourBarGeometry, theta_deg: ArrayLike) -> FloatArray:
-    """(n, 2) float: the four-bar's tibial translation (femur axes) at each flexion (deg)."""
+    """The four-bar's tibial translation at each flexion.
+
+    Parameters
+    ----------
+    geometry : FourBarGeometry
+        Attachments at the reference configuration, knee frame ``K``.
+    theta_deg : (n,) float
+        Flexion from the reference configuration (deg).
+
+    Returns
+    -------
+    (n, 2) float
+        ``t`` of :func:`fourbar_pose`: translation of the tibia's copy of ``K`` in femur axes
+        (x anterior, y superior; the unit of ``geometry``), 0 at ``theta = 0``.
+    """
     return fourbar_pose(geometry, theta_deg)[1]
 
 
@@ -486,8 +514,20 @@ def _planar_lift(R2: FloatArray, t2: FloatArray) -> FloatArray:
 
 
 def finite_centre_2d(R2: FloatArray, p_from: FloatArray, p_to: FloatArray) -> FloatArray:
-    """(2,) float: the fixed point of the planar motion ``p -> R2 p + t`` taking ``p_from`` to
-    ``p_to`` (both (2,), any unit; ``R2`` (2, 2) must not be the identity)."""
+    """The fixed point of the planar motion ``p -> R2 p + t`` taking ``p_from`` to ``p_to``.
+
+    Parameters
+    ----------
+    R2 : (2, 2) float
+        The motion's rotation; must not be the identity (a pure translation has no centre).
+    p_from, p_to : (2,) float
+        One point before and after the motion (any one frame and unit).
+
+    Returns
+    -------
+    (2,) float
+        ``c`` with ``R2 (p_from - c) + c = p_to`` (same frame and unit).
+    """
     return np.linalg.solve(np.eye(2) - R2, p_to - R2 @ p_from)
 
 
@@ -497,13 +537,28 @@ def fourbar_prior(data: CalibrationData, placement: str = "centre") -> FourBarGe
     :data:`DEFAULT_FOURBAR` (m) in mm, scaled by ``s = W / FOURBAR_REFERENCE_WIDTH_MM`` with
     ``W`` the subject's epicondylar width (femur landmarks, mm), and posed at the measured
     extension flexion ``theta_0`` by its own kinematics (the tibial attachments move with the
-    generic tibia from 0 deg to ``theta_0``). ``placement``:
+    generic tibia from 0 deg to ``theta_0``).
 
-    - ``'centre'`` (default): the whole linkage translated so that its finite centre of rotation
-      between the measured flexions of the two calibration poses (EOS_0, EOS_90) is the
-      subject's (of the tibia ACS origin's motion between those poses, femur ACS x-y): the
-      generic shape, placed where the subject's knee turns. Uses the calibration poses only.
-    - ``'epicondyles'``: as the generic model has it, about the epicondyle midpoint.
+    Parameters
+    ----------
+    data : CalibrationData
+        The subject's measured poses, femur landmarks and ACS frames.
+    placement : {"centre", "epicondyles"}
+        ``'centre'`` (default): the whole linkage translated so that its finite centre of rotation
+        between the measured flexions of the two calibration poses (EOS_0, EOS_90) is the
+        subject's (of the tibia ACS origin's motion between those poses, femur ACS x-y): the
+        generic shape, placed where the subject's knee turns. Uses the calibration poses only.
+        ``'epicondyles'``: as the generic model has it, about the epicondyle midpoint.
+
+    Returns
+    -------
+    FourBarGeometry
+        Attachments in ``K`` (mm) at the extension pose; ``source`` records scale and shift.
+
+    Raises
+    ------
+    ModelError
+        ``'centre'`` with calibration poses less than 5 deg of flexion apart.
     """
     if placement not in ("centre", "epicondyles"):
         raise ValueError(f"placement must be 'centre' or 'epicondyles', got {placement!r}")
@@ -536,7 +591,18 @@ def fourbar_prior(data: CalibrationData, placement: str = "centre") -> FourBarGe
 
 
 def tibia_points_in_knee_frame(data: CalibrationData) -> FloatArray:
-    """(k, 3) float: the tibia ACS origin at each pose in the femur ACS (``K``; mm)."""
+    """The tibia ACS origin at each measured pose, in the femur ACS.
+
+    Parameters
+    ----------
+    data : CalibrationData
+        ``T_femur_tibia`` (k, 4, 4), ``T_femur_acs`` and ``T_tibia_acs`` (mesh frames, mm).
+
+    Returns
+    -------
+    (k, 3) float
+        Points in the femur ACS (the knee frame ``K``; mm).
+    """
     o_t = data.T_tibia_acs[:, 3]
     T_acs_femur = invert_transform(data.T_femur_acs)
     return np.einsum("ij,njk,k->ni", T_acs_femur, data.T_femur_tibia, o_t)[:, :3]

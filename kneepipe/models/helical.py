@@ -63,7 +63,7 @@ MIN_HELICAL_ANGLE_DEG = 5.0
 def functional_axis_frame(
     direction: FloatArray, point: FloatArray, T_femur_acs: FloatArray
 ) -> FloatArray:
-    """Axis frame ``T_femur_axis`` (4, 4) of a functional axis (femur mesh frame, mm).
+    """Axis frame ``T_femur_axis`` of a functional axis (femur mesh frame, mm).
 
     Parameters
     ----------
@@ -72,6 +72,12 @@ def functional_axis_frame(
     T_femur_acs : (4, 4) float
         Femur ACS in its mesh frame: x is signed towards its +z, the origin is where the axis
         crosses its sagittal plane, the roll is fixed by its y.
+
+    Returns
+    -------
+    (4, 4) float
+        ``T_femur_axis`` of :func:`kneepipe.models.axis.axis_frame_from_points` (x along the axis,
+        lateral), femur mesh frame, mm.
     """
     z, y, o = T_femur_acs[:3, 2], T_femur_acs[:3, 1], T_femur_acs[:3, 3]
     d = unit(direction, "functional axis direction")

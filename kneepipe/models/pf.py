@@ -51,7 +51,7 @@ def tendon_length_from_poses(
     tendon_origin_patella: ArrayLike,
     tuberosity_tibia: ArrayLike,
 ) -> FloatArray:
-    """Patellar tendon length (n,) mm: |patella origin - tibial insertion| in the femur frame.
+    """Patellar tendon length: |patella origin - tibial insertion| in the femur frame.
 
     Parameters
     ----------
@@ -61,6 +61,11 @@ def tendon_length_from_poses(
         Tendon origin, patella mesh frame, mm.
     tuberosity_tibia : (3,) float
         Tendon insertion, tibia mesh frame, mm.
+
+    Returns
+    -------
+    (n,) float
+        Length per pose (mm).
     """
     T_femur_patella = np.asarray(T_femur_patella, dtype=float).reshape(-1, 4, 4)
     T_femur_tibia = np.asarray(T_femur_tibia, dtype=float).reshape(-1, 4, 4)

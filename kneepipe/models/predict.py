@@ -87,7 +87,25 @@ def tidy_from_measures(
 
 
 def flexion_grid_deg(range_deg: tuple[float, float], step_deg: float) -> FloatArray:
-    """Inclusive TF flexion grid (deg), e.g. (-10, 120) step 1 -> 131 angles."""
+    """Inclusive TF flexion grid, e.g. (-10, 120) step 1 -> 131 angles.
+
+    Parameters
+    ----------
+    range_deg : (float, float)
+        First and last angle (deg); the last is included when the step reaches it (1e-9 slack).
+    step_deg : float
+        Spacing (deg), positive.
+
+    Returns
+    -------
+    (n,) float
+        ``lo + step_deg * arange(n)`` (deg).
+
+    Raises
+    ------
+    ValueError
+        A step <= 0 or an empty range.
+    """
     lo, hi = float(range_deg[0]), float(range_deg[1])
     if step_deg <= 0 or hi < lo:
         raise ValueError(f"bad curve grid: range {range_deg}, step {step_deg}")

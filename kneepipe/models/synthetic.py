@@ -26,7 +26,21 @@ def _random_frame(rng: np.random.Generator, spread_mm: float = 80.0) -> FloatArr
 
 
 def truth_tf_measures(tf_flexion_deg: FloatArray, rng_offsets: FloatArray) -> FloatArray:
-    """(n, 6) TF measures (deg, mm) of the synthetic truth (screw-home, roll-back)."""
+    """TF measures of the synthetic truth (screw-home, roll-back).
+
+    Parameters
+    ----------
+    tf_flexion_deg : (n,) float
+        TF flexion (deg).
+    rng_offsets : (5,) float
+        Per-subject offsets of adduction, internal rotation (deg), medial, anterior, proximal (mm).
+
+    Returns
+    -------
+    (n, 6) float
+        ``tf_flexion, tf_adduction, tf_internal_rotation`` (deg), ``tf_medial, tf_anterior,
+        tf_proximal`` (mm): Grood & Suntay, right knee.
+    """
     th = np.asarray(tf_flexion_deg, dtype=float)
     u = th / 90.0
     o = rng_offsets
@@ -44,7 +58,21 @@ def truth_tf_measures(tf_flexion_deg: FloatArray, rng_offsets: FloatArray) -> Fl
 
 
 def truth_pf_measures(tf_flexion_deg: FloatArray, rng_offsets: FloatArray) -> FloatArray:
-    """(n, 6) PF measures (mm, deg) of the synthetic truth (paper Supp. Table 2 trends)."""
+    """PF measures of the synthetic truth (trends of the paper's Supplementary Table 2).
+
+    Parameters
+    ----------
+    tf_flexion_deg : (n,) float
+        TF flexion (deg).
+    rng_offsets : (6,) float
+        Per-subject offsets of the six measures (mm, mm, mm, deg, deg, deg).
+
+    Returns
+    -------
+    (n, 6) float
+        ``ml, ap, si`` (mm), ``flexion, rotation, tilt`` (deg), the paper's signs (PF flexion
+        negative in flexion).
+    """
     th = np.asarray(tf_flexion_deg, dtype=float)
     u = th / 90.0
     o = rng_offsets
@@ -63,6 +91,13 @@ def truth_pf_measures(tf_flexion_deg: FloatArray, rng_offsets: FloatArray) -> Fl
 
 def synthetic_subject(seed: int = 0, *, subject: str = "SYN") -> tuple[CalibrationData, dict]:
     """One synthetic subject.
+
+    Parameters
+    ----------
+    seed : int
+        Seed of ``numpy.random.default_rng``: the same seed gives the same subject.
+    subject : str
+        The subject id of the returned data.
 
     Returns
     -------
