@@ -382,7 +382,21 @@ def mirror_pose(T_world_bone: ArrayLike, axis: int = MIRROR_AXIS) -> FloatArray:
 def mirror_landmarks(
     landmarks: Mapping[str, Mapping[str, ArrayLike]], axis: int = MIRROR_AXIS
 ) -> dict[str, dict[str, FloatArray]]:
-    """Mirror every landmark (point or patch) of a ``{bone: {name: point}}`` dict."""
+    """Mirror every landmark (point or patch) of a ``{bone: {name: point}}`` dict.
+
+    Parameters
+    ----------
+    landmarks : mapping of str to mapping of str to (3,) or (k, 3) float
+        Landmarks per bone, each in its bone's mesh frame (mm).
+    axis : int
+        Coordinate to negate (default :data:`MIRROR_AXIS`, z, as at import).
+
+    Returns
+    -------
+    dict of str to dict of str to float array
+        Same keys and shapes, the ``axis`` coordinate negated (:func:`mirror_points`); names are
+        unchanged (a left knee's lateral point stays ``lateral``).
+    """
     return {
         bone: {name: mirror_points(v, axis) for name, v in pts.items()}
         for bone, pts in landmarks.items()
