@@ -59,7 +59,26 @@ def check_tidy(data: pd.DataFrame) -> None:
 
 
 def select_measures(data: pd.DataFrame, measures: Sequence[str] | None = None) -> list[str]:
-    """Measures to evaluate: ``measures`` as given, else the PF measures present (paper order)."""
+    """Measures to evaluate: ``measures`` as given, else the PF measures present (paper order).
+
+    Parameters
+    ----------
+    data : pandas.DataFrame
+        Tidy kinematics table (``subject, source, pose, tf_flexion_deg, measure, value``; values
+        in mm or deg by measure).
+    measures : list of str, optional
+        Measures asked for; each must be present.
+
+    Returns
+    -------
+    list of str
+        ``measures`` as given, else the PF measures present in the paper's order.
+
+    Raises
+    ------
+    ValueError
+        A requested measure is absent.
+    """
     present = set(data["measure"].astype(str))
     if measures is None:
         return [m for m in PF_MEASURES if m in present]
@@ -76,6 +95,21 @@ def select_sources(
 
     Default: every source except the reference and ``truth``, paper models first in the paper's
     order, then the others sorted. Raises ValueError for a requested source that is absent.
+
+    Parameters
+    ----------
+    data : pandas.DataFrame
+        Tidy kinematics table (``subject, source, pose, tf_flexion_deg, measure, value``; values
+        in mm or deg by measure).
+    reference : str
+        Reference source (``'EOS'``).
+    sources : list of str, optional
+        Model sources asked for; each must be present.
+
+    Returns
+    -------
+    list of str
+        The model sources, without the reference.
     """
     present = list(dict.fromkeys(data["source"].astype(str)))
     if reference not in present:
@@ -94,7 +128,28 @@ def select_poses(
     data: pd.DataFrame, reference: str = "EOS", poses: Sequence[str] | None = None
 ) -> list[str]:
     """Evaluation poses: ``poses`` as given (each must have reference values), else all poses of
-    the reference ordered by mean TF flexion (callers drop calibration poses)."""
+    the reference ordered by mean TF flexion (callers drop calibration poses).
+
+    Parameters
+    ----------
+    data : pandas.DataFrame
+        Tidy kinematics table (``subject, source, pose, tf_flexion_deg, measure, value``; values
+        in mm or deg by measure).
+    reference : str
+        Reference source (``'EOS'``).
+    poses : list of str, optional
+        Poses asked for; each must have reference values.
+
+    Returns
+    -------
+    list of str
+        The poses, given order or by mean TF flexion.
+
+    Raises
+    ------
+    ValueError
+        A requested pose has no reference values.
+    """
     ref = data[data["source"] == reference]
     present = list(dict.fromkeys(ref["pose"].dropna().astype(str)))
     if poses is None:
@@ -106,7 +161,22 @@ def select_poses(
 
 
 def pose_order(data: pd.DataFrame, poses: Sequence[str]) -> list[str]:
-    """``poses`` sorted by mean ``tf_flexion_deg`` (when present), ties by name."""
+    """``poses`` sorted by mean ``tf_flexion_deg`` (when present), ties by name.
+
+    Parameters
+    ----------
+    data : pandas.DataFrame
+        Tidy kinematics table (``subject, source, pose, tf_flexion_deg, measure, value``; values
+        in mm or deg by measure).
+    poses : sequence of str
+        The poses to order.
+
+    Returns
+    -------
+    list of str
+        ``poses`` by mean ``tf_flexion_deg`` (deg) over ``data``'s rows of each pose, then by
+        name; unchanged when the column is absent.
+    """
     if "tf_flexion_deg" not in data or not len(poses):
         return list(poses)
     flex = data[data["pose"].isin(poses)].groupby("pose")["tf_flexion_deg"].mean()
@@ -141,6 +211,18 @@ def paired_differences(
     """Model values paired with the reference value of the same subject, pose and measure.
 
     Pairs with a missing value on either side are dropped (pairwise for Tables 1-3).
+
+    Parameters
+    ----------
+    data : pandas.DataFrame
+        Tidy kinematics table (``subject, source, pose, tf_flexion_deg, measure, value``; values
+        in mm or deg by measure).
+    reference : str
+        Reference source (``'EOS'``).
+    poses : list of str, optional
+        Evaluation poses (default: every pose of the reference, by mean TF flexion).
+    measures, sources : list of str, optional
+        Default: the PF measures present (paper order); every model source (paper models first).
 
     Returns
     -------
@@ -323,7 +405,23 @@ def mean_difference(
 # Table 3: Pearson R, R^2, adjusted R^2
 # --------------------------------------------------------------------------------------------
 def adjusted_r2(r2: float | np.ndarray, n: int | np.ndarray, n_predictors: int = 1):
-    """Adjusted coefficient of determination ``1 - (1 - R^2)(n - 1)/(n - p - 1)``."""
+    """Adjusted coefficient of determination ``1 - (1 - R^2)(n - 1)/(n - p - 1)``.
+
+    Parameters
+    ----------
+    r2 : float or ndarray
+        Coefficient(s) of determination.
+    n : int or ndarray
+        Number(s) of pairs; broadcast with ``r2``.
+    n_predictors : int
+        Predictors ``p`` of the regression (1 for a correlation).
+
+    Returns
+    -------
+    float or ndarray
+        ``1 - (1 - R^2)(n - 1)/(n - p - 1)`` (a float for scalar inputs; inf or NaN where
+        ``n <= p + 1``).
+    """
     r2 = np.asarray(r2, dtype=float)
     n = np.asarray(n, dtype=float)
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -333,7 +431,18 @@ def adjusted_r2(r2: float | np.ndarray, n: int | np.ndarray, n_predictors: int =
 
 def r_category(r: float) -> str:
     """Category of ``|R|`` (paper, after Taylor 1990): weak <= 0.35 < moderate <= 0.67 < strong
-    <= 0.90 < excellent; ``''`` for NaN."""
+    <= 0.90 < excellent; ``''`` for NaN.
+
+    Parameters
+    ----------
+    r : float
+        A correlation coefficient.
+
+    Returns
+    -------
+    str
+        ``'weak'``, ``'moderate'``, ``'strong'`` or ``'excellent'`` (of ``|r|``); ``''`` for NaN.
+    """
     if not np.isfinite(r):
         return ""
     for upper, name in R_CATEGORIES:
@@ -350,6 +459,18 @@ def predictive(
     sources: Sequence[str] | None = None,
 ) -> pd.DataFrame:
     """Pearson R, R^2 and adjusted R^2 of model vs reference pooled over subjects x poses (Table 3).
+
+    Parameters
+    ----------
+    data : pandas.DataFrame
+        Tidy kinematics table (``subject, source, pose, tf_flexion_deg, measure, value``; values
+        in mm or deg by measure).
+    reference : str
+        Reference source (``'EOS'``).
+    poses : list of str, optional
+        Evaluation poses (default: every pose of the reference, by mean TF flexion).
+    measures, sources : list of str, optional
+        Default: the PF measures present (paper order); every model source (paper models first).
 
     Returns
     -------

@@ -25,7 +25,23 @@ from .agreement import _cells, check_tidy, select_measures, select_poses, select
 def levels_of(
     data: pd.DataFrame, reference: str = "EOS", sources: Sequence[str] | None = None
 ) -> list[str]:
-    """ANOVA levels: the reference first, then the model sources (see ``select_sources``)."""
+    """ANOVA levels: the reference first, then the model sources (see ``select_sources``).
+
+    Parameters
+    ----------
+    data : pandas.DataFrame
+        Tidy kinematics table (``subject, source, pose, tf_flexion_deg, measure, value``; values
+        in mm or deg by measure).
+    reference : str
+        Reference source (``'EOS'``).
+    sources : list of str, optional
+        Model sources (default: every model source, :func:`select_sources`).
+
+    Returns
+    -------
+    list of str
+        The reference, then the model sources.
+    """
     return [reference, *select_sources(data, reference, sources)]
 
 
@@ -40,6 +56,27 @@ def wide_cells(
 
     ``wide`` has one row per subject (index) and one column per level (reference first);
     ``dropped`` lists the subjects removed because a level's value is missing.
+
+    Parameters
+    ----------
+    data : pandas.DataFrame
+        Tidy kinematics table (``subject, source, pose, tf_flexion_deg, measure, value``; values
+        in mm or deg by measure).
+    reference : str
+        Reference source (``'EOS'``).
+    poses : list of str, optional
+        Evaluation poses (default: every pose of the reference, by mean TF flexion).
+    measures, sources : list of str, optional
+        Default: the PF measures present (paper order); every model source (paper models first).
+
+    Yields
+    ------
+    measure, pose : str
+        The cell.
+    wide : pandas.DataFrame
+        Complete cases: index ``subject``, one column per level (mm or deg, the measure's unit).
+    dropped : list of str
+        Subjects left out of the cell.
     """
     check_tidy(data)
     measures = select_measures(data, measures)
@@ -73,6 +110,20 @@ def normality(
     """Shapiro-Wilk test of each level's values and of each model's differences, per cell.
 
     Uses the complete cases of the cell (the subjects entering the ANOVA).
+
+    Parameters
+    ----------
+    data : pandas.DataFrame
+        Tidy kinematics table (``subject, source, pose, tf_flexion_deg, measure, value``; values
+        in mm or deg by measure).
+    reference : str
+        Reference source (``'EOS'``).
+    poses : list of str, optional
+        Evaluation poses (default: every pose of the reference, by mean TF flexion).
+    measures, sources : list of str, optional
+        Default: the PF measures present (paper order); every model source (paper models first).
+    alpha : float
+        Significance level of the test.
 
     Returns
     -------

@@ -37,7 +37,18 @@ MEASURE_UNITS = {
 
 
 def column_label(measure: str) -> str:
-    """A table column's header: the measure's label with its unit, e.g. ``"ML (mm)"``."""
+    """A table column's header: the measure's label with its unit, e.g. ``"ML (mm)"``.
+
+    Parameters
+    ----------
+    measure : str
+        A measure name (``ml``, ``tf_flexion``, ...); unknown names are used as they are.
+
+    Returns
+    -------
+    str
+        The label, with the unit in parentheses when the measure has one.
+    """
     label = MEASURE_LABELS.get(measure, measure)
     unit = MEASURE_UNITS.get(measure)
     return f"{label} ({unit})" if unit else label
@@ -80,12 +91,37 @@ CATEGORY_LETTERS = {"weak": "W", "moderate": "M", "strong": "S", "excellent": "E
 
 
 def model_label(source: str) -> str:
-    """The paper's name of a model id (the id itself when unknown)."""
+    """The paper's name of a model id (the id itself when unknown).
+
+    Parameters
+    ----------
+    source : str
+        A model id (``'ma-ma'``) or another source.
+
+    Returns
+    -------
+    str
+        The paper's abbreviation (``'MA: TF & PF'``), or ``source`` unchanged.
+    """
     return MODEL_LABELS.get(source, source)
 
 
 def fmt_number(value: float, decimals: int = 2) -> str:
-    """``value`` rounded to ``decimals`` (``''`` for NaN; no ``-0.00``)."""
+    """``value`` rounded to ``decimals`` (``''`` for NaN; no ``-0.00``).
+
+    Parameters
+    ----------
+    value : float or None
+        The number.
+    decimals : int
+        Decimals of every number.
+
+    Returns
+    -------
+    str
+        ``f"{value:.{decimals}f}"``; ``''`` for None or NaN; a rounded negative zero loses its
+        sign.
+    """
     if value is None or not np.isfinite(value):
         return ""
     text = f"{value:.{decimals}f}"
@@ -93,14 +129,40 @@ def fmt_number(value: float, decimals: int = 2) -> str:
 
 
 def fmt_p(value: float) -> str:
-    """A p-value as reported: three decimals, ``"< 0.001"`` below that (``''`` for NaN)."""
+    """A p-value as reported: three decimals, ``"< 0.001"`` below that (``''`` for NaN).
+
+    Parameters
+    ----------
+    value : float or None
+        A p-value.
+
+    Returns
+    -------
+    str
+        ``"0.123"``, ``"< 0.001"`` or ``''`` (None or NaN).
+    """
     if value is None or not np.isfinite(value):
         return ""
     return "< 0.001" if value < 0.001 else f"{value:.3f}"
 
 
 def fmt_mean_spread(mean: float, spread: float, decimals: int = 2, star: bool = False) -> str:
-    """``"mean ± spread"`` with an optional trailing ``*``."""
+    """``"mean ± spread"`` with an optional trailing ``*``.
+
+    Parameters
+    ----------
+    mean, spread : float or None
+        The value and its SD or SE (same unit); no ``±`` part when ``spread`` is None or NaN.
+    decimals : int
+        Decimals of every number.
+    star : bool
+        Append ``*`` (a significant difference).
+
+    Returns
+    -------
+    str
+        ``''`` when ``mean`` is None or NaN.
+    """
     if mean is None or not np.isfinite(mean):
         return ""
     cell = fmt_number(mean, decimals)
@@ -110,7 +172,19 @@ def fmt_mean_spread(mean: float, spread: float, decimals: int = 2, star: bool = 
 
 
 def pose_label_range(poses: Sequence[str]) -> str:
-    """``'20-60'`` from ``['EOS_20', ..., 'EOS_60']`` (trailing numbers), else the names."""
+    """``'20-60'`` from ``['EOS_20', ..., 'EOS_60']`` (trailing numbers), else the names.
+
+    Parameters
+    ----------
+    poses : sequence of str
+        Pose names in order.
+
+    Returns
+    -------
+    str
+        ``'<first>-<last>'`` of their trailing numbers when every name has one, else the names
+        joined by commas; ``'none'`` for no pose.
+    """
     nums = [re.search(r"(\d+(?:\.\d+)?)$", p) for p in poses]
     if poses and all(nums):
         return f"{nums[0].group(1)}-{nums[-1].group(1)}"
@@ -172,6 +246,15 @@ def _sources(frame: pd.DataFrame) -> list[str]:
 def table1(rmse: pd.DataFrame, decimals: int = 2, include_all: bool = True) -> pd.DataFrame:
     """Table 1: RMSE mean ± SD per model, pose and Average (and the pooled ``All`` row).
 
+    Parameters
+    ----------
+    rmse : pandas.DataFrame
+        :func:`kneepipe.stats.rmse` (``source, measure, pose, n, mean, sd``; mm or deg).
+    decimals : int
+        Decimals of every number.
+    include_all : bool
+        Keep the pooled ``All`` row (labelled ``RMSE over all poses``).
+
     Returns
     -------
     table : pandas.DataFrame
@@ -188,7 +271,21 @@ def table1(rmse: pd.DataFrame, decimals: int = 2, include_all: bool = True) -> p
 
 
 def significant_cells(posthoc: pd.DataFrame, reference: str) -> set[tuple[str, str, str]]:
-    """``(source, measure, pose)`` whose reference-vs-model post-hoc comparison is significant."""
+    """``(source, measure, pose)`` whose reference-vs-model post-hoc comparison is significant.
+
+    Parameters
+    ----------
+    posthoc : pandas.DataFrame
+        :func:`kneepipe.stats.pairwise_bonferroni` (``measure, pose, level_i, level_j,
+        significant``).
+    reference : str
+        The reference level (``'EOS'``).
+
+    Returns
+    -------
+    set of (str, str, str)
+        ``(source, measure, pose)`` of every significant reference-vs-model comparison.
+    """
     sig = posthoc[posthoc["significant"].astype(bool)]
     out = set()
     for r in sig.itertuples(index=False):
@@ -203,6 +300,17 @@ def table2(
     mean_diff: pd.DataFrame, posthoc: pd.DataFrame, reference: str = "EOS", decimals: int = 2
 ) -> pd.DataFrame:
     """Table 2: mean difference ± SE per model and pose, Average row, ``*`` where significant.
+
+    Parameters
+    ----------
+    mean_diff : pandas.DataFrame
+        :func:`kneepipe.stats.mean_difference` (``source, measure, pose, n, mean_diff, se``).
+    posthoc : pandas.DataFrame
+        Post-hoc comparisons for the stars (may be empty: no stars).
+    reference : str
+        The reference level (``'EOS'``).
+    decimals : int
+        Decimals of every number.
 
     Returns
     -------
@@ -224,6 +332,13 @@ def table2(
 
 def table3(predictive: pd.DataFrame, decimals: int = 2) -> pd.DataFrame:
     """Table 3: Pearson R (category letter), R² and adjusted R² per model and measure.
+
+    Parameters
+    ----------
+    predictive : pandas.DataFrame
+        :func:`kneepipe.stats.predictive` (``source, measure, n, r, r2, r2_adj, category``).
+    decimals : int
+        Decimals of every number.
 
     Returns
     -------
@@ -253,6 +368,11 @@ def table3(predictive: pd.DataFrame, decimals: int = 2) -> pd.DataFrame:
 def supp_table1(models: Sequence[str]) -> pd.DataFrame:
     """Supplementary Table 1: the model list (id, the paper's abbreviation, TF and PF joints).
 
+    Parameters
+    ----------
+    models : sequence of str
+        Model ids (``'<tf>-<pf>'``), in table order.
+
     Returns
     -------
     table : pandas.DataFrame
@@ -276,6 +396,17 @@ def supp_table_descriptives(
     descriptives: pd.DataFrame, source: str, evaluation_poses: Sequence[str], decimals: int = 2
 ) -> pd.DataFrame:
     """Supplementary Tables 2-8: one source's subject mean ± SD per pose and summary rows.
+
+    Parameters
+    ----------
+    descriptives : pandas.DataFrame
+        :func:`kneepipe.stats.descriptives` (``source, row, measure, n, mean, sd``; mm or deg).
+    source : str
+        The source of the table (``'EOS'`` or a model id).
+    evaluation_poses : sequence of str
+        The poses of the ``Average (eval)`` row, for its label.
+    decimals : int
+        Decimals of every number.
 
     Returns
     -------
@@ -301,6 +432,18 @@ def supp_table9(
     posthoc: pd.DataFrame, reference: str = "EOS", decimals: int = 3, all_pairs: bool = False
 ) -> pd.DataFrame:
     """Supplementary Table 9: SPSS-style post-hoc rows (reference vs each model by default).
+
+    Parameters
+    ----------
+    posthoc : pandas.DataFrame
+        :func:`kneepipe.stats.pairwise_bonferroni` rows (``measure, pose, level_i, level_j, n,
+        mean_diff, se, p_bonf, ci_low, ci_high, ci_level, significant``).
+    reference : str
+        The reference level: only its rows (I = reference) unless ``all_pairs``.
+    decimals : int
+        Decimals of every number.
+    all_pairs : bool
+        Every pair of levels, as SPSS prints them.
 
     Returns
     -------
@@ -336,6 +479,13 @@ def supp_table9(
 
 def anova_table(anova: pd.DataFrame, normality: pd.DataFrame | None = None) -> pd.DataFrame:
     """The 18 RM-ANOVAs (the omnibus tests behind Supp. Table 9): F, Mauchly, GG / HF, normality.
+
+    Parameters
+    ----------
+    anova : pandas.DataFrame
+        :func:`kneepipe.stats.rm_anova` (one row per measure and pose).
+    normality : pandas.DataFrame, optional
+        :func:`kneepipe.stats.normality`; adds the ``non-normal`` column.
 
     Returns
     -------
@@ -395,6 +545,18 @@ def paper_comparison(
 
     Table 2 values are converted to the paper's sign (reference - model) before comparing.
 
+    Parameters
+    ----------
+    paper : pandas.DataFrame
+        Published values (``kneepipe/data/paper_values.csv``: ``table, source, row, measure,
+        value, spread, note``).
+    rmse, mean_diff, predictive, descriptives : pandas.DataFrame, optional
+        Our results (:mod:`kneepipe.stats` outputs); a table left out has no ``ours`` values.
+    reference : str
+        The reference source (``'EOS'``) whose descriptives are compared.
+    evaluation_poses : sequence of str
+        The poses of the ``Average (eval)`` row, for its label.
+
     Returns
     -------
     comparison : pandas.DataFrame
@@ -442,7 +604,22 @@ def paper_comparison(
 # Text formats
 # --------------------------------------------------------------------------------------------
 def to_markdown(table: pd.DataFrame, title: str = "", notes: Sequence[str] = ()) -> str:
-    """GitHub-flavoured Markdown of a formatted table, with a title and notes."""
+    """GitHub-flavoured Markdown of a formatted table, with a title and notes.
+
+    Parameters
+    ----------
+    table : pandas.DataFrame
+        A formatted table (strings; NaN prints empty).
+    title : str
+        Bold first line (none when empty).
+    notes : sequence of str
+        Lines after the table.
+
+    Returns
+    -------
+    str
+        The Markdown text, ending in a newline; ``(no rows)`` for an empty table.
+    """
     lines = [f"**{title}**", ""] if title else []
     if table.empty:
         lines.append("(no rows)")
@@ -467,7 +644,18 @@ _LATEX_SYMBOLS = {"±": r"$\pm$", "°": r"$^\circ$", "²": r"$^2$", "*": r"$^{*}
 
 
 def latex_escape(text: str) -> str:
-    """Escape LaTeX specials and map ± ° ² * to math."""
+    """Escape LaTeX specials and map ± ° ² * to math.
+
+    Parameters
+    ----------
+    text : str
+        Any text (converted with ``str``).
+
+    Returns
+    -------
+    str
+        LaTeX specials escaped (``& % $ # _ { } ~ ^`` and the backslash), ``± ° ² *`` as math.
+    """
     out = []
     for ch in str(text):
         out.append(_LATEX_ESCAPES.get(ch) or _LATEX_SYMBOLS.get(ch) or ch)
@@ -475,7 +663,23 @@ def latex_escape(text: str) -> str:
 
 
 def to_latex(table: pd.DataFrame, caption: str = "", notes: Sequence[str] = ()) -> str:
-    """A booktabs ``table`` environment of a formatted table (needs ``\\usepackage{booktabs}``)."""
+    """A booktabs ``table`` environment of a formatted table (needs ``\\usepackage{booktabs}``).
+
+    Parameters
+    ----------
+    table : pandas.DataFrame
+        A formatted table (strings; NaN prints empty). A ``Model`` column gets a rule between
+        models.
+    caption : str
+        Caption; a leading ``Table N:`` is dropped (LaTeX numbers the table).
+    notes : sequence of str
+        Footnote lines after the tabular.
+
+    Returns
+    -------
+    str
+        The ``table`` environment, ending in a newline.
+    """
     cols = [str(c) for c in table.columns]
     lines = [r"\begin{table}[htbp]", r"\centering", r"\small"]
     if caption:
