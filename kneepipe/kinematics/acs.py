@@ -38,7 +38,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from kneepipe.geometry.transforms import check_transform, make_transform, mirror_matrix
-from kneepipe.kinematics.landmarks import LANDMARKS, landmark_point
+from kneepipe.kinematics.landmark_names import LANDMARKS, landmark_point
 
 FloatArray = NDArray[np.float64]
 
@@ -296,10 +296,10 @@ def is_patella_side_consistent(
         the femur's epicondyles). In any physiological pose the two ML axes are within a few tens
         of degrees of each other, so False means swapped patella (or femur) landmarks.
     """
-    Tfa = check_transform(T_femur_acs, "T_femur_acs")
-    Tpa = check_transform(T_patella_acs, "T_patella_acs")
-    Tfp = check_transform(np.asarray(T_femur_patella, dtype=float).reshape(-1, 4, 4))
-    R = np.swapaxes(Tfa[:3, :3], 0, 1) @ Tfp[:, :3, :3] @ Tpa[:3, :3]
+    T_femur_acs = check_transform(T_femur_acs, "T_femur_acs")
+    T_patella_acs = check_transform(T_patella_acs, "T_patella_acs")
+    T_femur_patella = check_transform(np.asarray(T_femur_patella, dtype=float).reshape(-1, 4, 4))
+    R = np.swapaxes(T_femur_acs[:3, :3], 0, 1) @ T_femur_patella[:, :3, :3] @ T_patella_acs[:3, :3]
     return R[:, 2, 2] > 0.0
 
 
@@ -382,7 +382,21 @@ def mirror_pose(T_world_bone: ArrayLike, axis: int = MIRROR_AXIS) -> FloatArray:
 def mirror_landmarks(
     landmarks: Mapping[str, Mapping[str, ArrayLike]], axis: int = MIRROR_AXIS
 ) -> dict[str, dict[str, FloatArray]]:
-    """Mirror every landmark (point or patch) of a ``{bone: {name: point}}`` dict."""
+    """Mirror every landmark (point or patch) of a ``{bone: {name: point}}`` dict.
+
+    Parameters
+    ----------
+    landmarks : mapping of str to mapping of str to (3,) or (k, 3) float
+        Landmarks per bone, each in its bone's mesh frame (mm).
+    axis : int
+        Coordinate to negate (default :data:`MIRROR_AXIS`, z, as at import).
+
+    Returns
+    -------
+    dict of str to dict of str to float array
+        Same keys and shapes, the ``axis`` coordinate negated (:func:`mirror_points`); names are
+        unchanged (a left knee's lateral point stays ``lateral``).
+    """
     return {
         bone: {name: mirror_points(v, axis) for name, v in pts.items()}
         for bone, pts in landmarks.items()

@@ -63,7 +63,7 @@ MIN_HELICAL_ANGLE_DEG = 5.0
 def functional_axis_frame(
     direction: FloatArray, point: FloatArray, T_femur_acs: FloatArray
 ) -> FloatArray:
-    """Axis frame ``T_femur_axis`` (4, 4) of a functional axis (femur mesh frame, mm).
+    """Axis frame ``T_femur_axis`` of a functional axis (femur mesh frame, mm).
 
     Parameters
     ----------
@@ -72,6 +72,12 @@ def functional_axis_frame(
     T_femur_acs : (4, 4) float
         Femur ACS in its mesh frame: x is signed towards its +z, the origin is where the axis
         crosses its sagittal plane, the roll is fixed by its y.
+
+    Returns
+    -------
+    (4, 4) float
+        ``T_femur_axis`` of :func:`kneepipe.models.axis.axis_frame_from_points` (x along the axis,
+        lateral), femur mesh frame, mm.
     """
     z, y, o = T_femur_acs[:3, 2], T_femur_acs[:3, 1], T_femur_acs[:3, 3]
     d = unit(direction, "functional axis direction")
@@ -80,8 +86,17 @@ def functional_axis_frame(
     return axis_frame_from_points(centre - d, centre + d, y)
 
 
-def helical_axis_between(T_a: FloatArray, T_b: FloatArray, what: str) -> tuple[FloatArray, ...]:
-    """Finite helical axis of a bone moving from pose ``T_a`` to ``T_b`` (each (4, 4), femur).
+def helical_axis_between(
+    T_femur_bone_a: FloatArray, T_femur_bone_b: FloatArray, what: str
+) -> tuple[FloatArray, ...]:
+    """Finite helical axis of a bone moving from pose ``T_femur_bone_a`` to ``T_femur_bone_b``.
+
+    Parameters
+    ----------
+    T_femur_bone_a, T_femur_bone_b : (4, 4) float
+        The bone's mesh frame -> femur mesh frame (mm) at the two poses.
+    what : str
+        The bone, for the error message (``"the tibia"``).
 
     Returns
     -------
@@ -95,7 +110,7 @@ def helical_axis_between(T_a: FloatArray, T_b: FloatArray, what: str) -> tuple[F
     ModelError
         If the rotation is under :data:`MIN_HELICAL_ANGLE_DEG` (no usable axis).
     """
-    D = T_b @ invert_transform(T_a)
+    D = T_femur_bone_b @ invert_transform(T_femur_bone_a)
     fh = finite_helical_axes(D[None, :3, :3], D[None, :3, 3])
     angle = float(np.degrees(fh.angle[0]))
     if angle < MIN_HELICAL_ANGLE_DEG:

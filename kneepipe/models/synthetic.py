@@ -26,7 +26,21 @@ def _random_frame(rng: np.random.Generator, spread_mm: float = 80.0) -> FloatArr
 
 
 def truth_tf_measures(tf_flexion_deg: FloatArray, rng_offsets: FloatArray) -> FloatArray:
-    """(n, 6) TF measures (deg, mm) of the synthetic truth (screw-home, roll-back)."""
+    """TF measures of the synthetic truth (screw-home, roll-back).
+
+    Parameters
+    ----------
+    tf_flexion_deg : (n,) float
+        TF flexion (deg).
+    rng_offsets : (5,) float
+        Per-subject offsets of adduction, internal rotation (deg), medial, anterior, proximal (mm).
+
+    Returns
+    -------
+    (n, 6) float
+        ``tf_flexion, tf_adduction, tf_internal_rotation`` (deg), ``tf_medial, tf_anterior,
+        tf_proximal`` (mm): Grood & Suntay, right knee.
+    """
     th = np.asarray(tf_flexion_deg, dtype=float)
     u = th / 90.0
     o = rng_offsets
@@ -44,7 +58,21 @@ def truth_tf_measures(tf_flexion_deg: FloatArray, rng_offsets: FloatArray) -> Fl
 
 
 def truth_pf_measures(tf_flexion_deg: FloatArray, rng_offsets: FloatArray) -> FloatArray:
-    """(n, 6) PF measures (mm, deg) of the synthetic truth (paper Supp. Table 2 trends)."""
+    """PF measures of the synthetic truth (trends of the paper's Supplementary Table 2).
+
+    Parameters
+    ----------
+    tf_flexion_deg : (n,) float
+        TF flexion (deg).
+    rng_offsets : (6,) float
+        Per-subject offsets of the six measures (mm, mm, mm, deg, deg, deg).
+
+    Returns
+    -------
+    (n, 6) float
+        ``ml, ap, si`` (mm), ``flexion, rotation, tilt`` (deg), the paper's signs (PF flexion
+        negative in flexion).
+    """
     th = np.asarray(tf_flexion_deg, dtype=float)
     u = th / 90.0
     o = rng_offsets
@@ -63,6 +91,13 @@ def truth_pf_measures(tf_flexion_deg: FloatArray, rng_offsets: FloatArray) -> Fl
 
 def synthetic_subject(seed: int = 0, *, subject: str = "SYN") -> tuple[CalibrationData, dict]:
     """One synthetic subject.
+
+    Parameters
+    ----------
+    seed : int
+        Seed of ``numpy.random.default_rng``: the same seed gives the same subject.
+    subject : str
+        The subject id of the returned data.
 
     Returns
     -------
@@ -92,14 +127,14 @@ def synthetic_subject(seed: int = 0, *, subject: str = "SYN") -> tuple[Calibrati
 
     names = tuple(NOMINAL_POSES)
     measured = np.array([NOMINAL_POSES[p] for p in names]) + rng.uniform(-4.0, 4.0, len(names))
-    T_ft = T_femur_tibia(measured)
-    T_fp = T_femur_patella(measured)
+    T_femur_tibia_by_pose = T_femur_tibia(measured)
+    T_femur_patella_by_pose = T_femur_patella(measured)
     # Small registration noise on the "measured" poses (not on the flexion they define).
     noise = np.stack(
         [make_transform(Rotation.from_rotvec(rng.normal(0, 0.004, 3)).as_matrix(),
                         rng.normal(0, 0.2, 3)) for _ in names]
     )
-    T_fp = T_fp @ noise
+    T_femur_patella_by_pose = T_femur_patella_by_pose @ noise
 
     def in_mesh(T_bone_acs: FloatArray, pts_acs: dict[str, list[float]]) -> dict[str, FloatArray]:
         jitter = {
@@ -141,8 +176,8 @@ def synthetic_subject(seed: int = 0, *, subject: str = "SYN") -> tuple[Calibrati
     data = CalibrationData(
         pose_names=names,
         tf_flexion_deg=measured,
-        T_femur_tibia=T_ft,
-        T_femur_patella=T_fp,
+        T_femur_tibia=T_femur_tibia_by_pose,
+        T_femur_patella=T_femur_patella_by_pose,
         extension_pose="EOS_0",
         flexion_pose="EOS_90",
         T_femur_acs=T_femur_acs,

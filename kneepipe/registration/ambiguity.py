@@ -32,7 +32,7 @@ the others when their ``z`` before refinement is below ``REFINE_BELOW_Z``.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -40,7 +40,17 @@ from numpy.typing import NDArray
 from ..geometry.silhouette import SilhouetteMesh
 from ..geometry.transforms import rotation_angle_rad
 from .cost import ViewData
-from .optimise import ESTIMATE_MIN_FRACTION, RegistrationResult, estimate_error_model, refine_pose
+from .optimise import (
+    DEFAULT_REFINE,
+    ERROR_CORRELATED_FRACTION,
+    ERROR_CORRELATION_MM,
+    ESTIMATE_MIN_FRACTION,
+    FTOL,
+    RefineOptions,
+    RegistrationResult,
+    estimate_error_model,
+    refine_pose,
+)
 
 FloatArray = NDArray[np.float64]
 
@@ -100,11 +110,29 @@ class Competitor:
         }
 
 
-def pose_distance(vertices: FloatArray, T_a: FloatArray, T_b: FloatArray) -> tuple[float, float]:
-    """(rotation angle deg, mTRE mm) between two poses of one mesh (``vertices``, bone mm)."""
-    a = vertices @ T_a[:3, :3].T + T_a[:3, 3]
-    b = vertices @ T_b[:3, :3].T + T_b[:3, 3]
-    angle = float(np.rad2deg(rotation_angle_rad(T_a[:3, :3].T @ T_b[:3, :3])))
+def pose_distance(
+    vertices: FloatArray, T_world_bone_a: FloatArray, T_world_bone_b: FloatArray
+) -> tuple[float, float]:
+    """Rotation angle and mean vertex displacement between two poses of one mesh.
+
+    Parameters
+    ----------
+    vertices : (n, 3) float
+        The mesh's vertices, bone-mesh frame (mm).
+    T_world_bone_a, T_world_bone_b : (4, 4) float
+        The two poses, bone-mesh frame -> world (mm).
+
+    Returns
+    -------
+    rotation_deg : float
+        Angle of the relative rotation ``R_a^T R_b`` (deg).
+    mtre_mm : float
+        Mean distance between each vertex's two world positions (mm).
+    """
+    a = vertices @ T_world_bone_a[:3, :3].T + T_world_bone_a[:3, 3]
+    b = vertices @ T_world_bone_b[:3, :3].T + T_world_bone_b[:3, 3]
+    R_bone_a_bone_b = T_world_bone_a[:3, :3].T @ T_world_bone_b[:3, :3]
+    angle = float(np.rad2deg(rotation_angle_rad(R_bone_a_bone_b)))
     return angle, float(np.mean(np.linalg.norm(a - b, axis=1)))
 
 
@@ -115,7 +143,22 @@ def distinct_minima(
 ) -> list[RegistrationResult]:
     """The minima distinct from ``best`` and from each other, lowest cost first.
 
-    Distinct: at least :data:`DISTINCT_DEG` rotation or :data:`DISTINCT_MM` mTRE apart.
+    Distinct: at least :data:`DISTINCT_DEG` rotation or :data:`DISTINCT_MM` mTRE apart
+    (:func:`pose_distance`).
+
+    Parameters
+    ----------
+    best : RegistrationResult
+        The winner of the search.
+    minima : sequence of RegistrationResult
+        Every refinement of the search (``info["minima"]``), poses bone-mesh frame -> world (mm).
+    vertices : (n, 3) float
+        The bone's mesh vertices, bone-mesh frame (mm).
+
+    Returns
+    -------
+    list of RegistrationResult
+        Taken from ``minima``, lowest ``cost`` first.
     """
     kept: list[RegistrationResult] = []
     for m in sorted(minima, key=lambda r: r.cost):
@@ -137,7 +180,25 @@ def separation(
     robust_scale_mm: float,
     error_model: dict,
 ) -> float:
-    """``z`` of the module docstring: ``(C_other - C_best) / SD`` (inf when the SD is 0)."""
+    """``z`` of the module docstring: ``(C_other - C_best) / SD``.
+
+    Parameters
+    ----------
+    best, other : RegistrationResult
+        Two minima with ``residuals`` evaluated on the same traced points (same ``view_slices``).
+    views : sequence of ViewData
+        The traced points (detector mm).
+    robust_scale_mm : float
+        Huber scale ``k`` of the cost (mm).
+    error_model : dict
+        :func:`kneepipe.registration.estimate_error_model` of ``best`` (``correlation_mm``,
+        ``correlated_fraction``, ``sd_mm``); correlated only from ``ESTIMATE_MIN_FRACTION``.
+
+    Returns
+    -------
+    float
+        The cost difference in SDs of its noise (dimensionless); inf when the SD is 0.
+    """
     k = float(robust_scale_mm)
     g = np.clip(other.residuals.r, -k, k) - np.clip(best.residuals.r, -k, k)
     correlated = error_model["correlated_fraction"] >= ESTIMATE_MIN_FRACTION
@@ -160,8 +221,7 @@ def closest_competitor(
     best: RegistrationResult,
     minima: Sequence[RegistrationResult],
     *,
-    robust_scale_mm: float = 1.0,
-    refine_kw: dict | None = None,
+    options: RefineOptions = DEFAULT_REFINE,
 ) -> Competitor | None:
     """The distinct competing minimum with the smallest separation, or None when there is none.
 
@@ -174,16 +234,27 @@ def closest_competitor(
     minima : sequence of RegistrationResult
         Every refinement of the search (``info["minima"]`` of
         :func:`kneepipe.registration.auto_register`).
-    robust_scale_mm : float
-        Huber scale of the cost (mm).
-    refine_kw : dict, optional
-        Options of :func:`kneepipe.registration.refine_pose` for refining the competitors
-        (the search's tolerance and iteration limits).
+    options : RefineOptions
+        The search's options: its Huber scale (mm) scores the minima, and the competitors are
+        refined with its iteration limits and tolerance under the independent-error cost (the
+        fixed error model and ``ftol`` are replaced by none and ``FTOL``: the full stopping rule).
+
+    Returns
+    -------
+    Competitor or None
+        The competing minimum with the smallest separation ``z``, poses ``T_world_bone``
+        (bone-mesh frame -> world, mm); None when the winner has no residuals or no distinct
+        minimum survives its refinement.
     """
     if best.residuals is None:
         return None
-    kw = dict(refine_kw or {}, robust_scale_mm=robust_scale_mm, pre_align=False)
-    kw.pop("ftol", None)
+    robust_scale_mm = options.robust_scale_mm
+    competing = replace(
+        options,
+        ftol=FTOL,
+        error_correlation_mm=ERROR_CORRELATION_MM,
+        error_correlated_fraction=ERROR_CORRELATED_FRACTION,
+    )
     error_model = estimate_error_model(best.residuals, views, robust_scale_mm)
     cands = [
         (separation(best, c, views, robust_scale_mm, error_model), c)
@@ -195,7 +266,7 @@ def closest_competitor(
     for k, (z_coarse, cand) in enumerate(cands):
         if k > 0 and z_coarse >= REFINE_BELOW_Z:
             break
-        alt = refine_pose(smesh, views, cand.T_world_bone, **kw)
+        alt = refine_pose(smesh, views, cand.T_world_bone, options=competing, pre_align=False)
         rot, mtre = pose_distance(smesh.vertices, best.T_world_bone, alt.T_world_bone)
         if rot < DISTINCT_DEG and mtre < DISTINCT_MM:  # refined into the winner's basin
             continue

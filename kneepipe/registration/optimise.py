@@ -12,32 +12,21 @@ the Huber loss) and ``W_view`` the whitening matrix of the outline error model
 Gaussian correlation length ``error_correlation_mm`` carrying ``error_correlated_fraction`` of
 the variance, the rest independent per point). With ``W = I`` (correlation 0) this is the plain
 Huber M-estimator, what :func:`refine_pose` does by default; :func:`refine_correlated` re-fits its
-result with the model estimated from the residuals.
+result with the model estimated from the residuals. The options of every entry point are one
+:class:`RefineOptions`.
 
-Measured on the synthetic cohort's default noise model (kneepipe.synth.imaging.NoiseModel:
-0.15 mm white + 0.3 mm correlated over 6 mm + pixel quantisation), 10-40 noise realisations per
-bone-pose: the pose error of the independent-error fit is variance, not bias (noise-free
-outlines recover the pose to 0.01 mm), dominated by the rotation about a long bone's axis and
-one of the patella's, and it is the sandwich covariance ``(J^T J)^-1 J^T Sigma J (J^T J)^-1`` of
-least squares under correlated outline error. Whitening needs residuals with ONE sign
-convention along the arc (:mod:`.cost` orients every normal outward): with the sign of the
-arbitrarily ordered mesh edge instead, the smooth error turned into one that jumps every few
-edges and the whitened fit was worse than plain least squares (the cause of the earlier
-"no gain"). With the outward convention, the generalised least squares fit of the generator's
-own model cuts the RMS error of the weakest rotation by 45-60 % (one Gauss-Newton step from the
-truth, 40 realisations; about the long axis femur 0.37 -> 0.20 deg, tibia 0.51 -> 0.19 deg;
-patella 3.1 -> 1.4 deg).
-But a FIXED model is fragile when the error is in fact independent: with 0.4 mm white error
-alone, a fixed 6 mm / 0.75 model multiplied the rotation error from the truth by 3.6 and,
-started 2 mm / 2 deg away, found whitened-cost minima 1-3 mm away (the whitened cost is flat
-along smooth misfits). Hence the default: fit with independent errors, estimate the error
-correlation from that fit's residuals (:func:`estimate_error_model`) and re-fit locally with it
-when it is correlated (:func:`refine_correlated`); a fixed model (``error_correlation_mm > 0``)
-remains an option. On the sample cohort (tests/benchmarks/bench_registration.py, 15 bone-poses
-per bone, automatic initialisation) this moved the median mTRE / rotation error from 0.29 mm /
-0.44 deg to 0.24 / 0.29 (femur), 0.21 / 0.35 to 0.19 / 0.25 (tibia), 0.77 / 2.8 to 0.58 / 2.4
-(patella); with 0.4 mm white error alone the estimate finds no correlation and the result is
-the independent-error fit's.
+Error model: the default is to fit with independent errors, estimate the error correlation from
+that fit's residuals (:func:`estimate_error_model`) and re-fit locally with it when it is
+correlated (:func:`refine_correlated`); a fixed model (``error_correlation_mm > 0``) remains an
+option. Why: tracing error is correlated along the arc, and the pose error of the
+independent-error fit is then the sandwich covariance ``(J^T J)^-1 J^T Sigma J (J^T J)^-1``,
+largest about a long bone's axis; the generalised least-squares fit with the right model
+reduces it. But a FIXED model is fragile when the error is in fact independent (the whitened
+cost is flat along smooth misfits, so a distant start wanders to a wrong minimum), hence the
+model is estimated, and the re-fit starts at the independent-error optimum. Whitening needs
+residuals with ONE sign convention along the arc (:mod:`.cost` orients every normal outward).
+The figures behind this are in CHANGELOG.md ("Module docstrings: measured figures moved
+here").
 
 Each evaluation recomputes the projected outline and the traced -> outline matches at the trial
 pose, so ``C`` is a proper function of the pose and a step is accepted only if it lowers ``C``.
@@ -58,25 +47,15 @@ The size of a step is the largest displacement it gives any point of the bone,
   ``TOLERANCE_MM`` = 0.01 mm), or the damped step was rejected while already smaller than
   ``tolerance_mm`` (no step that matters lowers the cost: a local minimum to within the
   tolerance), or the last step (accepted or rejected) changed the cost by less than ``FTOL`` =
-  1e-3 of its value: the matches of noisy traced points to a polyline outline make the cost
-  piecewise smooth with near-equal minima about 0.1 mm apart along weakly determined directions
-  (measured on the patella), and polishing below that level costs as many evaluations as the
-  whole descent without making the pose more accurate. Measured on the sample cohort (45
-  refinements per bone from 5 mm / 5 deg, independent-error fit then the correlated re-fit):
-  0.01 mm / 1e-3 against the earlier 1e-4 mm / 1e-4 took 6 + 7 instead of 12 + 12 evaluations,
-  with median / 95th-percentile errors unchanged within their sampling error (femur 0.26 / 0.42
-  mm either way, tibia 0.19 / 0.28-0.30 mm; the patella's flat optimum moves its median by
-  +-0.1 mm with any change of the stopping point);
+  1e-3 of its value. Why ``FTOL``: the matches of noisy traced points to a polyline outline make
+  the cost piecewise smooth with near-equal minima about 0.1 mm apart along weakly determined
+  directions, and polishing below that level costs as many evaluations as the whole descent
+  without making the pose more accurate;
 * converged without a trial: the decrease the local Gauss-Newton model promises for the next
   (damped) step, ``-(g . delta + delta . A delta / 2)``, is below ``FTOL`` of the model's cost
-  ``|rw|^2 / 2``. Near the optimum the noisy matches make most trial steps fail by a few 0.1 %
-  of the cost; without this test each fit spent 4-8 evaluations on rejected steps while lambda
-  grew x8 until the step fell below ``tolerance_mm``. Measured on the 10-subject cohort (150
-  refinements per bone from 5 mm / 5 deg, with the correlated re-fit): 6.5-7.5 instead of 12
-  evaluations, 0.044 / 0.048 / 0.029 s instead of 0.064 / 0.066 / 0.039 s (femur / tibia /
-  patella), median mTRE / rotation femur 0.215 / 0.257 against 0.225 / 0.288, tibia 0.190 /
-  0.276 against 0.182 / 0.264, patella 0.54 / 2.2 either way (differences within sampling
-  error);
+  ``|rw|^2 / 2``. Why: near the optimum the noisy matches make most trial steps fail by a few
+  0.1 % of the cost, and without this test each fit spent several evaluations on rejected steps
+  while lambda grew until the step fell below ``tolerance_mm``, for no gain in accuracy;
 * not converged: ``max_iterations`` LM iterations (accepted steps) or ``3 * max_iterations``
   cost evaluations were used up first.
 """
@@ -84,7 +63,7 @@ The size of a step is the largest displacement it gives any point of the bone,
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -112,6 +91,72 @@ ERROR_CORRELATION_MM = 0.0
 ERROR_CORRELATED_FRACTION = 0.75
 
 
+@dataclass(frozen=True)
+class RefineOptions:
+    """Options of one Levenberg-Marquardt refinement, shared by the registration entry points.
+
+    :func:`refine_pose`, :func:`refine_correlated`,
+    :func:`kneepipe.registration.auto_register`, :func:`kneepipe.registration.register_from`
+    and :func:`kneepipe.registration.ambiguity.closest_competitor` take one of these; the
+    defaults are those of study.yaml ``registration`` (``kneepipe.config.RegistrationSettings``).
+    Validated on construction (ValueError naming the field).
+
+    Attributes
+    ----------
+    max_iterations : int
+        Most accepted LM steps (the fit also stops after ``3 * max_iterations`` evaluations).
+    tolerance_mm : float
+        Step size (largest displacement of any bone point, mm) below which the fit has
+        converged (stopping rule of the module docstring; default ``TOLERANCE_MM``).
+    robust_scale_mm : float
+        Huber scale ``k`` of the cost (mm).
+    ftol : float
+        Relative cost change that counts as flat (stopping rule; default ``FTOL``). The
+        automatic search stops its many candidate refinements at ``SEARCH_FTOL`` and refines the
+        winner with this one.
+    sample_mm, cell_mm : float
+        Outline sampling of the projected mesh (mm;
+        :func:`kneepipe.geometry.silhouette.outline_from_mesh`).
+    error_correlation_mm : float
+        Correlation length of the FIXED outline error model (mm, :meth:`ViewData.whitener`);
+        0 (default ``ERROR_CORRELATION_MM``) = independent errors. Views without
+        ``polyline_id`` are never whitened. :func:`refine_correlated` replaces both error-model
+        fields by the model it estimates.
+    error_correlated_fraction : float
+        Fraction of the outline error variance that is correlated, in [0, 1).
+    """
+
+    max_iterations: int = 60
+    tolerance_mm: float = TOLERANCE_MM
+    robust_scale_mm: float = 1.0
+    ftol: float = FTOL
+    sample_mm: float = 0.25
+    cell_mm: float = 0.35
+    error_correlation_mm: float = ERROR_CORRELATION_MM
+    error_correlated_fraction: float = ERROR_CORRELATED_FRACTION
+
+    def __post_init__(self) -> None:
+        checks = (
+            ("max_iterations", self.max_iterations >= 1, ">= 1"),
+            ("tolerance_mm", self.tolerance_mm > 0, "> 0"),
+            ("robust_scale_mm", self.robust_scale_mm > 0, "> 0"),
+            ("ftol", self.ftol >= 0, ">= 0"),
+            ("sample_mm", self.sample_mm > 0, "> 0"),
+            ("cell_mm", self.cell_mm > 0, "> 0"),
+            ("error_correlation_mm", self.error_correlation_mm >= 0, ">= 0"),
+            ("error_correlated_fraction", 0 <= self.error_correlated_fraction < 1, "in [0, 1)"),
+        )
+        for name, ok, need in checks:
+            if not ok:
+                raise ValueError(
+                    f"RefineOptions.{name} must be {need}, got {getattr(self, name)!r}"
+                )
+
+
+#: The default options (study.yaml defaults), the default argument of every entry point.
+DEFAULT_REFINE = RefineOptions()
+
+
 def whitened(
     res: Residuals,
     views: Sequence[ViewData],
@@ -120,6 +165,18 @@ def whitened(
     error_correlated_fraction: float,
 ) -> tuple[FloatArray, FloatArray | None, float]:
     """Whitened, IRLS-weighted residuals and Jacobian for the step, and the cost (module docstring).
+
+    Parameters
+    ----------
+    res : Residuals
+        Residuals ``r`` (mm) and Jacobian ``J`` (mm per (rad, mm)) of every traced point, stacked
+        per view (``view_slices``).
+    views : sequence of ViewData
+        The views, in the order of ``res.view_slices``.
+    robust_scale_mm : float
+        Huber scale ``k`` (mm).
+    error_correlation_mm, error_correlated_fraction : float
+        Outline error model of :meth:`ViewData.whitener` (correlation 0: not whitened).
 
     Returns
     -------
@@ -216,7 +273,21 @@ class RegistrationResult:
 
 
 def view_fits(res: Residuals, views: Sequence[ViewData]) -> dict[str, ViewFit]:
-    """Per-view RMS and 95th percentile of ``|r|`` (mm) at one evaluation."""
+    """Per-view RMS and 95th percentile of ``|r|`` at one evaluation.
+
+    Parameters
+    ----------
+    res : Residuals
+        Point-to-outline residuals (mm), stacked per view.
+    views : sequence of ViewData
+        The views, in the order of ``res.view_slices``.
+
+    Returns
+    -------
+    dict of str to ViewFit
+        By view name: RMS and 95th percentile (mm; NaN for a view without points) and the
+        number of traced points.
+    """
     out = {}
     for v, sl in zip(views, res.view_slices, strict=True):
         a = np.abs(res.r[sl])
@@ -233,15 +304,8 @@ def refine_pose(
     views: Sequence[ViewData],
     T_init: ArrayLike,
     *,
-    max_iterations: int = 60,
-    tolerance_mm: float = TOLERANCE_MM,
-    robust_scale_mm: float = 1.0,
-    sample_mm: float = 0.25,
-    cell_mm: float = 0.35,
+    options: RefineOptions = DEFAULT_REFINE,
     pre_align: bool = True,
-    ftol: float = FTOL,
-    error_correlation_mm: float = ERROR_CORRELATION_MM,
-    error_correlated_fraction: float = ERROR_CORRELATED_FRACTION,
     initial_residuals: Residuals | None = None,
 ) -> RegistrationResult:
     """Refine a pose by Levenberg-Marquardt (see the module docstring).
@@ -253,25 +317,14 @@ def refine_pose(
     views : sequence of ViewData
         One or two views with traced points (detector mm).
     T_init : (4, 4) float
-        Starting pose, bone-mesh -> world, mm.
-    max_iterations : int
-        Most accepted LM steps.
-    tolerance_mm : float
-        Step size (largest bone displacement, mm) below which the fit has converged.
-    robust_scale_mm : float
-        Huber scale (mm).
-    sample_mm, cell_mm : float
-        Outline sampling (:func:`kneepipe.geometry.silhouette.outline_from_mesh`).
+        Starting pose ``T_world_bone``: bone-mesh frame -> world, mm.
+    options : RefineOptions
+        Iteration limits, stopping rule, Huber scale, outline sampling and the fixed outline
+        error model (correlation 0 = independent errors).
     pre_align : bool
         First shift the start by a few translation-only 2-D ICP steps
         (:func:`kneepipe.registration.placement.translate_to_outlines`), kept when it lowers
         the cost: widens the capture range in translation at the price of about two evaluations.
-    ftol : float
-        Relative cost change that counts as flat (stopping rule; default ``FTOL``). The automatic
-        search uses 1e-3 for its many candidate refinements, then refines the winner with FTOL.
-    error_correlation_mm, error_correlated_fraction : float
-        Outline error model (:meth:`ViewData.whitener`); correlation 0 = independent errors.
-        Views without ``polyline_id`` are never whitened.
     initial_residuals : Residuals, optional
         :func:`outline_residuals` (with Jacobian, same sampling) already computed at ``T_init``
         about its bone centroid, e.g. ``RegistrationResult.residuals`` of a previous fit: saves
@@ -280,16 +333,16 @@ def refine_pose(
     Returns
     -------
     RegistrationResult
+        ``T_world_bone`` the found pose (bone-mesh frame -> world, mm), with the stopping
+        rule's ``converged``, the counts and the covariance of the final step.
     """
     if not views or any(len(v.points_uv_mm) == 0 for v in views):
         raise ValueError("views must be non-empty and every view needs traced points")
-    if max_iterations < 1 or tolerance_mm <= 0 or robust_scale_mm <= 0:
-        raise ValueError("need max_iterations >= 1, tolerance_mm > 0, robust_scale_mm > 0")
-    if not (error_correlation_mm >= 0 and 0 <= error_correlated_fraction < 1):
-        raise ValueError("need error_correlation_mm >= 0 and 0 <= error_correlated_fraction < 1")
     T = np.array(T_init, dtype=float)
-    k = float(robust_scale_mm)
-    wk = (k, float(error_correlation_mm), float(error_correlated_fraction))
+    max_iterations, tolerance_mm, ftol = options.max_iterations, options.tolerance_mm, options.ftol
+    sample_mm, cell_mm = options.sample_mm, options.cell_mm
+    k = float(options.robust_scale_mm)
+    wk = (k, float(options.error_correlation_mm), float(options.error_correlated_fraction))
 
     def evaluate(
         T_: FloatArray, res_: Residuals | None = None
@@ -305,14 +358,14 @@ def refine_pose(
     res, cost, centre, rw, Jw = evaluate(T, initial_residuals)
     n_eval, n_iter = (0 if initial_residuals is not None else 1), 0
     if pre_align:
-        T_sh, _ = translate_to_outlines(smesh, views, T[:3, :3], t_start_mm=T[:3, 3])
+        T_shifted, _ = translate_to_outlines(smesh, views, T[:3, :3], t_start_mm=T[:3, 3])
         n_eval += 1
         try:
-            res_sh, cost_sh, c_sh, rw_sh, Jw_sh = evaluate(T_sh)
+            res_sh, cost_sh, c_sh, rw_sh, Jw_sh = evaluate(T_shifted)
         except ValueError:
             cost_sh = np.inf
         if cost_sh < cost:
-            T, res, cost, centre, rw, Jw = T_sh, res_sh, cost_sh, c_sh, rw_sh, Jw_sh
+            T, res, cost, centre, rw, Jw = T_shifted, res_sh, cost_sh, c_sh, rw_sh, Jw_sh
     lam = 1e-3
     converged = False
     while n_iter < max_iterations and n_eval < 3 * max_iterations:
@@ -373,15 +426,27 @@ def refine_pose(
 
 
 def pose_covariance(Jw: FloatArray | None, rw: FloatArray) -> FloatArray | None:
-    """Covariance (6, 6) of the pose increment from the (whitened) Jacobian at the optimum.
+    """Covariance of the pose increment from the (whitened) Jacobian at the optimum.
 
     ``Cov = s^2 (Jw^T Jw)^-1`` with ``s^2 = |rw|^2 / (N - 6)``, ``rw`` and ``Jw`` the weighted
     (or whitened) residuals and Jacobian of the last step (:func:`whitened`). This is the
     covariance of least squares when the error model of the fit is right: with the correlated
     re-fit (:func:`refine_correlated`) the whitening makes it so; a fit that assumed
     independent errors where they are correlated UNDER-states it (the sandwich term is
-    missing). Units: omega in rad, nu in mm. None when ``Jw`` is None, there are at most six
-    residuals or ``Jw^T Jw`` is singular.
+    missing).
+
+    Parameters
+    ----------
+    Jw : (N, 6) float or None
+        Weighted Jacobian (mm per (rad, mm)).
+    rw : (N,) float
+        Weighted residuals (mm).
+
+    Returns
+    -------
+    (6, 6) float or None
+        Of ``(omega (rad), nu (mm))`` about the bone centroid; None when ``Jw`` is None, there
+        are at most six residuals or ``Jw^T Jw`` is singular.
     """
     if Jw is None or len(rw) <= 6:
         return None
@@ -457,11 +522,21 @@ def estimate_error_model(res: Residuals, views: Sequence[ViewData], robust_scale
     the number of pairs: ``f`` in closed form for each ``l`` of ``ESTIMATE_LENGTHS_MM``, the
     ``l`` of smallest residual kept, ``f`` clipped to ``[0, ESTIMATE_MAX_FRACTION]``.
 
+    Parameters
+    ----------
+    res : Residuals
+        Residuals (mm) at the fitted pose, stacked per view.
+    views : sequence of ViewData
+        The views, in the order of ``res.view_slices``; views without ``polyline_id``
+        contribute nothing.
+    robust_scale_mm : float
+        Huber scale (mm): residuals are clipped to +-it.
+
     Returns
     -------
     dict
-        ``correlation_mm`` (l), ``correlated_fraction`` (f), ``sd_mm`` (s) and ``n_points``.
-        Views without ``polyline_id`` contribute nothing.
+        ``correlation_mm`` (l, mm), ``correlated_fraction`` (f), ``sd_mm`` (s, mm) and
+        ``n_points``; all zero but ``n_points`` when nothing could be estimated.
     """
     k = float(robust_scale_mm)
     lo, hi = ESTIMATE_LAGS_MM
@@ -516,12 +591,7 @@ def refine_correlated(
     views: Sequence[ViewData],
     T_fit: ArrayLike,
     *,
-    max_iterations: int = 60,
-    tolerance_mm: float = TOLERANCE_MM,
-    robust_scale_mm: float = 1.0,
-    sample_mm: float = 0.25,
-    cell_mm: float = 0.35,
-    ftol: float = FTOL,
+    options: RefineOptions = DEFAULT_REFINE,
     residuals: Residuals | None = None,
 ) -> RegistrationResult:
     """Re-fit a converged independent-error pose with the outline error model estimated from it.
@@ -535,10 +605,15 @@ def refine_correlated(
 
     Parameters
     ----------
+    smesh : SilhouetteMesh
+        The bone (bone-mesh frame, mm).
+    views : sequence of ViewData
+        One or two views with traced points (detector mm).
     T_fit : (4, 4) float
-        Independent-error optimum (bone-mesh -> world, mm), e.g. from :func:`refine_pose`.
-    max_iterations, tolerance_mm, robust_scale_mm, sample_mm, cell_mm, ftol :
-        As for :func:`refine_pose`.
+        Independent-error optimum ``T_world_bone`` (bone-mesh frame -> world, mm), e.g. from
+        :func:`refine_pose`.
+    options : RefineOptions
+        As for :func:`refine_pose`; its error-model fields are replaced by the estimate.
     residuals : Residuals, optional
         The residuals at ``T_fit`` (``RegistrationResult.residuals`` of the fit that found it,
         same sampling): saves re-evaluating them.
@@ -553,27 +628,20 @@ def refine_correlated(
     res = residuals
     computed = res is None or res.J is None
     if computed:
-        res = outline_residuals(smesh, T, views, c, sample_mm=sample_mm, cell_mm=cell_mm)
-    est = estimate_error_model(res, views, robust_scale_mm)
+        res = outline_residuals(
+            smesh, T, views, c, sample_mm=options.sample_mm, cell_mm=options.cell_mm
+        )
+    est = estimate_error_model(res, views, options.robust_scale_mm)
     used = est["correlated_fraction"] >= ESTIMATE_MIN_FRACTION
     if used:
-        out = refine_pose(
-            smesh,
-            views,
-            T,
-            max_iterations=max_iterations,
-            tolerance_mm=tolerance_mm,
-            robust_scale_mm=robust_scale_mm,
-            sample_mm=sample_mm,
-            cell_mm=cell_mm,
-            pre_align=False,
-            ftol=ftol,
+        model = replace(
+            options,
             error_correlation_mm=est["correlation_mm"],
             error_correlated_fraction=est["correlated_fraction"],
-            initial_residuals=res,
         )
+        out = refine_pose(smesh, views, T, options=model, pre_align=False, initial_residuals=res)
     else:
-        rw, Jw, cost = whitened(res, views, robust_scale_mm, 0.0, 0.0)
+        rw, Jw, cost = whitened(res, views, options.robust_scale_mm, 0.0, 0.0)
         out = RegistrationResult(
             T,
             0,
