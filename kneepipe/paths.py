@@ -8,7 +8,9 @@ Input layout (one folder per subject under ``subjects.root``; ``kneepipe synth``
         mri/labels.nii.gz|.nii|.nrrd      or one label volume (import.label_map gives the labels)
         landmarks.json|.csv|.fcsv|.mrk.json   optional anatomical landmarks (MRI frame, mm)
         eos/<pose>/<view>_<bone>.json|.csv|.png|.tif   traced outline or mask, per pose and view
-        eos/<pose>/<view>.dcm             optional EOS DICOM: pixel spacing and distances only
+        eos/<pose>/<view>.dcm             optional EOS DICOM: pixel spacing, distances, the image
+        eos/<pose>/<view>.tif|.tiff       or the image as TIFF (kneepipe.io.radiograph)
+        eos/<pose>/<view>_image.json      optional pixel grid of the image (pixel_mm, c0, r0)
         init/<pose>.json                  optional initial poses for registration
         truth/                            ground truth of synthetic subjects: NEVER read by a stage
 
@@ -36,6 +38,7 @@ from .config import BONES, VIEWS, StudyConfig
 from .stages import STAGE_ORDER
 
 MESH_SUFFIXES = (".stl", ".ply", ".obj", ".off")
+RADIOGRAPH_SUFFIXES = (".dcm", ".tif", ".tiff")
 VOLUME_NAMES = ("labels.nii.gz", "labels.nii", "labels.nrrd")
 LANDMARK_NAMES = ("landmarks.json", "landmarks.mrk.json", "landmarks.fcsv", "landmarks.csv")
 OUTLINE_SUFFIXES = (".json", ".csv", ".png", ".tif", ".tiff")
@@ -198,6 +201,19 @@ class SubjectInputs:
     def eos_dicom(self, pose: str, view: str) -> Path:
         """Optional EOS DICOM image of one view: ``eos/<pose>/<view>.dcm`` (geometry only)."""
         return self.eos_dir / pose / f"{view}.dcm"
+
+    def eos_radiograph(self, pose: str, view: str) -> Path | None:
+        """The view's radiograph, ``eos/<pose>/<view>.dcm`` (first) or ``.tif``/``.tiff``;
+        None when there is none (:mod:`kneepipe.io.radiograph`)."""
+        for suffix in RADIOGRAPH_SUFFIXES:
+            path = self.eos_dir / pose / f"{view}{suffix}"
+            if path.is_file():
+                return path
+        return None
+
+    def eos_radiograph_grid(self, pose: str, view: str) -> Path:
+        """Optional ``{pixel_mm, c0, r0}`` of the view's radiograph."""
+        return self.eos_dir / pose / f"{view}_image.json"
 
     def mask_sidecar(self, pose: str, view: str, bone: str) -> Path:
         """Optional ``{pixel_mm, c0, r0}`` beside a mask image (kneepipe.io.outlines)."""

@@ -11,6 +11,7 @@ keyword                          tag          use
 ``DistanceSourceToIsocenter``    (0018,9402)  f, source-to-isocentre distance (mm)
 ``DistanceSourceToDetector``     (0018,1110)  D, source-to-detector distance (mm)
 ``Rows``, ``Columns``            (0028,0010/0011)  image size
+``RescaleSlope``, ``RescaleIntercept``  (0028,1053/1052)  what a stored value means
 ``PixelData``                    (7FE0,0010)  the image (only when asked for)
 ===============================  ===========  =================================================
 
@@ -37,7 +38,8 @@ from ..errors import InputError
 log = logging.getLogger(__name__)
 
 ALLOWED_KEYWORDS = ("PixelSpacing", "ImagerPixelSpacing", "DistanceSourceToIsocenter",
-                    "DistanceSourceToDetector", "Rows", "Columns")
+                    "DistanceSourceToDetector", "Rows", "Columns", "RescaleSlope",
+                    "RescaleIntercept")
 
 
 def has_pydicom() -> bool:
@@ -67,6 +69,9 @@ class EosDicomInfo:
         ``DistanceSourceToIsocenter`` f, mm.
     source_detector_mm : float or None
         ``DistanceSourceToDetector`` D, mm.
+    rescale_slope, rescale_intercept : float
+        ``RescaleSlope`` / ``RescaleIntercept`` (value = stored * slope + intercept; 1 and 0
+        when absent).
     """
 
     source: str
@@ -76,6 +81,8 @@ class EosDicomInfo:
     imager_pixel_spacing_mm: tuple[float, float] | None
     source_isocentre_mm: float | None
     source_detector_mm: float | None
+    rescale_slope: float = 1.0
+    rescale_intercept: float = 0.0
 
     def isocentre_pixel_mm(self) -> float | None:
         """Horizontal pixel pitch at the isocentre plane (mm), or None when unknown.
@@ -158,6 +165,8 @@ def read_eos_dicom(path: str | Path, *, with_image: bool = False
                                       "DistanceSourceToIsocenter"),
         source_detector_mm=_positive(path, values["DistanceSourceToDetector"],
                                      "DistanceSourceToDetector"),
+        rescale_slope=_number(path, values["RescaleSlope"], "RescaleSlope", 1.0),
+        rescale_intercept=_number(path, values["RescaleIntercept"], "RescaleIntercept", 0.0),
     )
     if info.rows is None or info.columns is None or (
         info.pixel_spacing_mm is None and info.imager_pixel_spacing_mm is None
@@ -200,6 +209,20 @@ def _positive(path: Path, value: Any, kw: str) -> float | None:
     if not (math.isfinite(x) and x > 0):
         raise InputError(path, f"{kw} must be positive", "fix the DICOM header", field=kw)
     return x
+
+
+def _number(path: Path, value: Any, kw: str, default: float) -> float:
+    """A finite number, or ``default`` when the attribute is absent."""
+    if value is None or value == "":
+        return default
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        raise InputError(path, f"{kw} is not a number", "re-export the image", field=kw) from None
+    if not math.isfinite(number) or (kw == "RescaleSlope" and number == 0):
+        raise InputError(path, f"{kw} must be a finite (non-zero) number", "re-export the image",
+                         field=kw)
+    return number
 
 
 def _int_or_none(path: Path, value: Any, kw: str) -> int | None:

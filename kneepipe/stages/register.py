@@ -89,6 +89,7 @@ from ..interrupt import checkpoint
 from ..io.artefacts import read_acs_frames, write_registered_pose
 from ..io.atomic import write_figure
 from ..io.canonical_outlines import read_canonical_outlines
+from ..io.radiograph import Radiograph, read_radiograph
 from ..kinematics.jcs import PF_MEASURES, measures_from_relative_poses, tf_flexion_deg
 from ..log import get_logger
 from ..paths import StudyPaths
@@ -130,6 +131,13 @@ def inputs(cfg: StageConfig, paths: StudyPaths, subject: str) -> list[Path]:
         for p in (paths.inputs(subject).init_pose(pose) for pose in cfg.active_poses)
         if p.is_file()
     ]
+    if cfg.registration.qc_figures:  # the radiographs the QC overlays are drawn on
+        inp = paths.inputs(subject)
+        for pose in cfg.active_poses:
+            for view in VIEWS:
+                image = inp.eos_radiograph(pose, view)
+                grid = inp.eos_radiograph_grid(pose, view)
+                files += [p for p in (image, grid) if p is not None and p.is_file()]
     return files
 
 
@@ -434,6 +442,7 @@ def run(cfg: StageConfig, paths: StudyPaths, subject: str) -> dict:
                     fitted,
                     projections[view],
                     bones_out,
+                    _radiograph(paths, subject, pose, view),
                 )
     return {
         "registered": n_done,
@@ -537,6 +546,23 @@ def _plausibility(
 _COLOURS = {"femur": "tab:blue", "tibia": "tab:green", "patella": "tab:red"}
 
 
+def draw_radiograph(ax: Any, radiograph: Radiograph) -> None:
+    """Draw ``radiograph`` on matplotlib axes in detector mm (u right, v up), grey, windowed
+    to its 1-99.5 % values, under anything drawn later."""
+    low, high = radiograph.display_window()
+    ax.imshow(radiograph.image, cmap="gray", vmin=low, vmax=high, origin="upper",
+              extent=radiograph.extent_mm, interpolation="antialiased", zorder=0)
+
+
+def _radiograph(paths: StudyPaths, subject: str, pose: str, view: str) -> Radiograph | None:
+    """The view's radiograph for the QC overlay, or None when the subject has none."""
+    inp = paths.inputs(subject)
+    image = inp.eos_radiograph(pose, view)
+    if image is None:
+        return None
+    return read_radiograph(image, inp.eos_radiograph_grid(pose, view))
+
+
 def _qc_figure(
     dest: Path,
     subject: str,
@@ -546,15 +572,19 @@ def _qc_figure(
     fitted: dict[str, tuple[RegistrationResult, list[ViewData]]],
     projection: Projection,
     entries: dict[str, dict],
+    radiograph: Radiograph | None = None,
 ) -> None:
     """Per bone: the projected outer outline at the found pose (light, solid) under the traced
-    points (dark, dots), and the outline RMS; flagged bones are named with their reasons."""
+    points (dark, dots), and the outline RMS; flagged bones are named with their reasons. With
+    a radiograph, drawn on it (grey, windowed to its 1-99.5 % values)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6.5, 9), dpi=100)
+    if radiograph is not None:
+        draw_radiograph(ax, radiograph)
     lines = []
     for bone, (res, views) in fitted.items():
         colour = _COLOURS[bone]
@@ -573,6 +603,16 @@ def _qc_figure(
             )
         else:
             lines.append(f"{bone}: no outline in this view" + ("  FLAGGED" if flag else ""))
+    if radiograph is not None:
+        ax.autoscale(False)  # the outlines, not the whole image, set the view
+        drawn = [line.get_xydata() for line in ax.lines]
+        if drawn:
+            xy = np.vstack(drawn)
+            lo, hi = xy.min(axis=0) - 10.0, xy.max(axis=0) + 10.0
+            ax.set_xlim(lo[0], hi[0])
+            ax.set_ylim(lo[1], hi[1])
+        lines.append(f"image: {radiograph.source.name}" + "".join(
+            f"; {note}" for note in radiograph.notes))
     ax.set_aspect("equal")
     ax.set_xlabel("u (mm, isocentre plane)", fontsize=10)
     ax.set_ylabel("v (mm)", fontsize=10)

@@ -126,3 +126,16 @@ def test_same_seed_same_images(rendered: Path, tmp_path: Path) -> None:
         images.append(read_eos_dicom(tmp_path / copy / "subjects" / "S01" / "eos" / "EOS_45"
                                      / "lateral.dcm", with_image=True)[1])
     np.testing.assert_array_equal(images[0], images[1])
+
+
+def test_the_register_stage_hashes_the_radiographs_its_qc_draws_on(rendered: Path) -> None:
+    from kneepipe.config import load_config
+    from kneepipe.paths import StudyPaths
+    from kneepipe.stages import register
+
+    cfg = load_config(rendered.parents[1] / "study.yaml", check_files=False)
+    paths = StudyPaths.from_config(cfg)
+    files = register.inputs(register.settings(cfg), paths, "S01")
+    for view in ("frontal", "lateral"):
+        assert rendered / "eos" / "EOS_20" / f"{view}.dcm" in files
+        assert rendered / "eos" / "EOS_20" / f"{view}_image.json" in files
