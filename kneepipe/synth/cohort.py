@@ -490,7 +490,8 @@ def generate_subject(
 
 
 def _trochlea_truth(seated: _Seated, T_mri_fc: FloatArray) -> dict:
-    """truth/trochlea.json content (definition: :mod:`kneepipe.synth.truth`), femur MRI frame."""
+    """truth/trochlea.json content (definition: :mod:`kneepipe.synth.trochlea_truth`), femur
+    MRI frame."""
     poses = list(seated.kin.poses)
     sh = seated.shape
     sc = sh.scale
@@ -520,7 +521,6 @@ def _trochlea_truth(seated: _Seated, T_mri_fc: FloatArray) -> dict:
         lm["lateral_epicondyle"] - lm["medial_epicondyle"],
         medial_trochlea,
         medial_condyle,
-        ml_midpoint=0.5 * (lm["medial_epicondyle"] + lm["lateral_epicondyle"]),
     )
     axes = {k: {s: _transform(T_mri_fc, v) for s, v in a.items()} for k, a in axes_c.items()}
     R = T_mri_fc[:3, :3]
@@ -537,10 +537,11 @@ def _trochlea_truth(seated: _Seated, T_mri_fc: FloatArray) -> dict:
     return {
         "frame": "femur mesh (MRI)",
         "units": "mm",
-        "definition": "kneepipe.synth.truth module docstring (dense exact contact patches, "
-        "constructed medial/lateral split, kneepipe.trochlea.axes.fit_facet)",
+        "definition": "kneepipe.synth.trochlea_truth module docstring (per side the "
+        f"{truth.CONTACT_AREA_MM2:g} mm^2 of exact femoral surface nearest the facing bone, "
+        "constructed medial/lateral split, least-squares cylinder or ML-constrained circle)",
         "dense_spacing_mm": truth.DENSE_SPACING_MM,
-        "gap_margin_mm": {k: v["gap_margin_mm"] for k, v in selection.items()},
+        "contact_area_mm2": truth.CONTACT_AREA_MM2,
         "selection": selection,
         "axes": axes,
         "surfaces": surfaces,

@@ -9,8 +9,9 @@ What is compared (every rule of :data:`kneepipe.trochlea.axes.FACET_RULES`):
 1. **Axes against the truth under the same rule.** The selection does not depend on the rule,
    only the fit does, so each subject's facet patches are selected once: the trochlea stage's
    (registered poses, the study's meshes; :func:`bench_trochlea._stage_on_poses`) and the
-   synthetic truth's (exact surfaces and true poses; :func:`bench_trochlea.sample_truth`). The
-   patches are kept (cached under ``<output>/.bench-facet-rules/``) and every rule refits them.
+   synthetic truth's (exact surfaces and true poses; :func:`kneepipe.synth.trochlea_truth.
+   truth_patches`). The patches are kept (cached under ``<output>/.bench-facet-rules/``) and
+   every rule refits them, the stage's with the stage's fit, the truth's with the truth's.
    Gross failures (> 5 deg or > 5 mm), the line error (the truth's facet centres to the stage's
    axis line) and the share within 2 deg / 1 mm, for EFC and FFC (the axes the rules change).
 2. **What matters: the PF moving-axis models.** The truth's axes are DEFINED by the rule, so (1)
@@ -54,6 +55,7 @@ from kneepipe.models.predict import flexion_grid_deg, predict_subject  # noqa: E
 from kneepipe.paths import StudyPaths  # noqa: E402
 from kneepipe.stages import calibrate  # noqa: E402
 from kneepipe.stages import trochlea as stage  # noqa: E402
+from kneepipe.synth import trochlea_truth as tt  # noqa: E402
 from kneepipe.trochlea import axes as ax  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -91,7 +93,9 @@ def capture(cfg, paths, subject: str, cache: Path) -> dict:
     """The stage's and the truth's EFC/FFC patches of one subject, cached.
 
     Returns ``{"stage" | "truth": {surface: (points, normals, ml_dir, fit options)}}``: the
-    stage's in the femur mesh frame, the truth's in the generator's canonical frame (mm).
+    stage's in the femur mesh frame, the truth's in the generator's canonical frame (mm; its
+    fit options are empty: the truth's own fit, :func:`kneepipe.synth.trochlea_truth.fit_facet`,
+    refits them).
     """
     f = cache / f"{subject}.pkl"
     if f.is_file():
@@ -99,20 +103,18 @@ def capture(cfg, paths, subject: str, cache: Path) -> dict:
     out: dict = {}
     store: list = []
     sensitivity = stage.centre_margin_sensitivity
+    args, _ = bt.truth_args(paths.inputs(subject).folder)
+    patches, _ = tt.truth_patches(*args[:8], *args[9:])
+    ml = np.asarray(args[8], float) / np.linalg.norm(args[8])
+    out["truth"] = {name: (p, n, ml, {}) for name, (p, n) in patches.items()}
     try:
         stage.centre_margin_sensitivity = lambda *a, **k: None  # warnings only: not needed
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            ax.fit_facet = _recording_fit(store)  # the truth imports it at call time
-            bt.sample_truth(paths.inputs(subject).folder)
-            ax.fit_facet = _ORIGINAL_FIT
-            out["truth"] = dict(zip(ax.SURFACE_NAMES, list(store), strict=True))
-            store.clear()
             stage.fit_facet = _recording_fit(store)
             bt._stage_on_poses(cfg, paths, subject, "registered")
             out["stage"] = dict(zip(ax.SURFACE_NAMES, list(store), strict=True))
     finally:
-        ax.fit_facet = _ORIGINAL_FIT
         stage.fit_facet = _ORIGINAL_FIT
         stage.centre_margin_sensitivity = sensitivity
     out = {
@@ -125,8 +127,8 @@ def capture(cfg, paths, subject: str, cache: Path) -> dict:
 
 
 def refit_axes(patches: dict, rule: str, T: np.ndarray | None = None) -> dict:
-    """EFC and FFC ``{axis: (medial_centre, lateral_centre)}`` of the captured patches under
-    ``rule``; ``T`` maps the centres (the truth's canonical frame to the femur mesh frame)."""
+    """EFC and FFC ``{axis: (medial_centre, lateral_centre)}`` of the captured stage patches
+    under ``rule`` (the stage's fit)."""
     centres = {}
     for name, (points, normals, ml_dir, options) in patches.items():
         opts = {**options, **ax.fit_policy(name, rule)}
@@ -134,6 +136,17 @@ def refit_axes(patches: dict, rule: str, T: np.ndarray | None = None) -> dict:
             warnings.simplefilter("ignore")
             c = np.asarray(ax.fit_facet(points, normals, ml_dir, **opts).centre, float)
         centres[name] = c if T is None else T[:3, :3] @ c + T[:3, 3]
+    return {a: (centres[f"{a}_medial"], centres[f"{a}_lateral"]) for a in RULE_AXES}
+
+
+def refit_truth_axes(patches: dict, rule: str, T: np.ndarray) -> dict:
+    """As :func:`refit_axes` for the captured truth patches, with the truth's own fit
+    (:func:`kneepipe.synth.trochlea_truth.fit_facet`); ``T`` maps the centres from the
+    generator's canonical frame to the femur mesh frame."""
+    centres = {}
+    for name, (points, normals, ml_dir, _) in patches.items():
+        c = tt.fit_facet(points, normals, ml_dir, name.rpartition("_")[0], rule).centre
+        centres[name] = T[:3, :3] @ c + T[:3, 3]
     return {a: (centres[f"{a}_medial"], centres[f"{a}_lateral"]) for a in RULE_AXES}
 
 
@@ -180,7 +193,7 @@ def subject_rows(cfg, paths, subject: str, cache: Path) -> list[dict]:
     th = calibrate.tf_flexion_deg(T_ft, data.T_femur_acs, data.T_tibia_acs)
     rows = []
     for rule in ax.FACET_RULES:
-        truth = refit_axes(patches["truth"], rule, T_mri)
+        truth = refit_truth_axes(patches["truth"], rule, T_mri)
         ours = refit_axes(patches["stage"], rule)
         row = {"subject": subject, "rule": rule}
         for a in RULE_AXES:
@@ -266,7 +279,7 @@ def main(argv: list[str]) -> int:
     study = Path(args[0]) if args else SAMPLE
     cfg = load_config(study)
     paths = StudyPaths.from_config(cfg)
-    cache = Path(cfg.output) / ".bench-facet-rules"
+    cache = Path(cfg.output) / ".bench-facet-rules-2"  # -2: the truth's own patches
     subjects = [
         s for s in cfg.subject_ids() if (paths.inputs(s).truth_dir / "poses.json").is_file()
     ]

@@ -19,8 +19,8 @@ geometric ``|(p - x0) x a| - r`` over all points (mm). Cases:
    pipeline's REGISTERED poses (``kneepipe run configs/sample-study.yaml``, run under ``nice``
    first, cached, so only what is stale is rebuilt: registration error included). The truth is
    recomputed on the fly from the subject's files (:func:`sample_truth`, the definition of
-   kneepipe.synth.truth), so a changed truth definition is measured before data-samples is
-   regenerated.
+   kneepipe.synth.trochlea_truth), so a changed truth definition is measured before
+   data-samples is regenerated.
 
 ``--cohort-only`` / ``--no-cohort`` select the sections; ``--timing [S01]`` only times the
 stage's selection and fit of one sample subject (true and registered poses, seconds).
@@ -175,23 +175,22 @@ def real_knee() -> None:
         row(name, F.vertices[ids], F.vertex_normals[ids], repeat=3)
 
 
-def sample_truth(subject_dir: Path, facet_rule: str = "free", poses: dict | None = None) -> dict:
-    """Truth axes of a written synthetic subject, recomputed (femur mesh frame, mm), under the
-    facet fit rule ``facet_rule`` (``trochlea.facet_rule``); ``poses`` (``{pose: {bone: (4, 4)
-    world <- mesh}}``, e.g. registered ones) replace truth/poses.json.
+def truth_args(subject_dir: Path, poses: dict | None = None) -> tuple[tuple, np.ndarray]:
+    """The positional arguments of :func:`kneepipe.synth.trochlea_truth.trochlea_truth` for a
+    written synthetic subject, and its femur's ``T_mri_canonical`` (4, 4).
 
-    Rebuilds the generator's inputs of :func:`kneepipe.synth.truth.trochlea_truth` from the
-    subject's files: shape parameters and canonical frames (truth/generation.json), the MRI
-    meshes mapped back to the canonical frames, the true poses (truth/poses.json) and the
-    exact landmarks (truth/landmarks.json); the constructed medial/lateral splits are those of
-    ``kneepipe.synth.cohort._trochlea_truth``.
+    Rebuilds the generator's inputs from the subject's files: shape parameters and canonical
+    frames (truth/generation.json), the MRI meshes mapped back to the canonical frames, the
+    true poses (truth/poses.json, or ``poses``: ``{pose: {bone: (4, 4) world <- mesh}}``) and
+    the exact landmarks (truth/landmarks.json); the constructed medial/lateral splits are those
+    of ``kneepipe.synth.cohort._trochlea_truth``.
     """
     import json
 
     import trimesh
 
     from kneepipe.geometry.transforms import invert_transform
-    from kneepipe.synth import anatomy, truth
+    from kneepipe.synth import anatomy
 
     gen = json.loads((subject_dir / "truth" / "generation.json").read_text())
     sh = anatomy.BoneShape(**gen["shape"])
@@ -214,7 +213,7 @@ def sample_truth(subject_dir: Path, facet_rule: str = "free", poses: dict | None
     }
     sc, tilt = sh.scale, np.radians(sh.troch_tilt_deg)
     tub = np.asarray(gen["tuberosity_unit"], float)
-    axes_c, surf, _ = truth.trochlea_truth(
+    args = (
         mesh["femur"],
         mesh["patella"],
         mesh["tibia"],
@@ -226,10 +225,20 @@ def sample_truth(subject_dir: Path, facet_rule: str = "free", poses: dict | None
         lm["lateral_epicondyle"] - lm["medial_epicondyle"],
         lambda P: (P[:, 2] * np.cos(tilt) + P[:, 1] * np.sin(tilt) * 0.3) / sc < sh.groove_z,
         lambda P: P[:, 2] / sc < 0.5 * sh.groove_z,
-        ml_midpoint=0.5 * (lm["lateral_epicondyle"] + lm["medial_epicondyle"]),
-        facet_rule=facet_rule,
     )
-    T = T_mri["femur"]
+    return args, T_mri["femur"]
+
+
+def sample_truth(subject_dir: Path, facet_rule: str = "free", poses: dict | None = None) -> dict:
+    """Truth axes of a written synthetic subject, recomputed (femur mesh frame, mm), under the
+    facet fit rule ``facet_rule`` (``trochlea.facet_rule``); ``poses`` (``{pose: {bone: (4, 4)
+    world <- mesh}}``, e.g. registered ones) replace truth/poses.json (:func:`truth_args`;
+    the definition: :mod:`kneepipe.synth.trochlea_truth`).
+    """
+    from kneepipe.synth import trochlea_truth as tt
+
+    args, T = truth_args(subject_dir, poses)
+    axes_c, surf, _ = tt.trochlea_truth(*args, facet_rule=facet_rule)
     return {
         "axes": {k: {s: T[:3, :3] @ v + T[:3, 3] for s, v in a.items()} for k, a in axes_c.items()},
         "radius": {k: v["radius"] for k, v in surf.items()},
