@@ -56,8 +56,9 @@ tables: $(COHORT)/study.yaml
 	@echo "report: $(COHORT)/output/report (table1.md ... figure3.png)"
 	@cat $(COHORT)/output/report/table1.md
 
-# the truth's trochlear axes use the trochlea stage's fit (kneepipe/trochlea), so it is a source too
-$(COHORT)/study.yaml: $(STAMP) $(wildcard kneepipe/synth/*.py) $(wildcard kneepipe/trochlea/*.py)
+# the generator and its truth (kneepipe/synth; the trochlea truth uses no trochlea stage code,
+# kneepipe/synth/trochlea_truth.py)
+$(COHORT)/study.yaml: $(STAMP) $(wildcard kneepipe/synth/*.py)
 	rm -rf $(COHORT)
 	$(BIN)/kneepipe synth --subjects 10 --seed 2019 $(COHORT)
 
@@ -72,7 +73,7 @@ bench-cohort: $(COHORT100)/study.yaml
 	$(BIN)/kneepipe run $(COHORT100)/study.yaml --quiet || true
 	$(BIN)/python tests/benchmarks/run_all.py --cohort $(COHORT100)/study.yaml
 
-$(COHORT100)/study.yaml: $(STAMP) $(wildcard kneepipe/synth/*.py) $(wildcard kneepipe/trochlea/*.py)
+$(COHORT100)/study.yaml: $(STAMP) $(wildcard kneepipe/synth/*.py)
 	rm -rf $(COHORT100)
 	$(BIN)/kneepipe synth --subjects 100 --seed 11 $(COHORT100)
 
