@@ -23,7 +23,7 @@ Steps (:func:`trochlea_truth`; femur canonical frame, mm)
    about 0.01 mm at gap range.
 2. Contact (:func:`facing_distances`, :func:`contact_patch`). A femoral point can be in
    contact with the facing bone at a pose when the segment to its nearest point on that bone
-   lies within ``FACING_ANGLE_DEG`` (30 deg) of both outward normals: the two surfaces face
+   lies within ``FACING_ANGLE_DEG`` (60 deg) of both outward normals: the two surfaces face
    each other across the gap. For the tibia only the plateaus count (tibial normals within
    ``PLATEAU_NORMAL_DEG``, 30 deg, of the tibia's superior axis), and the femoral normal must
    lie within the same angle of the tibia's inferior axis. Of these points, each side's
@@ -49,23 +49,25 @@ Choices the paper does not make, and why
 - Each side on its own nearest points, not within a common margin of the joint's smallest
   gap: a tilted patella or a lifted condyle would otherwise leave one facet with nothing to
   fit, and the paper fits both.
-- Facing within 30 deg, and the condyles against the plateaus only. With 60 deg, or with the
-  whole tibia, the lateral condyle at 90 deg (lifted 2-3 mm above the medial one) took the
-  rounded notch-side rim, which faces the eminence at the same distance as the condyle faces
-  the plateau (sample S01: normals up to 85 deg from the sagittal plane, the facet centre
-  6.6 mm away from where it is with the limits, radius 32.8 instead of 26.8 mm). Nearly
-  opposed normals are what contact across a cartilage layer means; the limit replaces the
-  stage's condylar window and notch band, which are not copied.
+- The facing limit only removes surfaces that face away; the distance decides the patch.
+  60 deg changes no EFC patch of the sample against 45 or 89 deg; 30 deg cut into the
+  nearest surface of the FFC (sample S01: the axis 11-13 deg away).
+- The condyles against the plateaus only, facing along the tibial axis. Against the whole
+  tibia, the lateral condyle at 90 deg (lifted 2-3 mm above the medial one) took the rounded
+  notch-side rim, which faces the eminence at the same distance as the condyle faces the
+  plateau (sample S01: normals up to 85 deg from the sagittal plane, the facet centre 6.7 mm
+  away, radius 32.8 instead of 26.7 mm). The condyles articulate with the plateaus (through
+  the menisci), not with the eminence; the limit replaces the stage's condylar window and
+  notch band, which are not copied.
 - Medial/lateral split by construction (the sulcus of the trochlear profile, the notch centre
   plane), passed in by the generator: the truth does not estimate what it knows.
 - The ML-constrained fit lets the radius vary from slice to slice. A trochlear facet slopes
   towards the groove (a cone) and a condyle is rounded across (a barrel); with one radius for
   the whole patch the sagittal projection is a band, not an arc, and the "centre" follows the
-  band's shape (sample S01: FFC radii 14 and 17 mm instead of 29 and 33, centres 12 and
-  16 mm away). One
-  radius per 1 mm slice is exact on any surface of revolution about an ML-parallel axis and
-  assumes no radius profile (the stage assumes a quadratic one); 2 and 0.5 mm slices move the
-  sample's centres by < 0.7 mm.
+  band's shape (sample S01: FFC radii 12.5 and 14.6 mm instead of 24.3 and 32.9, centres 12
+  and 19 mm away). One radius per 1 mm slice is exact on any surface of revolution about an
+  ML-parallel axis and assumes no radius profile (the stage assumes a quadratic one); 2 and
+  0.5 mm slices move S01's facet centres by at most 1.0 mm.
 - Free cylinders start from the ML-constrained fit: the axis sought is the facet's flexion
   axis, and the least-squares minimum nearest the ML direction is that facet's cylinder (a
   doubly curved facet also fits a cylinder lying along the groove). The facet rules' own
@@ -106,8 +108,8 @@ OTHER_SPACING_MM = 0.35
 REGION_PAD_MM = 14.0
 #: Femoral points farther than this from the facing bone are never in contact (mm).
 SEARCH_RADIUS_MM = 25.0
-#: The gap segment must lie within this angle of both outward normals (deg).
-FACING_ANGLE_DEG = 30.0
+#: The gap segment must lie within this angle of both outward normals (deg; module docstring).
+FACING_ANGLE_DEG = 60.0
 #: The condyles articulate with the tibial samples whose normal is within this angle of the
 #: tibia's superior axis (deg): the plateaus, not the intercondylar eminence.
 PLATEAU_NORMAL_DEG = 30.0
