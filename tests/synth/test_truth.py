@@ -73,11 +73,15 @@ def test_facing_distances_of_two_spheres() -> None:
     T[:3, 3] = [0.0, 0.0, 35.0]  # 5 mm gap along +z
     d = tt.facing_distances(p, n, small, T)
     assert abs(d[np.isfinite(d)].min() - 5.0) < 0.02
-    # facing: the segment to the small sphere within 30 deg of the big sphere's normal; at
-    # polar angle t that angle is t + atan(20 sin t / (35 - 20 cos t)), 30 deg at t = 12.4 deg
+    # facing: the segment to the small sphere within FACING_ANGLE_DEG of the big sphere's
+    # normal (and along the small one's); at polar angle t that angle is
+    # t + atan(20 sin t / (35 - 20 cos t))
+    t = np.radians(np.linspace(0.0, 90.0, 90001))
+    angle = np.degrees(t + np.arctan(20 * np.sin(t) / (35 - 20 * np.cos(t))))
+    t_edge = np.degrees(t[np.searchsorted(angle, tt.FACING_ANGLE_DEG)])
     polar = np.degrees(np.arccos(np.clip(p[:, 2] / 20.0, -1.0, 1.0)))
-    assert np.isfinite(d[polar < 11.5]).all()
-    assert np.isinf(d[polar > 16.0]).all()
+    assert np.isfinite(d[polar < t_edge - 1.0]).all()
+    assert np.isinf(d[polar > t_edge + 1.0]).all()
     # a facing axis: the normal must also lie within PLATEAU_NORMAL_DEG of its reverse
     d_axis = tt.facing_distances(p, n, small, T, facing_axis=np.array([1.0, 0.0, 0.0]))
     assert np.isinf(d_axis).all()  # the cap faces +z, not -x
