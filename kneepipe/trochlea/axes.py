@@ -416,8 +416,8 @@ FALLBACK_LIMITS: dict[str, dict[str, object]] = {
 def fit_policy(surface: str, rule: str = DEFAULT_FACET_RULE) -> dict[str, object]:
     """``fit_facet`` options for a surface name such as ``'tf_flexion_medial'``.
 
-    One policy for the trochlea stage and the synthetic truth (kneepipe.synth.truth), so that
-    the truth differs from the pipeline only by selection and registration.
+    The stage's policy. The synthetic truth (:mod:`kneepipe.synth.trochlea_truth`) applies
+    the same facet rules with its own, separately written fits.
 
     Parameters
     ----------
