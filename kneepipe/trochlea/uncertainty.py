@@ -25,11 +25,13 @@ Two sources of axis error are propagated, each into a covariance of the facet ce
 
 :func:`axis_error_sd` turns a covariance of the two centres into predicted RMS errors in the
 units of the axis targets (direction deg, facet centre mm, line mm), and :func:`axis_warning`
-words a warning when they exceed a share of the 2 deg / 1 mm tolerance.
+gives the probability that the axis misses the 2 deg / 1 mm tolerance
+(:func:`miss_probability`), and :func:`axis_warning` words a warning above a chosen one.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -199,15 +201,44 @@ def axis_error_sd(
     return AxisErrorSD(float(np.degrees(direction)), float(centre), float(line))
 
 
+def miss_probability(
+    sd: AxisErrorSD, *, tolerance_deg: float = 2.0, tolerance_mm: float = 1.0
+) -> float:
+    """Probability that an axis misses its tolerance under its predicted Gaussian errors.
+
+    Parameters
+    ----------
+    sd : AxisErrorSD
+        Predicted RMS errors (:func:`axis_error_sd`).
+    tolerance_deg, tolerance_mm : float
+        The axis targets: direction (deg) and worst facet centre (mm).
+
+    Returns
+    -------
+    float
+        ``1 - (1 - P_dir) (1 - P_centre)``: the direction error taken as a 2-D isotropic angle
+        (Rayleigh, ``P_dir = exp(-t^2 / (2 s^2))`` with ``s = direction_deg / sqrt(2)``), the
+        worse centre's as a 3-D isotropic displacement (chi with 3 degrees of freedom, ``s =
+        centre_mm / sqrt(3)``), the two independent.
+    """
+    from scipy.stats import chi2
+
+    s_dir = max(sd.direction_deg / np.sqrt(2.0), 1e-12)
+    s_c = max(sd.centre_mm / np.sqrt(3.0), 1e-12)
+    p_dir = float(np.exp(-0.5 * (tolerance_deg / s_dir) ** 2))
+    p_c = float(chi2.sf((tolerance_mm / s_c) ** 2, 3))
+    return 1.0 - (1.0 - p_dir) * (1.0 - p_c)
+
+
 def axis_warning(
     axis: str,
     sd: AxisErrorSD,
     *,
-    threshold: float,
+    p_warn: float,
     tolerance_deg: float = 2.0,
     tolerance_mm: float = 1.0,
 ) -> str | None:
-    """A warning when an axis's predicted RMS error exceeds ``threshold`` times its tolerance.
+    """A warning when an axis more likely than ``p_warn`` misses its tolerance.
 
     Parameters
     ----------
@@ -215,24 +246,24 @@ def axis_warning(
         Axis name (``"efc"``, ...), the start of the message.
     sd : AxisErrorSD
         Predicted RMS errors (:func:`axis_error_sd`).
-    threshold : float
-        Share of the tolerance (e.g. 0.5: warn when the predicted RMS direction error exceeds
-        1 deg or the centre's 0.5 mm).
+    p_warn : float
+        Largest accepted :func:`miss_probability` (e.g. 0.2).
     tolerance_deg, tolerance_mm : float
         The axis targets (deg, mm).
 
     Returns
     -------
     str or None
-        ``"<axis>: predicted error ..."``, or None when within the threshold.
+        ``"<axis>: predicted RMS error ..."``, or None when within the threshold.
     """
-    if sd.ratio(tolerance_deg, tolerance_mm) <= threshold:
+    p = miss_probability(sd, tolerance_deg=tolerance_deg, tolerance_mm=tolerance_mm)
+    if p <= p_warn:
         return None
     return (
         f"{axis}: predicted RMS error {sd.direction_deg:.1f} deg / {sd.centre_mm:.1f} mm "
-        f"(facet centre; line {sd.line_mm:.1f} mm) exceeds {threshold:g} x the "
-        f"{tolerance_deg:g} deg / {tolerance_mm:g} mm tolerance: the axis is poorly pinned "
-        "by its poses and patches"
+        f"(facet centre; line {sd.line_mm:.1f} mm): a {p:.0%} chance of missing "
+        f"{tolerance_deg:g} deg / {tolerance_mm:g} mm; the axis is poorly pinned by its poses "
+        "and patches"
     )
 
 
@@ -327,7 +358,7 @@ def _perp_basis(a: FloatArray) -> tuple[FloatArray, FloatArray]:
 
 def _facet_model(
     points: FloatArray, all_points: FloatArray, fit: FacetFit
-) -> tuple[FloatArray, callable, callable]:
+) -> tuple[FloatArray, Callable[[FloatArray], FloatArray], Callable[[FloatArray], FloatArray]]:
     """Parameter vector at the fit (zeros), residual function and centre function of a facet.
 
     Free cylinder: ``(u1, u2, w1, w2, dr)``, the axis point moved in the plane normal to the
@@ -372,7 +403,9 @@ def _facet_model(
     return np.zeros(5), residual, centre
 
 
-def _jacobian(fn: callable, th: FloatArray, h: float = 1e-5) -> FloatArray:
+def _jacobian(
+    fn: Callable[[FloatArray], FloatArray], th: FloatArray, h: float = 1e-5
+) -> FloatArray:
     cols = []
     for k in range(len(th)):
         dt = np.zeros_like(th)
@@ -491,6 +524,7 @@ __all__ = [
     "axis_warning",
     "covariance_from_sigma_points",
     "facet_centre_covariance",
+    "miss_probability",
     "residual_correlation",
     "sigma_point_poses",
 ]

@@ -132,8 +132,15 @@ def compute_subject(cfg, paths, subject: str, cache: Path) -> dict:
     T_ft = {p: relative_transform(W[p]["femur"], W[p]["tibia"]) for p in (ext, flex)}
     kw = _select_kwargs(st, lm, ext, flex)
     ml = kw["ml_dir"]
-    out: dict = {"subject": subject, "ml_dir": ml, "patches": {}, "centres": {}, "sigma": {},
-                 "sd": {}, "n_sigma": N_SIGMA}
+    out: dict = {
+        "subject": subject,
+        "ml_dir": ml,
+        "patches": {},
+        "centres": {},
+        "sigma": {},
+        "sd": {},
+        "n_sigma": N_SIGMA,
+    }
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         c0 = time.process_time()
@@ -156,10 +163,15 @@ def compute_subject(cfg, paths, subject: str, cache: Path) -> dict:
             lever = float(np.linalg.norm(T_fp[p][:3, :3] @ c_pat + T_fp[p][:3, 3] - c_fem))
             rot = float(np.hypot(rp, rf))
             trans = float(np.sqrt(tp**2 + tf**2 + (np.radians(rf) * lever) ** 2))
-            out["sd"][p] = {"patella_rotation_deg": rp, "patella_translation_mm": tp,
-                            "rotation_deg": rot, "translation_mm": trans}
+            out["sd"][p] = {
+                "patella_rotation_deg": rp,
+                "patella_translation_mm": tp,
+                "rotation_deg": rot,
+                "translation_mm": trans,
+            }
             sigma_poses[p] = (
-                None if not np.isfinite(rot + trans)
+                None
+                if not np.isfinite(rot + trans)
                 else unc.sigma_point_poses(T_fp[p], c_pat, rot, trans)
             )
         c0 = time.process_time()
@@ -198,14 +210,17 @@ def fit_covariances(data: dict, cache: Path) -> tuple[dict, float]:
     out, c0 = {}, time.process_time()
     for name, (pts, nrm, opts, fit) in data["patches"].items():
         out[name] = unc.facet_centre_covariance(
-            pts, nrm, data["ml_dir"], fit, robust=bool(opts["robust"]),
+            pts,
+            nrm,
+            data["ml_dir"],
+            fit,
+            robust=bool(opts["robust"]),
             constrained_max_normal_tilt_deg=opts["constrained_max_normal_tilt_deg"],
             min_points=int(opts["min_points"]),
         )
     res = (out, time.process_time() - c0)
     f.write_bytes(pickle.dumps(res))
     return res
-
 
 
 # --------------------------------------------------------------------------------------------
@@ -234,15 +249,7 @@ def today_warned(fits: dict, axis: str) -> bool:
     )
 
 
-def p_miss(sd: unc.AxisErrorSD, tol_deg: float = 2.0, tol_mm: float = 1.0) -> float:
-    """Probability that an axis misses 2 deg / 1 mm under its predicted Gaussian errors: the
-    direction error as a 2-D isotropic (Rayleigh) angle, each... the worse centre as a 3-D
-    isotropic displacement (chi with 3 dof), taken as independent."""
-    from scipy.stats import chi2
-
-    p_dir = np.exp(-0.5 * (tol_deg / max(sd.direction_deg / np.sqrt(2), 1e-12)) ** 2)
-    p_c = chi2.sf((tol_mm / max(sd.centre_mm / np.sqrt(3), 1e-12)) ** 2, 3)
-    return float(1.0 - (1.0 - p_dir) * (1.0 - p_c))
+p_miss = unc.miss_probability
 
 
 def subject_rows(cfg, paths, subject: str, cache: Path) -> list[dict]:
@@ -258,8 +265,10 @@ def subject_rows(cfg, paths, subject: str, cache: Path) -> list[dict]:
     for a in SIGMA_AXES:
         axis = fits["axes"][a]
         m, lat = data["centres"][f"{a}_medial"], data["centres"][f"{a}_lateral"]
-        drift = max(float(np.abs(m - axis["medial_centre"]).max()),
-                    float(np.abs(lat - axis["lateral_centre"]).max()))
+        drift = max(
+            float(np.abs(m - axis["medial_centre"]).max()),
+            float(np.abs(lat - axis["lateral_centre"]).max()),
+        )
         d, c = bt.axis_errors(axis, truth[a])
         C_A = unc.covariance_from_sigma_points(data["sigma"][a])
         fb = {k: (fitcov[f"{a}_medial"], fitcov[f"{a}_lateral"]) for k in ("m",)}["m"]
@@ -267,14 +276,29 @@ def subject_rows(cfg, paths, subject: str, cache: Path) -> list[dict]:
         C_B = np.block([[fb[0].correlated, zero], [zero, fb[1].correlated]])
         C_I = np.block([[fb[0].independent, zero], [zero, fb[1].independent]])
         sd_p = data["sd"][pose_of[a]]
-        rows.append(dict(
-            subject=subject, axis=a, dir=d, centre=c, line=bt.line_error(axis, truth[a]),
-            today=today_warned(fits, a), flagged=flagged, drift_mm=drift,
-            C_A=C_A, C_B=C_B, C_I=C_I, m=m, l=lat,
-            rot_sd=sd_p["patella_rotation_deg"], rot_err=rot_err[pose_of[a]],
-            n_eff=min(fb[0].n_effective, fb[1].n_effective),
-            cpu_sigma=data["cpu_sigma_s"], cpu_b=cpu_b, cpu_nominal=data["cpu_nominal_s"],
-        ))
+        rows.append(
+            dict(
+                subject=subject,
+                axis=a,
+                dir=d,
+                centre=c,
+                line=bt.line_error(axis, truth[a]),
+                today=today_warned(fits, a),
+                flagged=flagged,
+                drift_mm=drift,
+                C_A=C_A,
+                C_B=C_B,
+                C_I=C_I,
+                m=m,
+                l=lat,
+                rot_sd=sd_p["patella_rotation_deg"],
+                rot_err=rot_err[pose_of[a]],
+                n_eff=min(fb[0].n_effective, fb[1].n_effective),
+                cpu_sigma=data["cpu_sigma_s"],
+                cpu_b=cpu_b,
+                cpu_nominal=data["cpu_nominal_s"],
+            )
+        )
     return rows
 
 
@@ -283,8 +307,12 @@ def predicted(df: pd.DataFrame, method: str, k: tuple[float, float]) -> list[unc
     k_A, k_B = k
     out = []
     for r in df.itertuples():
-        C = {"fit-iid": r.C_I, "B": k_B**2 * r.C_B, "A": k_A**2 * r.C_A,
-             "A+B": k_A**2 * r.C_A + k_B**2 * r.C_B}[method]
+        C = {
+            "fit-iid": r.C_I,
+            "B": k_B**2 * r.C_B,
+            "A": k_A**2 * r.C_A,
+            "A+B": k_A**2 * r.C_A + k_B**2 * r.C_B,
+        }[method]
         out.append(unc.axis_error_sd(r.m, r.l, C))
     return out
 
@@ -321,20 +349,26 @@ def method_table(df: pd.DataFrame, k: tuple[float, float], p_warn: float) -> pd.
             methods[meth] = (warn, sds)
             methods[f"{meth} | today"] = (warn | today, sds)
         for meth, (warn, sds) in methods.items():
-            r = {"axis": a, "method": meth, "n": len(g), "miss": int(miss.sum()),
-                 "miss warned": int((miss & warn).sum()),
-                 "silent": int((miss & ~warn).sum()),
-                 "false alarm": f"{int((~miss & warn).sum())} "
-                                f"({(~miss & warn).sum() / max((~miss).sum(), 1):.0%})",
-                 "gross warned": f"{int((gross & warn).sum())}/{int(gross.sum())}"}
+            r = {
+                "axis": a,
+                "method": meth,
+                "n": len(g),
+                "miss": int(miss.sum()),
+                "miss warned": int((miss & warn).sum()),
+                "silent": int((miss & ~warn).sum()),
+                "false alarm": f"{int((~miss & warn).sum())} "
+                f"({(~miss & warn).sum() / max((~miss).sum(), 1):.0%})",
+                "gross warned": f"{int((gross & warn).sum())}/{int(gross.sum())}",
+            }
             if sds is not None:
                 rd = g.dir.to_numpy() / np.array([s.direction_deg for s in sds])
                 rc = g.centre.to_numpy() / np.array([s.centre_mm for s in sds])
                 r["dir ratio med/p90"] = f"{np.median(rd):.2f} / {np.quantile(rd, 0.9):.2f}"
                 r["centre ratio med/p90"] = f"{np.median(rc):.2f} / {np.quantile(rc, 0.9):.2f}"
                 u = np.array([x.ratio() for x in sds])
-                r["rank corr"] = round(float(pd.Series(u).corr(pd.Series(_units(g)),
-                                                               method="spearman")), 2)
+                r["rank corr"] = round(
+                    float(pd.Series(u).corr(pd.Series(_units(g)), method="spearman")), 2
+                )
             rows.append(r)
     return pd.DataFrame(rows).set_index(["axis", "method"])
 
@@ -346,12 +380,18 @@ def threshold_table(df: pd.DataFrame, k: tuple[float, float], method: str) -> pd
             miss = ((g.dir > 2.0) | (g.centre > 1.0)).to_numpy()
             warn = np.array([p_miss(s) > p_warn for s in predicted(g, method, k)])
             today = (g.today | g.flagged).to_numpy()
-            rows.append({"p_warn": p_warn, "axis": a, "miss": int(miss.sum()),
-                         "warned": int((miss & warn).sum()),
-                         "warned | today": int((miss & (warn | today)).sum()),
-                         "false alarms": int((~miss & warn).sum()),
-                         "false | today": int((~miss & (warn | today)).sum()),
-                         "good": int((~miss).sum())})
+            rows.append(
+                {
+                    "p_warn": p_warn,
+                    "axis": a,
+                    "miss": int(miss.sum()),
+                    "warned": int((miss & warn).sum()),
+                    "warned | today": int((miss & (warn | today)).sum()),
+                    "false alarms": int((~miss & warn).sum()),
+                    "false | today": int((~miss & (warn | today)).sum()),
+                    "good": int((~miss).sum()),
+                }
+            )
     return pd.DataFrame(rows).set_index(["p_warn", "axis"])
 
 
@@ -372,39 +412,52 @@ def main(argv: list[str]) -> int:
     pd.set_option("display.width", 250)
     pd.set_option("display.max_columns", 30)
     cal, held = df[df.cal], df[~df.cal]
-    print(f"== {study}: {df.subject.nunique()} subjects with a cache ({cal.subject.nunique()} "
-          f"calibration {cal_lo}-{cal_hi}: {', '.join(sorted(cal.subject.unique())[:1])}..; "
-          f"{held.subject.nunique()} held out); nominal centres vs fits.json: largest "
-          f"difference {df.drift_mm.max():.2g} mm")
+    print(
+        f"== {study}: {df.subject.nunique()} subjects with a cache ({cal.subject.nunique()} "
+        f"calibration {cal_lo}-{cal_hi}: {', '.join(sorted(cal.subject.unique())[:1])}..; "
+        f"{held.subject.nunique()} held out); nominal centres vs fits.json: largest "
+        f"difference {df.drift_mm.max():.2g} mm"
+    )
     # k_A: realised patella rotation error / predicted SD at the axes' poses, calibration only
     one = cal.drop_duplicates(["subject", "axis"])
     ratio = (one.rot_err / one.rot_sd).to_numpy()
     k_A = float(np.median(ratio) / CHI3_MEDIAN)
-    print(f"registration SD factor k_A = median(realised patella rotation error / rotation_sd_deg)"
-          f" / {CHI3_MEDIAN} (median of chi_3) = {np.median(ratio):.2f} / {CHI3_MEDIAN} = "
-          f"{k_A:.2f} (calibration subjects, {len(one)} patella poses at EOS_0 and EOS_90)")
+    print(
+        f"registration SD factor k_A = median(realised patella rotation error / rotation_sd_deg)"
+        f" / {CHI3_MEDIAN} (median of chi_3) = {np.median(ratio):.2f} / {CHI3_MEDIAN} = "
+        f"{k_A:.2f} (calibration subjects, {len(one)} patella poses at EOS_0 and EOS_90)"
+    )
     k_B = calibrate_k_B(cal, k_A)
     k = (k_A, k_B)
-    print(f"fit factor k_B = {k_B:.2f}: median realised / predicted error of A+B = 1 on the "
-          "calibration subjects (tolerance units, max(direction / 2 deg, centre / 1 mm))")
+    print(
+        f"fit factor k_B = {k_B:.2f}: median realised / predicted error of A+B = 1 on the "
+        "calibration subjects (tolerance units, max(direction / 2 deg, centre / 1 mm))"
+    )
     held_ratio = (held.rot_err / held.rot_sd).to_numpy()
     if len(held_ratio):
-        print(f"  held out: median ratio {np.median(held_ratio):.2f} (k would be "
-              f"{np.median(held_ratio) / CHI3_MEDIAN:.2f})")
-    print("CPU seconds per subject (this machine, shared): sigma points (A, 6 rotation runs, "
-          f"EFC and FFC together) mean {df.drop_duplicates('subject').cpu_sigma.mean():.1f}, "
-          f"median {df.drop_duplicates('subject').cpu_sigma.median():.1f}; fit covariance (B, 4 "
-          f"facets) mean {df.drop_duplicates('subject').cpu_b.mean():.2f}; the nominal selection "
-          f"+ fits of the two axes {df.drop_duplicates('subject').cpu_nominal.mean():.1f}")
+        print(
+            f"  held out: median ratio {np.median(held_ratio):.2f} (k would be "
+            f"{np.median(held_ratio) / CHI3_MEDIAN:.2f})"
+        )
+    print(
+        "CPU seconds per subject (this machine, shared): sigma points (A, 6 rotation runs, "
+        f"EFC and FFC together) mean {df.drop_duplicates('subject').cpu_sigma.mean():.1f}, "
+        f"median {df.drop_duplicates('subject').cpu_sigma.median():.1f}; fit covariance (B, 4 "
+        f"facets) mean {df.drop_duplicates('subject').cpu_b.mean():.2f}; the nominal selection "
+        f"+ fits of the two axes {df.drop_duplicates('subject').cpu_nominal.mean():.1f}"
+    )
     for name, part in (("CALIBRATION", cal), ("HELD OUT", held)):
         if part.empty:
             continue
-        print(f"\n-- {name} ({part.subject.nunique()} subjects): warn when P(miss 2 deg / 1 mm) > "
-              f"{p_warn:g} under the predicted errors; ratios = realised / predicted RMS")
+        print(
+            f"\n-- {name} ({part.subject.nunique()} subjects): warn when P(miss 2 deg / 1 mm) > "
+            f"{p_warn:g} under the predicted errors; ratios = realised / predicted RMS"
+        )
         print(method_table(part, k, p_warn).to_string())
         print(f"\n   threshold sweep, method {method}:")
         print(threshold_table(part, k, method).to_string())
     return 0
+
 
 def _study(argv: list[str]):
     args = [a for a in argv if not a.startswith("--")]
@@ -434,9 +487,11 @@ def compute_only(argv: list[str]) -> int:
         t0 = time.perf_counter()
         d = compute_subject(cfg, paths, s, cache)
         _, cpu_b = fit_covariances(d, cache)
-        print(f"{s}: nominal {d['cpu_nominal_s']:.1f} s, sigma {d['cpu_sigma_s']:.1f} s, "
-              f"fit covariance {cpu_b:.1f} s CPU; wall {time.perf_counter() - t0:.0f} s",
-              flush=True)
+        print(
+            f"{s}: nominal {d['cpu_nominal_s']:.1f} s, sigma {d['cpu_sigma_s']:.1f} s, "
+            f"fit covariance {cpu_b:.1f} s CPU; wall {time.perf_counter() - t0:.0f} s",
+            flush=True,
+        )
     return 0
 
 

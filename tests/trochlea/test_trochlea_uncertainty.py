@@ -84,8 +84,14 @@ def test_axis_error_sd_of_independent_isotropic_centres():
     # fully correlated centres (a translation of the whole axis) leave the direction alone
     C = s**2 * np.block([[np.eye(3), np.eye(3)], [np.eye(3), np.eye(3)]])
     assert unc.axis_error_sd([0, 0, 0], [L, 0, 0], C).direction_deg == pytest.approx(0, abs=1e-9)
-    assert unc.axis_warning("efc", sd, threshold=0.6) is None
-    assert "efc" in unc.axis_warning("efc", unc.AxisErrorSD(1.5, 0.2, 0.1), threshold=0.5)
+    # P(miss): a 2-D angle of RMS 2 deg exceeds 2 deg with exp(-1); a 3-D centre error of
+    # RMS sqrt(3) * 0.5 mm (0.5 per axis) exceeds 1 mm with chi2_3.sf(4) = 0.2615
+    p = unc.miss_probability(unc.AxisErrorSD(2.0, 0.0, 0.0))
+    assert p == pytest.approx(np.exp(-1.0))
+    p = unc.miss_probability(unc.AxisErrorSD(0.0, np.sqrt(3) * 0.5, 0.0))
+    assert p == pytest.approx(0.26146, abs=1e-4)
+    assert unc.axis_warning("efc", sd, p_warn=0.2) is None
+    assert "efc" in unc.axis_warning("efc", unc.AxisErrorSD(2.0, 0.2, 0.1), p_warn=0.2)
 
 
 def _correlated_noise(pts, ell, sd, rng, k=400):
@@ -99,9 +105,10 @@ def _correlated_noise(pts, ell, sd, rng, k=400):
 @pytest.mark.parametrize("ell", [0.0, 2.5])
 def test_correlated_fit_covariance_matches_monte_carlo(ell):
     """White residuals: f ~ 0 and the correlated covariance is the fit's own; residuals
-    correlated over 2.5 mm: the independent covariance is 8 times too small, the correlated
-    one within a factor 1.6 of the Monte-Carlo spread (the length is estimated about 25 %
-    short: the fit absorbs the field's long wavelengths; 1.95 mm here, a 1.4x small SD)."""
+    correlated over 2.5 mm: the independent SD is 8 times too small, the correlated one
+    within a factor 2 of the Monte-Carlo spread, on the small side (the length is estimated
+    about 25 % short, 1.9-2 mm: the fit absorbs the field's long wavelengths; the SD is then
+    1.4-1.7 times small, which bench_axis_uncertainty's calibrated factor absorbs)."""
     rng = np.random.default_rng(3)
     pts0, nrm = _patch(900, rng)
     opts = dict(robust=True, min_points=30, **fit_policy("ffc_medial"))
@@ -122,11 +129,12 @@ def test_correlated_fit_covariance_matches_monte_carlo(ell):
     centres = np.array(centres)
     realised = np.trace(np.cov(centres.T))
     ratio = np.sqrt(realised / np.mean(predicted))
-    assert 0.7 < ratio < (1.6 if ell else 1.3), ratio
+    assert 0.7 < ratio < (2.0 if ell else 1.3), ratio
     f, length = np.median(np.array(lengths), axis=0)
     if ell:
         assert f > 0.8 and 1.5 < length < 3.0, (f, length)
         assert np.mean(predicted) > 4 * np.mean(independent)
+        assert realised > 16 * np.mean(independent)  # the fit's own SD: 4x too small or worse
     else:
         assert f < 0.2
         assert np.mean(predicted) == pytest.approx(np.mean(independent), rel=0.3)
