@@ -201,6 +201,46 @@ def axis_error_sd(
     return AxisErrorSD(float(np.degrees(direction)), float(centre), float(line))
 
 
+def axis_error_from_sources(
+    medial_centre: ArrayLike,
+    lateral_centre: ArrayLike,
+    *,
+    sigma_centres: ArrayLike | None = None,
+    fit_covariances: tuple[ArrayLike, ArrayLike] | None = None,
+    k_registration: float = 1.0,
+    k_fit: float = 1.0,
+) -> AxisErrorSD:
+    """Predicted RMS errors of an axis from (A) sigma-point centres and (B) fit covariances.
+
+    Parameters
+    ----------
+    medial_centre, lateral_centre : (3,) float
+        The axis's facet centres at the registered poses (femur mesh frame, mm).
+    sigma_centres : (2 k, 6) float, optional
+        Both centres stacked (medial, lateral) after the selection and fit re-run at each
+        sigma point of :func:`sigma_point_poses` (+/- pairs, mm). None: (A) left out.
+    fit_covariances : ((3, 3), (3, 3)) float, optional
+        The medial and lateral facet-centre covariances of (B)
+        (:attr:`FitCentreCovariance.correlated`, mm^2), independent of each other. None: left
+        out.
+    k_registration, k_fit : float
+        Factors of the registration SDs (A) and of the fit SDs (B), calibrated on a cohort
+        (the covariances are scaled by their squares).
+
+    Returns
+    -------
+    AxisErrorSD
+        Of ``k_registration^2 C_A + k_fit^2 C_B`` (:func:`axis_error_sd`).
+    """
+    C = np.zeros((6, 6))
+    if sigma_centres is not None:
+        C += k_registration**2 * covariance_from_sigma_points(sigma_centres)
+    if fit_covariances is not None:
+        C[:3, :3] += k_fit**2 * np.asarray(fit_covariances[0], dtype=float)
+        C[3:, 3:] += k_fit**2 * np.asarray(fit_covariances[1], dtype=float)
+    return axis_error_sd(medial_centre, lateral_centre, C)
+
+
 def miss_probability(
     sd: AxisErrorSD, *, tolerance_deg: float = 2.0, tolerance_mm: float = 1.0
 ) -> float:
@@ -520,6 +560,7 @@ __all__ = [
     "N_SIGMA_POINTS",
     "AxisErrorSD",
     "FitCentreCovariance",
+    "axis_error_from_sources",
     "axis_error_sd",
     "axis_warning",
     "covariance_from_sigma_points",

@@ -1,40 +1,48 @@
 """Does a predicted axis uncertainty warn about the axes that miss 2 deg / 1 mm? (issue 19, 3)
 
 Usage: ``python tests/benchmarks/bench_axis_uncertainty.py STUDY.yaml [--subjects N]
-[--cache DIR] [--calibrate S001-S050]``. The study must be a finished synthetic run (its
-``register/`` and ``trochlea/*/fits.json``, and each subject's ``truth/trochlea.json``); nothing
-of it is written unless ``--cache`` is left at its default, ``<output>/.bench-axis-uncertainty``.
+[--cache DIR] [--calibrate S001-S050] [--p-warn 0.2] [--method A+B] [--compute-only]``. The
+study must be a finished synthetic run (``register/``, ``trochlea/*/fits.json`` and each
+subject's ``truth/``); nothing of it is written unless ``--cache`` is left at its default,
+``<output>/.bench-axis-uncertainty``. Subjects without a cache entry are computed (about 9 s
+of CPU each); ``--compute-only`` only fills the cache.
 
-Per subject (cached, one pickle each):
+Per subject (cached, one pickle each), for the EFC and FFC axes:
 
 1. **Nominal.** The trochlea stage's selection at the registered poses
-   (:func:`kneepipe.trochlea.select_surfaces` with the stage's settings) and its facet fits
-   (:func:`kneepipe.trochlea.axes.fit_facet`, the stage's options); the patches are kept. The
-   centres are checked against the run's ``fits.json`` (the same code, so within 1e-6 mm).
-2. **(A) registration -> axes.** The patella's relative pose at the extension and the flexion
-   pose is perturbed by +/- 1 SD about and along each femur axis
-   (:func:`kneepipe.trochlea.uncertainty.sigma_point_poses`, the register JSON's patella
-   ``rotation_sd_deg`` and ``translation_sd_mm``, the femur's added in quadrature, its rotation
-   through the lever from the femur to the patella centroid). Both poses are perturbed in the
-   same run (the EFC facets depend on the extension pose, the FFC on the flexion pose; they
-   share only the groove plane), the selection re-run without the tibia and the hinge union
-   (which neither axis uses) and the EFC and FFC facets refitted: 12 runs.
-3. **(B) fit with correlated residuals** of every facet
-   (:func:`kneepipe.trochlea.uncertainty.facet_centre_covariance`), from the kept patches.
+   (:func:`kneepipe.trochlea.select_surfaces` with the stage's settings; without the tibia and
+   the hinge union, which neither axis uses: the groove plane still comes from every pose)
+   and its facet fits (:func:`kneepipe.trochlea.axes.fit_facet`, the stage's options). The
+   centres are checked against the run's ``fits.json`` (printed: the largest difference).
+2. **(A) registration -> axes.** The patella's relative pose at the extension and at the
+   flexion pose is turned by +/- 1 SD about each femur axis through the patella's vertex
+   centroid (:func:`kneepipe.trochlea.uncertainty.sigma_point_poses`, the register JSON's
+   patella ``rotation_sd_deg``, the femur's added in quadrature), the selection re-run and the
+   four facets refitted: 6 runs, both poses perturbed in the same run (the EFC facets depend
+   on the extension pose, the FFC facets on the flexion pose; they share only the groove
+   plane). The translations (``translation_sd_mm`` 0.1-0.2 mm) are left out: on S001 all 12
+   sigma points gave SDs 1-5 % above the 6 rotations, at twice the cost.
+3. **(B) fit with correlated residuals** of the four facets
+   (:func:`kneepipe.trochlea.uncertainty.facet_centre_covariance`), from the kept patches,
+   and the fit's own (independent-residual) covariance, ``fit-iid``.
 
-Then per axis (efc, ffc; hinge and the TF axes with (B) only: their poses' SDs are 0.1 deg,
-and the hinge spans every pose), methods: ``today`` (the warnings and registration flags of the
-run, counted as bench_trochlea's ``--study-fits`` counts them), ``fit-iid`` (the fit's own
-covariance), ``B`` (correlation-aware fit), ``A`` (sigma points, scaled by ``k_A``), ``A-rot``
-(rotations only: half the runs), ``A+B`` and each of them OR today's warnings. The registration
-SDs are optimistic, so ``k_A`` is calibrated on the ``--calibrate`` subjects (default
-S001-S050) as the factor that makes the median realised/predicted ratio 1 there; the warning
-threshold (predicted RMS error as a share of the 2 deg / 1 mm tolerance) is chosen there too,
-and every figure is printed for the calibration subjects and for the held-out rest.
+Methods: ``today`` (the run's warnings on the axis's facets and the registration flags at the
+calibration poses, counted as ``bench_trochlea.py --study-fits`` counts them), ``fit-iid``,
+``B``, ``A``, ``A+B`` (covariances added), each alone and OR ``today``. Calibrated on the
+``--calibrate`` subjects only (default S001-S050), every figure printed for them and for the
+held-out rest: ``k_A``, the factor of the registration SDs, from the realised patella rotation
+errors at EOS_0 and EOS_90 (median realised / (SD x the median of chi_3), the isotropic
+sigma-point model's median angle), and ``k_B``, the factor of (B), that makes the median
+realised / predicted error of A+B one. A warning is issued when the predicted probability of
+missing 2 deg / 1 mm (:func:`kneepipe.trochlea.uncertainty.miss_probability`) exceeds
+``--p-warn``; the sweep over thresholds is printed too.
 
 A miss is a direction error > 2 deg or a worst facet-centre error > 1 mm
 (:func:`bench_trochlea.axis_errors`, against ``truth/trochlea.json``); gross is > 5 deg or
-> 5 mm.
+> 5 mm. The ratios are realised / predicted RMS error (direction; worst centre) and the rank
+correlation is Spearman's between predicted and realised error in tolerance units
+(``max(direction / 2 deg, centre / 1 mm)``). The hinge and TF axes are not covered: their
+poses' SDs are 0.1 deg (tibia) or every pose is involved (hinge), and their misses are few.
 """
 
 from __future__ import annotations
@@ -426,6 +434,12 @@ def main(argv: list[str]) -> int:
         f"registration SD factor k_A = median(realised patella rotation error / rotation_sd_deg)"
         f" / {CHI3_MEDIAN} (median of chi_3) = {np.median(ratio):.2f} / {CHI3_MEDIAN} = "
         f"{k_A:.2f} (calibration subjects, {len(one)} patella poses at EOS_0 and EOS_90)"
+    )
+    real = _units(cal)
+    a_only = np.array([x.ratio() for x in predicted(cal, "A", (1.0, 1.0))])
+    print(
+        f"  (k_A from the calibration axes' errors instead, median realised / predicted of A "
+        f"alone = 1: {np.median(real / a_only):.2f})"
     )
     k_B = calibrate_k_B(cal, k_A)
     k = (k_A, k_B)

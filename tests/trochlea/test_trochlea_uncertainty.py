@@ -94,6 +94,21 @@ def test_axis_error_sd_of_independent_isotropic_centres():
     assert "efc" in unc.axis_warning("efc", unc.AxisErrorSD(2.0, 0.2, 0.1), p_warn=0.2)
 
 
+def test_axis_error_from_sources_adds_the_scaled_covariances():
+    rng = np.random.default_rng(4)
+    sigma = rng.normal(scale=0.2, size=(6, 6))
+    fit = (0.01 * np.eye(3), 0.04 * np.eye(3))
+    m, lat = np.zeros(3), np.array([40.0, 1.0, 0.0])
+    got = unc.axis_error_from_sources(
+        m, lat, sigma_centres=sigma, fit_covariances=fit, k_registration=1.5, k_fit=0.5
+    )
+    C = 2.25 * unc.covariance_from_sigma_points(sigma)
+    C[:3, :3] += 0.25 * fit[0]
+    C[3:, 3:] += 0.25 * fit[1]
+    assert got == unc.axis_error_sd(m, lat, C)
+    assert unc.axis_error_from_sources(m, lat) == unc.AxisErrorSD(0.0, 0.0, 0.0)
+
+
 def _correlated_noise(pts, ell, sd, rng, k=400):
     """Stationary Gaussian field with covariance sd^2 exp(-d^2 / (2 ell^2)) (random Fourier
     features: frequencies from the kernel's spectrum)."""
