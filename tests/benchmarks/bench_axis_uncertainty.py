@@ -310,11 +310,13 @@ def subject_rows(cfg, paths, subject: str, cache: Path) -> list[dict]:
     return rows
 
 
-def predicted(df: pd.DataFrame, method: str, k: tuple[float, float]) -> list[unc.AxisErrorSD]:
-    """Predicted errors of each row under ``method`` with the factors ``k = (k_A, k_B)``."""
-    k_A, k_B = k
+def predicted(df: pd.DataFrame, method: str, k: tuple) -> list[unc.AxisErrorSD]:
+    """Predicted errors of each row under ``method`` with the factors ``k = (k_A, k_B)``;
+    ``k_B`` a number or ``{axis: number}``."""
+    k_A, k_Bs = k
     out = []
     for r in df.itertuples():
+        k_B = k_Bs[r.axis] if isinstance(k_Bs, dict) else k_Bs
         C = {
             "fit-iid": r.C_I,
             "B": k_B**2 * r.C_B,
@@ -441,11 +443,18 @@ def main(argv: list[str]) -> int:
         f"  (k_A from the calibration axes' errors instead, median realised / predicted of A "
         f"alone = 1: {np.median(real / a_only):.2f})"
     )
-    k_B = calibrate_k_B(cal, k_A)
+    per_axis = "--k-B-per-axis" in argv
+    if per_axis:
+        k_B = {a: calibrate_k_B(cal[cal.axis == a], k_A) for a in SIGMA_AXES}
+        shown = ", ".join(f"{a} {v:.2f}" for a, v in k_B.items())
+    else:
+        k_B = calibrate_k_B(cal, k_A)
+        shown = f"{k_B:.2f}"
     k = (k_A, k_B)
     print(
-        f"fit factor k_B = {k_B:.2f}: median realised / predicted error of A+B = 1 on the "
-        "calibration subjects (tolerance units, max(direction / 2 deg, centre / 1 mm))"
+        f"fit factor k_B = {shown}: median realised / predicted error of A+B = 1 on the "
+        "calibration subjects (tolerance units, max(direction / 2 deg, centre / 1 mm); "
+        + ("per axis)" if per_axis else "EFC and FFC pooled)")
     )
     held_ratio = (held.rot_err / held.rot_sd).to_numpy()
     if len(held_ratio):
@@ -470,6 +479,19 @@ def main(argv: list[str]) -> int:
         print(method_table(part, k, p_warn).to_string())
         print(f"\n   threshold sweep, method {method}:")
         print(threshold_table(part, k, method).to_string())
+        sds = predicted(part, method, k)
+        p = np.array([p_miss(x) for x in sds])
+        miss = ((part.dir > 2.0) | (part.centre > 1.0)).to_numpy()
+        silent = miss & (p <= p_warn) & ~(part.today | part.flagged).to_numpy()
+        print(f"   misses that neither {method} (P > {p_warn:g}) nor today warns about:")
+        for r, x, q in zip(
+            part[silent].itertuples(), np.array(sds)[silent], p[silent], strict=True
+        ):
+            print(
+                f"     {r.subject} {r.axis}: realised {r.dir:.1f} deg / {r.centre:.1f} mm "
+                f"(line {r.line:.1f}); predicted {x.direction_deg:.1f} deg / "
+                f"{x.centre_mm:.1f} mm, P(miss) {q:.2f}"
+            )
     return 0
 
 
