@@ -39,8 +39,11 @@ missing 2 deg / 1 mm (:func:`kneepipe.trochlea.uncertainty.miss_probability`) ex
 
 A miss is a direction error > 2 deg or a worst facet-centre error > 1 mm
 (:func:`bench_trochlea.axis_errors`, against ``truth/trochlea.json``); gross is > 5 deg or
-> 5 mm. The ratios are realised / predicted RMS error (direction; worst centre) and the rank
-correlation is Spearman's between predicted and realised error in tolerance units
+> 5 mm; ``silent (line)`` counts the misses of 2 deg / 1 mm of LINE error (the truth's centres
+to the axis line, :func:`bench_trochlea.line_error`: what a model rotating about the axis
+sees) that are not warned, of all such misses. The ratios are realised / predicted RMS error
+(direction; worst centre) and the rank correlation is Spearman's between predicted and
+realised error in tolerance units
 (``max(direction / 2 deg, centre / 1 mm)``). The hinge and TF axes are not covered: their
 poses' SDs are 0.1 deg (tibia) or every pose is involved (hinge), and their misses are few.
 """
@@ -350,6 +353,7 @@ def method_table(df: pd.DataFrame, k: tuple[float, float], p_warn: float) -> pd.
     rows = []
     for a, g in df.groupby("axis", sort=False):
         miss = ((g.dir > 2.0) | (g.centre > 1.0)).to_numpy()
+        miss_line = ((g.dir > 2.0) | (g.line > 1.0)).to_numpy()
         gross = ((g.dir > 5.0) | (g.centre > 5.0)).to_numpy()
         today = (g.today | g.flagged).to_numpy()
         methods = {"today": (today, None)}
@@ -366,6 +370,7 @@ def method_table(df: pd.DataFrame, k: tuple[float, float], p_warn: float) -> pd.
                 "miss": int(miss.sum()),
                 "miss warned": int((miss & warn).sum()),
                 "silent": int((miss & ~warn).sum()),
+                "silent (line)": f"{int((miss_line & ~warn).sum())}/{int(miss_line.sum())}",
                 "false alarm": f"{int((~miss & warn).sum())} "
                 f"({(~miss & warn).sum() / max((~miss).sum(), 1):.0%})",
                 "gross warned": f"{int((gross & warn).sum())}/{int(gross.sum())}",
