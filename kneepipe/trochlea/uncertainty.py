@@ -27,6 +27,21 @@ Two sources of axis error are propagated, each into a covariance of the facet ce
 units of the axis targets (direction deg, facet centre mm, line mm), and :func:`axis_warning`
 gives the probability that the axis misses the 2 deg / 1 mm tolerance
 (:func:`miss_probability`), and :func:`axis_warning` words a warning above a chosen one.
+
+Measured (``tests/benchmarks/bench_axis_uncertainty.py`` on the 100-subject cohort, seed 11,
+registered poses; factors and threshold chosen on S001-S050, figures held out on S051-S100):
+the registration SDs need a factor :data:`K_REGISTRATION` (1.06: median realised patella
+rotation error at EOS_0 / EOS_90 over the SD, 1.63, against the isotropic sigma-point model's
+median angle, 1.54 SD); the correlation-aware fit covariance over-predicts the error against
+the truth about six-fold (the residual field it sees, the patch's misfit to a surface of
+revolution, is shared by the truth's fit of the same surface), so it takes
+:data:`K_FIT` (0.17). With P(miss) > :data:`P_WARN` (0.2), A+B OR the stage's existing
+warnings and registration flags left, held out, 0 of 27 EFC misses of 2 deg / 1 mm unwarned
+(today 5) and 5 of 21 FFC misses (today 13), at false alarms on 18 of 23 good EFC axes (today
+10) and 17 of 29 good FFC axes (today 6); every gross failure warned. The predicted error
+ranks the realised EFC error well (Spearman 0.73) but the FFC error poorly (0.26): the FFC's
+remaining misses come from the constrained circle fits of short distal arcs, whose radius
+differs from the truth's by several of its SDs, which neither source here explains.
 """
 
 from __future__ import annotations
@@ -44,6 +59,12 @@ from .axes import CONSTRAINED_RADIUS_DEGREE, FacetFit, sagittal_points
 
 FloatArray = NDArray[np.float64]
 
+#: Factor of the register stage's rotation and translation SDs (calibrated, module docstring).
+K_REGISTRATION = 1.06
+#: Factor of the correlation-aware fit SD (calibrated, module docstring).
+K_FIT = 0.17
+#: Warn when the predicted probability of missing 2 deg / 1 mm exceeds this.
+P_WARN = 0.2
 #: Number of sigma points of :func:`sigma_point_poses`: +/- each of 3 rotations, 3 translations.
 N_SIGMA_POINTS = 12
 #: Correlation lengths (mm) among which :func:`residual_correlation` chooses.
@@ -207,8 +228,8 @@ def axis_error_from_sources(
     *,
     sigma_centres: ArrayLike | None = None,
     fit_covariances: tuple[ArrayLike, ArrayLike] | None = None,
-    k_registration: float = 1.0,
-    k_fit: float = 1.0,
+    k_registration: float = K_REGISTRATION,
+    k_fit: float = K_FIT,
 ) -> AxisErrorSD:
     """Predicted RMS errors of an axis from (A) sigma-point centres and (B) fit covariances.
 
@@ -225,7 +246,8 @@ def axis_error_from_sources(
         out.
     k_registration, k_fit : float
         Factors of the registration SDs (A) and of the fit SDs (B), calibrated on a cohort
-        (the covariances are scaled by their squares).
+        (the covariances are scaled by their squares); default :data:`K_REGISTRATION`,
+        :data:`K_FIT`.
 
     Returns
     -------
@@ -557,7 +579,10 @@ def facet_centre_covariance(
 
 
 __all__ = [
+    "K_FIT",
+    "K_REGISTRATION",
     "N_SIGMA_POINTS",
+    "P_WARN",
     "AxisErrorSD",
     "FitCentreCovariance",
     "axis_error_from_sources",
