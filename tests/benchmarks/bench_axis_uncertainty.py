@@ -50,6 +50,7 @@ poses' SDs are 0.1 deg (tibia) or every pose is involved (hinge), and their miss
 
 from __future__ import annotations
 
+import argparse
 import json
 import pickle
 import sys
@@ -98,12 +99,15 @@ def _select_kwargs(st, lm, ext, flex) -> dict:
         flexion_pose=flex,
         ml_dir=ml / np.linalg.norm(ml),
         gap_margin_mm=st.gap_margin_mm,
-        facing_angle_deg=stage.FACING_ANGLE_DEG,
+        facing_angle_deg=st.facing_angle_deg,
         min_points=st.min_points,
-        margin_steps_mm=stage.MARGIN_STEPS_MM,
-        min_area_mm2=sel.MIN_PATCH_AREA_MM2,
-        dense_spacing_mm=sel.DENSE_SPACING_MM,
+        margin_steps_mm=st.margin_steps_mm,
+        min_area_mm2=st.min_patch_area_mm2,
+        dense_spacing_mm=st.dense_spacing_mm,
         ml_midpoint=0.5 * (lm["medial_epicondyle"] + lm["lateral_epicondyle"]),
+        tf_window_deg=st.tf_window_deg,
+        side_gap_search_mm=st.side_gap_search_mm,
+        notch_search_mm=st.notch_search_mm,
     )
 
 
@@ -500,25 +504,35 @@ def main(argv: list[str]) -> int:
     return 0
 
 
+def _parse(argv: list[str]) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("study", type=Path, help="a study.yaml whose register and trochlea ran")
+    ap.add_argument("--subjects", type=int, default=None, help="only the first N subjects")
+    ap.add_argument("--cache", type=Path, default=None,
+                    help="cache folder (default <output>/.bench-axis-uncertainty)")
+    ap.add_argument("--calibrate", default="S001-S050", help="calibration subjects, FIRST-LAST")
+    ap.add_argument("--p-warn", type=float, default=0.2, help="warn above this P(miss)")
+    ap.add_argument("--method", default="A+B", help="A, B, A+B or fit-iid")
+    ap.add_argument("--k-B-per-axis", action="store_true", help="one k_B per axis")
+    ap.add_argument("--compute", action="store_true", help="compute subjects not in the cache")
+    ap.add_argument("--compute-only", action="store_true", help="only fill the cache")
+    return ap.parse_args(argv)
+
+
 def _study(argv: list[str]):
-    args = [a for a in argv if not a.startswith("--")]
-    opts = {a.split("=")[0]: a for a in argv if a.startswith("--")}
+    opts = _parse(argv)
+    cfg = load_config(opts.study)
+    paths = StudyPaths.from_config(cfg)
+    cache = opts.cache or Path(cfg.output) / ".bench-axis-uncertainty"
+    subjects = [s for s in cfg.subject_ids() if paths.trochlea_fits(s).is_file()]
+    if opts.subjects is not None:
+        subjects = subjects[: opts.subjects]
+    names = {"--calibrate": opts.calibrate, "--p-warn": str(opts.p_warn), "--method": opts.method}
 
     def value(key: str, default: str | None) -> str | None:
-        if key in argv:
-            return argv[argv.index(key) + 1]
-        return default
+        return names.get(key, default)
 
-    study = Path(args[0])
-    cfg = load_config(study)
-    paths = StudyPaths.from_config(cfg)
-    cache = Path(value("--cache", str(Path(cfg.output) / ".bench-axis-uncertainty")))
-    subjects = [s for s in cfg.subject_ids() if paths.trochlea_fits(s).is_file()]
-    n = value("--subjects", None)
-    if n is not None:
-        subjects = subjects[: int(n)]
-    del opts
-    return study, cfg, paths, cache, subjects, value
+    return opts.study, cfg, paths, cache, subjects, value
 
 
 def compute_only(argv: list[str]) -> int:
