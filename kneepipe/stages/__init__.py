@@ -34,7 +34,23 @@ _MODULES = {
 
 
 def load_stage(name: str) -> ModuleType | None:
-    """Import the module of stage ``name``; None when that stage is not built yet."""
+    """Import the module of stage ``name``; None when that stage is not built yet.
+
+    Parameters
+    ----------
+    name : str
+        A stage name of ``STAGE_ORDER``.
+
+    Returns
+    -------
+    module or None
+        The stage module (it defines ``run``), or None when it is not built.
+
+    Raises
+    ------
+    ValueError
+        ``name`` is not a stage.
+    """
     if name not in _MODULES:
         raise ValueError(f"unknown stage {name!r}; stages: {', '.join(STAGE_ORDER)}")
     try:
@@ -51,6 +67,11 @@ def built_stages() -> dict[str, bool]:
 
     Read from the sources, not by importing them: ``kneepipe validate`` asks, and importing
     every stage (pingouin, trimesh, pandas) would take seconds.
+
+    Returns
+    -------
+    dict of str to bool
+        Every name of ``STAGE_ORDER``, in order, -> whether that stage is built.
     """
     return {name: _defines_run(f"{__name__}.{_MODULES[name]}") for name in STAGE_ORDER}
 

@@ -115,7 +115,22 @@ class StageConfig:
 
 
 def stage_config(cfg: StudyConfig | StageConfig, reads: tuple[str, ...], stage: str) -> StageConfig:
-    """The view of ``cfg`` that stage ``stage`` may read (a view of a view narrows it)."""
+    """The view of ``cfg`` that stage ``stage`` may read (a view of a view narrows it).
+
+    Parameters
+    ----------
+    cfg : StudyConfig or StageConfig
+        The study config, or a view of it (whose underlying config is used).
+    reads : tuple of str
+        The config fields the stage declares (``READS``), e.g. ``"kinematics.pf_translations"``.
+    stage : str
+        Stage name (named in ``UndeclaredSetting``).
+
+    Returns
+    -------
+    StageConfig
+        Read-only view that allows only ``reads``.
+    """
     base = cfg._cfg if isinstance(cfg, StageConfig) else cfg
     return StageConfig(base, reads, stage)
 
@@ -189,7 +204,20 @@ def _parents(module: str) -> list[str]:
 @cache
 def code_closure(module: str) -> tuple[tuple[str, ...], tuple[str, ...]]:
     """kneepipe modules ``module`` runs (itself, its imports and their package ``__init__``
-    files, transitively) and the third-party top-level packages they import, both sorted."""
+    files, transitively) and the third-party top-level packages they import, both sorted.
+
+    Parameters
+    ----------
+    module : str
+        Dotted name of a kneepipe module, e.g. ``"kneepipe.stages.calibrate"``.
+
+    Returns
+    -------
+    modules : tuple of str
+        Dotted names of the kneepipe modules, ``module`` included.
+    third_party : tuple of str
+        Top-level names of the third-party packages they import.
+    """
     seen: set[str] = set()
     third: set[str] = set()
     todo = [module]
@@ -243,6 +271,11 @@ def _file_digest(path: Path) -> str:
 def code_fingerprint(module: str) -> dict[str, str]:
     """What the cache key records of the code a module runs.
 
+    Parameters
+    ----------
+    module : str
+        Dotted name of a kneepipe module, e.g. ``"kneepipe.stages.calibrate"``.
+
     Returns
     -------
     dict of str to str
@@ -271,7 +304,21 @@ def _numerics() -> str:
 
 def code_changes(old: dict[str, str] | None, new: dict[str, str]) -> list[str]:
     """Keys of ``new`` whose value differs from ``old`` (added or removed keys included),
-    sorted: what changed in the code a unit runs since its record was written."""
+    sorted: what changed in the code a unit runs since its record was written.
+
+    Parameters
+    ----------
+    old : dict of str to str or None
+        The fingerprint in a unit's record (:func:`code_fingerprint`); None when the record has
+        none.
+    new : dict of str to str
+        The current fingerprint.
+
+    Returns
+    -------
+    list of str
+        Sorted changed keys; ``["(no code fingerprint recorded)"]`` when ``old`` is None.
+    """
     if old is None:
         return ["(no code fingerprint recorded)"]
     keys = set(old) | set(new)
@@ -279,5 +326,16 @@ def code_changes(old: dict[str, str] | None, new: dict[str, str]) -> list[str]:
 
 
 def fingerprint_hash(code: dict[str, str]) -> str:
-    """One SHA-256 of a code fingerprint (for ``manifest.json``)."""
+    """One SHA-256 of a code fingerprint (for ``manifest.json``).
+
+    Parameters
+    ----------
+    code : dict of str to str
+        A code fingerprint (:func:`code_fingerprint`).
+
+    Returns
+    -------
+    str
+        Hex SHA-256 of its key-sorted JSON.
+    """
     return hashlib.sha256(json.dumps(code, sort_keys=True).encode()).hexdigest()

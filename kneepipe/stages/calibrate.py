@@ -51,7 +51,18 @@ READS = (
 
 def settings(cfg: StudyConfig) -> StageConfig:
     """The part of the study config this stage reads: model ids, offset mode, the OpenSim
-    knee of the ``delp`` model and its ``±k SD`` variant, poses and their roles."""
+    knee of the ``delp`` model and its ``±k SD`` variant, poses and their roles.
+
+    Parameters
+    ----------
+    cfg : StudyConfig
+        The validated study config.
+
+    Returns
+    -------
+    StageConfig
+        The read-only view of the fields in ``READS``; part of the stage's cache key.
+    """
     return stage_config(cfg, READS, STAGE)
 
 
@@ -61,6 +72,24 @@ def _uses_opensim_knee(cfg: StageConfig) -> bool:
 
 
 def inputs(cfg: StageConfig, paths: StudyPaths, subject: str) -> list[Path]:
+    """The registered poses of the active poses, fits.json, the canonical landmarks and, for the
+    ``delp`` models, the OpenSim knee file.
+
+    Parameters
+    ----------
+    cfg : StageConfig
+        This stage's settings (:func:`settings`); reading an undeclared field raises
+        ``UndeclaredSetting``.
+    paths : StudyPaths
+        The study's input and output paths (:mod:`kneepipe.paths`).
+    subject : str
+        Subject id.
+
+    Returns
+    -------
+    list of Path
+        The files the stage reads for ``subject``; their hashes are part of the cache key.
+    """
     knee = cfg.models.opensim_knee
     osim = [Path(knee)] if knee and _uses_opensim_knee(cfg) else []
     return [
@@ -72,6 +101,23 @@ def inputs(cfg: StageConfig, paths: StudyPaths, subject: str) -> list[Path]:
 
 
 def outputs(cfg: StageConfig, paths: StudyPaths, subject: str) -> list[Path]:
+    """``calibrate/<s>/models.json``.
+
+    Parameters
+    ----------
+    cfg : StageConfig
+        This stage's settings (:func:`settings`); reading an undeclared field raises
+        ``UndeclaredSetting``.
+    paths : StudyPaths
+        The study's input and output paths (:mod:`kneepipe.paths`).
+    subject : str
+        Subject id.
+
+    Returns
+    -------
+    list of Path
+        The files the stage writes for ``subject``; a unit re-runs when one is missing.
+    """
     return [paths.models_file(subject)]
 
 
@@ -89,7 +135,29 @@ class MeasuredPoses:
 
 
 def read_measured_poses(cfg: StageConfig, paths: StudyPaths, subject: str) -> MeasuredPoses:
-    """Read ``register/<s>/<pose>.json`` of every active pose (InputError when unusable)."""
+    """Read ``register/<s>/<pose>.json`` of every active pose (InputError when unusable).
+
+    Parameters
+    ----------
+    cfg : StageConfig
+        This stage's settings (:func:`settings`); reading an undeclared field raises
+        ``UndeclaredSetting``.
+    paths : StudyPaths
+        The study's input and output paths (:mod:`kneepipe.paths`).
+    subject : str
+        Subject id.
+
+    Returns
+    -------
+    MeasuredPoses
+        ``T_femur_tibia`` and ``T_femur_patella``, (k, 4, 4) float in the femur mesh frame (mm),
+        k = the number of active poses in ``cfg.active_poses`` order; flagged ``"pose/bone"``.
+
+    Raises
+    ------
+    InputError
+        A register file is missing or does not match its schema.
+    """
     names = tuple(cfg.active_poses)
     T_femur_tibia, T_femur_patella, flagged = [], [], []
     for pose in names:
@@ -107,12 +175,48 @@ def read_measured_poses(cfg: StageConfig, paths: StudyPaths, subject: str) -> Me
 def read_axes(paths: StudyPaths, subject: str) -> dict[str, tuple[FloatArray, FloatArray]]:
     """Fitted axes of fits.json (femur mesh frame, mm); axes with non-finite centres are left
     out (InputError when the file does not match its schema, :mod:`kneepipe.io.trochlea_fits`).
+
+    Parameters
+    ----------
+    paths : StudyPaths
+        The study's input and output paths (:mod:`kneepipe.paths`).
+    subject : str
+        Subject id.
+
+    Returns
+    -------
+    dict of str to (ndarray, ndarray)
+        Axis name (``"hinge"``, ``"efc"``, ...) -> (medial, lateral) centre, each (3,) float,
+        femur mesh frame, mm.
+
+    Raises
+    ------
+    InputError
+        fits.json is missing or does not match its schema.
     """
     return read_trochlea_fits(paths.trochlea_fits(subject), subject).finite_axes_mm()
 
 
 def calibration_pose_pair(cfg: StageConfig) -> tuple[str, str]:
-    """(extension, flexion) calibration poses: lowest and highest nominal flexion."""
+    """(extension, flexion) calibration poses: lowest and highest nominal flexion.
+
+    Parameters
+    ----------
+    cfg : StageConfig
+        This stage's settings (:func:`settings`); reading an undeclared field raises
+        ``UndeclaredSetting``.
+
+    Returns
+    -------
+    extension_pose, flexion_pose : str
+        The calibration poses (role ``calibration``) of lowest and highest
+        ``nominal_flexion_deg``.
+
+    Raises
+    ------
+    InputError
+        Fewer than two calibration poses.
+    """
     cal = sorted(
         (cfg.poses[p].nominal_flexion_deg, p) for p in cfg.calibration_poses
         if cfg.poses[p].role != "ignore"
@@ -126,7 +230,31 @@ def calibration_pose_pair(cfg: StageConfig) -> tuple[str, str]:
 def calibration_data(
     cfg: StageConfig, paths: StudyPaths, subject: str
 ) -> tuple[CalibrationData, tuple[str, ...]]:
-    """One subject's :class:`CalibrationData` from the stage inputs, and the flagged poses."""
+    """One subject's :class:`CalibrationData` from the stage inputs, and the flagged poses.
+
+    Parameters
+    ----------
+    cfg : StageConfig
+        This stage's settings (:func:`settings`); reading an undeclared field raises
+        ``UndeclaredSetting``.
+    paths : StudyPaths
+        The study's input and output paths (:mod:`kneepipe.paths`).
+    subject : str
+        Subject id.
+
+    Returns
+    -------
+    data : CalibrationData
+        Poses relative to the femur ((k, 4, 4), femur mesh frame, mm), their TF flexion (k,)
+        in degrees, the three ACS frames, the landmarks and the fitted axes.
+    flagged : tuple of str
+        ``"pose/bone"`` entries flagged by registration.
+
+    Raises
+    ------
+    InputError
+        An input file is unusable, or fewer than two calibration poses.
+    """
     poses = read_measured_poses(cfg, paths, subject)
     landmarks = read_canonical_landmarks(paths, subject)
     T_femur_acs, T_tibia_acs, T_patella_acs = acs_frames(
@@ -153,7 +281,26 @@ def calibration_data(
 def models_document(
     subject: str, data: CalibrationData, models: dict, moving_axis_offset: str
 ) -> dict[str, Any]:
-    """The models.json document of calibrated models (see the module docstring)."""
+    """The models.json document of calibrated models (see the module docstring).
+
+    Parameters
+    ----------
+    subject : str
+        Subject id.
+    data : CalibrationData
+        The calibration data the models were fitted to.
+    models : dict of str to KneeModel
+        Model id (``<tf>-<pf>``) -> calibrated model.
+    moving_axis_offset : str
+        The ``models.moving_axis_offset`` setting, recorded as is.
+
+    Returns
+    -------
+    dict
+        JSON-ready document: ``subject``, ``units``, ``frame``, ``model_ids``,
+        ``moving_axis_offset``, ``calibration`` (poses, their TF flexion in deg, the pair used),
+        and each distinct TF and PF model's parameters under ``tf`` and ``pf``.
+    """
     tfs = {km.tf.name: km.tf.to_dict() for km in models.values()}
     pfs = {km.pf.name: km.pf.to_dict() for km in models.values()}
     return {
@@ -174,7 +321,32 @@ def models_document(
 
 
 def run(cfg: StageConfig, paths: StudyPaths, subject: str) -> dict[str, Any]:
-    """Calibrate every model of ``cfg.models.ids`` for one subject; write models.json."""
+    """Calibrate every model of ``cfg.models.ids`` for one subject; write models.json.
+
+    Parameters
+    ----------
+    cfg : StageConfig
+        This stage's settings (:func:`settings`); reading an undeclared field raises
+        ``UndeclaredSetting``.
+    paths : StudyPaths
+        The study's input and output paths (:mod:`kneepipe.paths`).
+    subject : str
+        Subject id.
+
+    Returns
+    -------
+    dict
+        Summary: ``models`` (ids calibrated), ``tf_flexion_deg`` per pose, ``calibration_poses``,
+        ``tendon_length_mm`` per pose (empty without the tendon landmarks), ``flagged`` and
+        ``undefined`` (model id -> reason).
+
+    Raises
+    ------
+    InputError
+        A model id is malformed or an input is unusable.
+    ModelError
+        A model cannot be calibrated (carries the subject).
+    """
     for m in cfg.models.ids:
         try:
             split_model_id(m)

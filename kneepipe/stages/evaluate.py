@@ -72,7 +72,37 @@ def evaluate_frame(
     models: Sequence[str] | None = None,
     measures: Sequence[str] | None = None,
 ) -> dict[str, pd.DataFrame]:
-    """Every evaluation table from a tidy DataFrame (no I/O). Keys: :data:`TABLES`."""
+    """Every evaluation table from a tidy DataFrame (no I/O). Keys: :data:`TABLES`.
+
+    Parameters
+    ----------
+    data : pandas.DataFrame
+        Tidy kinematics table (``subject, source, pose, tf_flexion_deg, measure, value``; values in
+        mm or deg by measure).
+    reference : str
+        Reference source (default ``'EOS'``).
+    evaluation_poses : sequence of str
+        Poses the agreement and ANOVA tables cover.
+    alpha : float
+        Family-wise level (per-test level ``alpha / family``).
+    family : int
+        Number of ANOVAs in the family (18 in the paper: 6 measures x 3 poses).
+    models : sequence of str, optional
+        Model sources (the reference is dropped from it); default: every source except the
+        reference and ``truth`` (:func:`kneepipe.stats.agreement.select_sources`).
+    measures : sequence of str, optional
+        Measures to evaluate; default: every measure of ``data``.
+
+    Returns
+    -------
+    dict of str to pandas.DataFrame
+        Table name (:data:`TABLES`, in that order) -> table.
+
+    Raises
+    ------
+    ValueError
+        A requested model source is absent from ``data``.
+    """
     sources = None if models is None else [m for m in models if m != reference]
     kw: dict[str, Any] = dict(
         reference=reference, poses=list(evaluation_poses), measures=measures, sources=sources
@@ -93,7 +123,21 @@ def evaluate_frame(
 
 
 def reference_poses(data: pd.DataFrame, reference: str) -> list[str]:
-    """Every pose with reference values, ordered by mean TF flexion."""
+    """Every pose with reference values, ordered by mean TF flexion.
+
+    Parameters
+    ----------
+    data : pandas.DataFrame
+        Tidy kinematics table (``subject, source, pose, tf_flexion_deg, measure, value``).
+    reference : str
+        Reference source, e.g. ``'EOS'``.
+
+    Returns
+    -------
+    list of str
+        Poses of the reference rows (curve rows, with no pose, left out), by mean
+        ``tf_flexion_deg``, ties by name.
+    """
     ref = data[data["source"] == reference]
     return agreement.pose_order(ref, list(dict.fromkeys(ref["pose"].dropna())))
 
@@ -287,7 +331,18 @@ READS = ("stats", "qc.exclude_flagged", "models.ids", "poses")
 
 
 def settings(cfg: StudyConfig) -> StageConfig:
-    """The part of the study config this stage reads besides its input file."""
+    """The part of the study config this stage reads besides its input file.
+
+    Parameters
+    ----------
+    cfg : StudyConfig
+        The validated study config.
+
+    Returns
+    -------
+    StageConfig
+        The read-only view of the fields in ``READS``; part of the stage's cache key.
+    """
     return stage_config(cfg, READS, STAGE)
 
 
@@ -301,13 +356,45 @@ def _qc_sources(cfg: StageConfig, paths: StudyPaths, subjects: list[str]) -> lis
 
 
 def inputs(cfg: StageConfig, paths: StudyPaths, subjects: list[str]) -> list[Path]:
-    """The study's tidy kinematics table and the flags of every subject (register, trochlea)."""
+    """The study's tidy kinematics table and the flags of every subject (register, trochlea).
+
+    Parameters
+    ----------
+    cfg : StageConfig
+        This stage's settings (:func:`settings`); reading an undeclared field raises
+        ``UndeclaredSetting``.
+    paths : StudyPaths
+        The study's input and output paths (:mod:`kneepipe.paths`).
+    subjects : list of str
+        The subject ids of the study (in order).
+
+    Returns
+    -------
+    list of Path
+        The files the stage reads; their hashes are part of the cache key.
+    """
     extra = [paths.excluded_subjects] if paths.excluded_subjects.is_file() else []
     return [paths.kinematics, *extra, *_qc_sources(cfg, paths, subjects)]
 
 
 def outputs(cfg: StageConfig, paths: StudyPaths, subjects: list[str]) -> list[Path]:
-    """The evaluation tables, meta.json and the QC table."""
+    """The evaluation tables, meta.json and the QC table.
+
+    Parameters
+    ----------
+    cfg : StageConfig
+        This stage's settings (:func:`settings`); reading an undeclared field raises
+        ``UndeclaredSetting``.
+    paths : StudyPaths
+        The study's input and output paths (:mod:`kneepipe.paths`).
+    subjects : list of str
+        The subject ids of the study (in order).
+
+    Returns
+    -------
+    list of Path
+        The files the stage writes; a unit re-runs when one is missing.
+    """
     return [evaluation_file(paths.evaluate_dir, n) for n in TABLES] + [
         paths.evaluate_dir / "meta.json",
         paths.evaluate_dir / "qc.csv",
@@ -315,7 +402,29 @@ def outputs(cfg: StageConfig, paths: StudyPaths, subjects: list[str]) -> list[Pa
 
 
 def study_qc(cfg: StageConfig, paths: StudyPaths, subjects: list[str]) -> qc.Exclusions:
-    """The study's findings (register flags, trochlea warnings) and what leaves the statistics."""
+    """The study's findings (register flags, trochlea warnings) and what leaves the statistics.
+
+    Parameters
+    ----------
+    cfg : StageConfig
+        This stage's settings (:func:`settings`); reading an undeclared field raises
+        ``UndeclaredSetting``.
+    paths : StudyPaths
+        The study's input and output paths (:mod:`kneepipe.paths`).
+    subjects : list of str
+        The subject ids of the study (in order).
+
+    Returns
+    -------
+    qc.Exclusions
+        The subjects and subject-poses that leave the statistics, with reasons, and every
+        finding with its action (:func:`kneepipe.qc.decide`).
+
+    Raises
+    ------
+    InputError
+        A register, trochlea, calibrate or predict file that exists does not match its schema.
+    """
     findings: list[qc.Finding] = []
     for s in subjects:
         for pose in cfg.active_poses:
@@ -340,6 +449,28 @@ def run(cfg: StageConfig, paths: StudyPaths, subjects: list[str]) -> dict:
 
     Subjects that ``kneepipe run`` left out (a unit failed; ``excluded_subjects.json``) are
     recorded in ``meta.json`` with the reason, and the report says so.
+
+    Parameters
+    ----------
+    cfg : StageConfig
+        This stage's settings (:func:`settings`); reading an undeclared field raises
+        ``UndeclaredSetting``.
+    paths : StudyPaths
+        The study's input and output paths (:mod:`kneepipe.paths`).
+    subjects : list of str
+        The subject ids of the study (in order).
+
+    Returns
+    -------
+    dict
+        Summary: ``stage``, ``files`` (written paths), ``n_subjects``,
+        ``n_subjects_in_statistics`` and ``qc`` counts (flags, warnings, undefined models,
+        excluded subjects and poses).
+
+    Raises
+    ------
+    InputError
+        The kinematics table or a QC source is unusable, or the evaluation poses are absent.
     """
     excluded = read_excluded_subjects(paths.excluded_subjects)
     decided = study_qc(cfg, paths, list(subjects))

@@ -98,17 +98,60 @@ READS = (
 
 
 def settings(cfg: StudyConfig) -> StageConfig:
-    """The part of the study config this stage reads."""
+    """The part of the study config this stage reads.
+
+    Parameters
+    ----------
+    cfg : StudyConfig
+        The validated study config.
+
+    Returns
+    -------
+    StageConfig
+        The read-only view of the fields in ``READS``; part of the stage's cache key.
+    """
     return stage_config(cfg, READS, STAGE)
 
 
 def inputs(cfg: StageConfig, paths: StudyPaths, subject: str) -> list[Path]:
-    """Every input file of the subject except ``truth/``."""
+    """Every input file of the subject except ``truth/``.
+
+    Parameters
+    ----------
+    cfg : StageConfig
+        This stage's settings (:func:`settings`); reading an undeclared field raises
+        ``UndeclaredSetting``.
+    paths : StudyPaths
+        The study's input and output paths (:mod:`kneepipe.paths`).
+    subject : str
+        Subject id.
+
+    Returns
+    -------
+    list of Path
+        The files the stage reads for ``subject``; their hashes are part of the cache key.
+    """
     return paths.inputs(subject).all_files()
 
 
 def outputs(cfg: StageConfig, paths: StudyPaths, subject: str) -> list[Path]:
-    """The canonical files written for ``subject``."""
+    """The canonical files written for ``subject``.
+
+    Parameters
+    ----------
+    cfg : StageConfig
+        This stage's settings (:func:`settings`); reading an undeclared field raises
+        ``UndeclaredSetting``.
+    paths : StudyPaths
+        The study's input and output paths (:mod:`kneepipe.paths`).
+    subject : str
+        Subject id.
+
+    Returns
+    -------
+    list of Path
+        The files the stage writes for ``subject``; a unit re-runs when one is missing.
+    """
     return [
         *(paths.canonical_mesh(subject, b) for b in BONES),
         paths.canonical_outlines(subject),
@@ -119,6 +162,22 @@ def outputs(cfg: StageConfig, paths: StudyPaths, subject: str) -> list[Path]:
 
 def run(cfg: StageConfig, paths: StudyPaths, subject: str) -> dict[str, Any]:
     """Import one subject; returns ``{"summary": one line, ...}``.
+
+    Parameters
+    ----------
+    cfg : StageConfig
+        This stage's settings (:func:`settings`); reading an undeclared field raises
+        ``UndeclaredSetting``.
+    paths : StudyPaths
+        The study's input and output paths (:mod:`kneepipe.paths`).
+    subject : str
+        Subject id.
+
+    Returns
+    -------
+    dict
+        ``summary`` (one line), ``side``, ``mirrored``, ``n_outlines`` and ``n_repairs`` (mesh
+        repairs made).
 
     Raises
     ------
@@ -184,6 +243,23 @@ class ImportedSubject:
 def import_subject(cfg: StageConfig, paths: StudyPaths, subject: str) -> ImportedSubject:
     """Read and validate every input of ``subject``; return the canonical data in memory.
 
+    Parameters
+    ----------
+    cfg : StageConfig
+        This stage's settings (:func:`settings`); reading an undeclared field raises
+        ``UndeclaredSetting``.
+    paths : StudyPaths
+        The study's input and output paths (:mod:`kneepipe.paths`).
+    subject : str
+        Subject id.
+
+    Returns
+    -------
+    ImportedSubject
+        Meshes (MRI frame, mm; a left knee mirrored z -> -z), outlines (detector mm at the
+        isocentre, ``(u, v)``; mirrored v -> -v), landmarks (bone mesh frame, mm) and their
+        sources, the import reports and notes.
+
     Raises
     ------
     InputError
@@ -241,7 +317,14 @@ def import_subject(cfg: StageConfig, paths: StudyPaths, subject: str) -> Importe
 
 
 def mirror_record() -> dict[str, Any]:
-    """How a left knee was mirrored (stored in outlines.json and import_report.json)."""
+    """How a left knee was mirrored (stored in outlines.json and import_report.json).
+
+    Returns
+    -------
+    dict
+        JSON-ready: the mesh and world mirror matrices (4x4 nested lists), what happens to the
+        outlines and poses, and how to undo it.
+    """
     return {
         "mesh": {
             "axis": "z",
@@ -658,7 +741,19 @@ def _update_bbox(report: MeshReport, mesh: trimesh.Trimesh) -> None:
 
 
 def report_dict(imported: ImportedSubject) -> dict[str, Any]:
-    """The JSON content of ``import_report.json``."""
+    """The JSON content of ``import_report.json``.
+
+    Parameters
+    ----------
+    imported : ImportedSubject
+        The subject as :func:`import_subject` returned it.
+
+    Returns
+    -------
+    dict
+        JSON-ready: side and mirroring, per-bone mesh reports, per-outline source, units,
+        point count and length (mm), DICOM fields, landmark sources, notes and the summary line.
+    """
     meshes = {}
     for bone, rep in imported.reports.items():
         meshes[bone] = {
@@ -704,7 +799,19 @@ def report_dict(imported: ImportedSubject) -> dict[str, Any]:
 
 
 def outlines_dict(imported: ImportedSubject) -> dict[str, Any]:
-    """The JSON content of ``outlines.json``."""
+    """The JSON content of ``outlines.json``.
+
+    Parameters
+    ----------
+    imported : ImportedSubject
+        The subject as :func:`import_subject` returned it.
+
+    Returns
+    -------
+    dict
+        JSON-ready ``{"outlines": {pose: {view: {bone: ...}}}, "mirrored", "mirror", "units":
+        "mm", "frame": "detector_isocentre", "spacing_mm"}``.
+    """
     return {
         "outlines": {
             pose: {

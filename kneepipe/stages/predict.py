@@ -53,11 +53,40 @@ READS = (
 
 def settings(cfg: StudyConfig) -> StageConfig:
     """The part of the study config this stage reads: model ids, curve grid, poses, PF
-    translation reading."""
+    translation reading.
+
+    Parameters
+    ----------
+    cfg : StudyConfig
+        The validated study config.
+
+    Returns
+    -------
+    StageConfig
+        The read-only view of the fields in ``READS``; part of the stage's cache key.
+    """
     return stage_config(cfg, READS, STAGE)
 
 
 def inputs(cfg: StageConfig, paths: StudyPaths, subject: str) -> list[Path]:
+    """models.json, the registered poses of the active poses, the canonical landmarks and the femur
+    and patella meshes.
+
+    Parameters
+    ----------
+    cfg : StageConfig
+        This stage's settings (:func:`settings`); reading an undeclared field raises
+        ``UndeclaredSetting``.
+    paths : StudyPaths
+        The study's input and output paths (:mod:`kneepipe.paths`).
+    subject : str
+        Subject id.
+
+    Returns
+    -------
+    list of Path
+        The files the stage reads for ``subject``; their hashes are part of the cache key.
+    """
     return [
         paths.models_file(subject),
         *(paths.registered_pose(subject, p) for p in cfg.active_poses),
@@ -68,6 +97,23 @@ def inputs(cfg: StageConfig, paths: StudyPaths, subject: str) -> list[Path]:
 
 
 def outputs(cfg: StageConfig, paths: StudyPaths, subject: str) -> list[Path]:
+    """The subject's kinematics and curves tables and ``prediction_checks.json``.
+
+    Parameters
+    ----------
+    cfg : StageConfig
+        This stage's settings (:func:`settings`); reading an undeclared field raises
+        ``UndeclaredSetting``.
+    paths : StudyPaths
+        The study's input and output paths (:mod:`kneepipe.paths`).
+    subject : str
+        Subject id.
+
+    Returns
+    -------
+    list of Path
+        The files the stage writes for ``subject``; a unit re-runs when one is missing.
+    """
     return [
         paths.subject_kinematics(subject),
         paths.subject_curves(subject),
@@ -77,6 +123,16 @@ def outputs(cfg: StageConfig, paths: StudyPaths, subject: str) -> list[Path]:
 
 def undefined_models(path: Path) -> dict[str, str]:
     """Model id -> reason of the models calibrate could not define (models.json ``undefined``).
+
+    Parameters
+    ----------
+    path : Path
+        ``calibrate/<s>/models.json``.
+
+    Returns
+    -------
+    dict of str to str
+        Model id -> reason it is undefined.
 
     Raises
     ------
@@ -99,6 +155,11 @@ def load_models(
         ``<tf>-<pf>`` ids.
     calibrated : CalibratedModels, optional
         The file's document when the caller has read it already.
+
+    Returns
+    -------
+    dict of str to KneeModel
+        Model id -> model, in ``model_ids`` order.
 
     Raises
     ------
@@ -128,7 +189,32 @@ def load_models(
 
 def run(cfg: StageConfig, paths: StudyPaths, subject: str) -> dict[str, Any]:
     """Predict every model at every pose's measured TF flexion and on the curve grid (the
-    models calibrate left undefined for the subject have no rows; the summary lists them)."""
+    models calibrate left undefined for the subject have no rows; the summary lists them).
+
+    Parameters
+    ----------
+    cfg : StageConfig
+        This stage's settings (:func:`settings`); reading an undeclared field raises
+        ``UndeclaredSetting``.
+    paths : StudyPaths
+        The study's input and output paths (:mod:`kneepipe.paths`).
+    subject : str
+        Subject id.
+
+    Returns
+    -------
+    dict
+        Summary: ``models``, ``pf_translations``, ``rows`` and ``curve_rows`` written,
+        ``tf_flexion_deg`` per pose, ``curve_gaps_deg``, ``undefined`` (id -> reason),
+        ``implausible`` (``"<model> at <pose>"``) and ``leave_one_out`` (id -> held-out poses).
+
+    Raises
+    ------
+    InputError
+        An input file is missing or unusable.
+    ModelError
+        A model cannot be evaluated (carries the subject).
+    """
     models_path = paths.models_file(subject)
     calibrated = read_models_file(models_path, subject)
     undefined = dict(calibrated.undefined)
@@ -171,7 +257,29 @@ def run(cfg: StageConfig, paths: StudyPaths, subject: str) -> dict[str, Any]:
 
 
 def gather(cfg: StageConfig, paths: StudyPaths, subjects: list[str]) -> dict[str, Any]:
-    """Concatenate the per-subject kinematics and curves of ``subjects`` into the study tables."""
+    """Concatenate the per-subject kinematics and curves of ``subjects`` into the study tables.
+
+    Parameters
+    ----------
+    cfg : StageConfig
+        This stage's settings (:func:`settings`); reading an undeclared field raises
+        ``UndeclaredSetting``.
+    paths : StudyPaths
+        The study's input and output paths (:mod:`kneepipe.paths`).
+    subjects : list of str
+        The subject ids of the study (in order).
+
+    Returns
+    -------
+    dict
+        ``subjects``, ``rows`` and ``curve_rows`` of the study tables written
+        (``kinematics.csv``, ``curves.csv``).
+
+    Raises
+    ------
+    InputError
+        A subject's table is missing or unusable.
+    """
     kin, cur = [], []
     for s in subjects:
         for src, dest in ((paths.subject_kinematics(s), kin), (paths.subject_curves(s), cur)):

@@ -117,12 +117,39 @@ READS = ("registration", "imaging", "poses", "kinematics.pf_translations")
 
 
 def settings(cfg: StudyConfig) -> StageConfig:
-    """The part of the study config this stage reads."""
+    """The part of the study config this stage reads.
+
+    Parameters
+    ----------
+    cfg : StudyConfig
+        The validated study config.
+
+    Returns
+    -------
+    StageConfig
+        The read-only view of the fields in ``READS``; part of the stage's cache key.
+    """
     return stage_config(cfg, READS, STAGE)
 
 
 def inputs(cfg: StageConfig, paths: StudyPaths, subject: str) -> list[Path]:
-    """Canonical meshes, outlines and landmarks, and any initial-pose files of the subject."""
+    """Canonical meshes, outlines and landmarks, and any initial-pose files of the subject.
+
+    Parameters
+    ----------
+    cfg : StageConfig
+        This stage's settings (:func:`settings`); reading an undeclared field raises
+        ``UndeclaredSetting``.
+    paths : StudyPaths
+        The study's input and output paths (:mod:`kneepipe.paths`).
+    subject : str
+        Subject id.
+
+    Returns
+    -------
+    list of Path
+        The files the stage reads for ``subject``; their hashes are part of the cache key.
+    """
     files = [paths.canonical_mesh(subject, b) for b in BONES]
     files.append(paths.canonical_outlines(subject))
     files.append(paths.canonical_landmarks(subject))
@@ -142,7 +169,23 @@ def inputs(cfg: StageConfig, paths: StudyPaths, subject: str) -> list[Path]:
 
 
 def outputs(cfg: StageConfig, paths: StudyPaths, subject: str) -> list[Path]:
-    """One JSON per active pose, and the QC overlays when ``registration.qc_figures``."""
+    """One JSON per active pose, and the QC overlays when ``registration.qc_figures``.
+
+    Parameters
+    ----------
+    cfg : StageConfig
+        This stage's settings (:func:`settings`); reading an undeclared field raises
+        ``UndeclaredSetting``.
+    paths : StudyPaths
+        The study's input and output paths (:mod:`kneepipe.paths`).
+    subject : str
+        Subject id.
+
+    Returns
+    -------
+    list of Path
+        The files the stage writes for ``subject``; a unit re-runs when one is missing.
+    """
     out = [paths.registered_pose(subject, p) for p in cfg.active_poses]
     if cfg.registration.qc_figures:
         out += [paths.register_qc(subject, p, v) for p in cfg.active_poses for v in VIEWS]
@@ -289,6 +332,27 @@ def register_bone(
     (:func:`kneepipe.registration.refine_correlated`); iterations and evaluations add up.
     ``info["competitor"]`` is the closest competing minimum of the search
     (:func:`kneepipe.registration.ambiguity.closest_competitor`) or None.
+
+    Parameters
+    ----------
+    smesh : SilhouetteMesh
+        The bone's canonical mesh (bone mesh frame, mm).
+    views : list of ViewData
+        Its traced outline points in each view with an outline (detector mm at the isocentre).
+    reg : RegistrationSettings
+        The ``registration`` section of the study config.
+    T_file : (4, 4) float, optional
+        ``T_world_bone`` from the subject's initial-pose file (mm); with ``registration.init``
+        ``auto`` a search replaces it when its fit is worse.
+    T_neighbour : (4, 4) float, optional
+        ``T_world_bone`` of the same bone in an already registered pose; its rotation seeds the
+        search (used when there is no ``T_file``).
+
+    Returns
+    -------
+    RegistrationResult
+        ``T_world_bone`` (4, 4) (bone mesh frame to EOS world, mm), per-view residuals, cost,
+        iterations, convergence, ``init`` and ``info``.
     """
     res = _register_independent(smesh, views, reg, T_file=T_file, T_neighbour=T_neighbour)
     options = _refine_options(reg)
@@ -350,7 +414,30 @@ def _register_independent(
 
 
 def run(cfg: StageConfig, paths: StudyPaths, subject: str) -> dict:
-    """Register every bone of every active pose of one subject; write JSON and QC (atomic)."""
+    """Register every bone of every active pose of one subject; write JSON and QC (atomic).
+
+    Parameters
+    ----------
+    cfg : StageConfig
+        This stage's settings (:func:`settings`); reading an undeclared field raises
+        ``UndeclaredSetting``.
+    paths : StudyPaths
+        The study's input and output paths (:mod:`kneepipe.paths`).
+    subject : str
+        Subject id.
+
+    Returns
+    -------
+    dict
+        ``registered`` (bone-poses registered), ``flagged`` (``"pose/bone"``) and ``seconds``
+        (wall time).
+
+    Raises
+    ------
+    InputError
+        A canonical file is unusable, or ``registration.init`` is ``file`` and the initial-pose
+        file lacks a bone.
+    """
     t_start = time.perf_counter()
     reg = cfg.registration
     meshes = {b: _load_mesh(paths.canonical_mesh(subject, b)) for b in BONES}
@@ -548,7 +635,15 @@ _COLOURS = {"femur": "tab:blue", "tibia": "tab:green", "patella": "tab:red"}
 
 def draw_radiograph(ax: Any, radiograph: Radiograph) -> None:
     """Draw ``radiograph`` on matplotlib axes in detector mm (u right, v up), grey, windowed
-    to its 1-99.5 % values, under anything drawn later."""
+    to its 1-99.5 % values, under anything drawn later.
+
+    Parameters
+    ----------
+    ax : matplotlib.axes.Axes
+        Axes whose data coordinates are detector mm.
+    radiograph : Radiograph
+        The view's image and its pixel-to-mm placement.
+    """
     low, high = radiograph.display_window()
     ax.imshow(radiograph.image, cmap="gray", vmin=low, vmax=high, origin="upper",
               extent=radiograph.extent_mm, interpolation="antialiased", zorder=0)

@@ -50,7 +50,25 @@ FORMATS = ("csv", "md", "tex")
 # Reading
 # --------------------------------------------------------------------------------------------
 def read_evaluation(evaluation_dir: Path) -> tuple[dict[str, pd.DataFrame], dict]:
-    """Load the evaluate stage's tables and meta.json; InputError when one is missing."""
+    """Load the evaluate stage's tables and meta.json; InputError when one is missing.
+
+    Parameters
+    ----------
+    evaluation_dir : Path
+        The evaluate stage's folder (``evaluate/``).
+
+    Returns
+    -------
+    frames : dict of str to pandas.DataFrame
+        Table name (``EVALUATION_TABLES``) -> table (an empty file gives an empty table).
+    meta : dict
+        The content of ``meta.json``.
+
+    Raises
+    ------
+    InputError
+        A table is missing or not a readable CSV, or meta.json does not match its schema.
+    """
     evaluation_dir = Path(evaluation_dir)
     fix = f"run `kneepipe evaluate --kinematics FILE --out {evaluation_dir}` first"
     frames = {}
@@ -72,7 +90,14 @@ def read_evaluation(evaluation_dir: Path) -> tuple[dict[str, pd.DataFrame], dict
 
 
 def paper_values() -> pd.DataFrame:
-    """The paper's published Table 1, 2, 3 and Supplementary Table 2 values (package data)."""
+    """The paper's published Table 1, 2, 3 and Supplementary Table 2 values (package data).
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per published value (``value``, ``spread``; NaN when blank), with its ``mark`` and
+        ``note`` as text.
+    """
     ref = resources.files("kneepipe") / "data" / "paper_values.csv"
     with resources.as_file(ref) as path:
         return pd.read_csv(path, dtype={"mark": str, "note": str}, keep_default_na=False,
@@ -83,7 +108,18 @@ def paper_values() -> pd.DataFrame:
 # Tables
 # --------------------------------------------------------------------------------------------
 def leave_one_out_note(models: list[str]) -> list[str]:
-    """The table note naming the models evaluated leave-one-pose-out (none: no note)."""
+    """The table note naming the models evaluated leave-one-pose-out (none: no note).
+
+    Parameters
+    ----------
+    models : list of str
+        Model ids of the report.
+
+    Returns
+    -------
+    list of str
+        One note, or empty when no model is evaluated leave-one-pose-out.
+    """
     loo = leave_one_out_model_ids(models)
     if not loo:
         return []
@@ -97,7 +133,21 @@ def leave_one_out_note(models: list[str]) -> list[str]:
 def build_tables(
     frames: dict[str, pd.DataFrame], meta: dict
 ) -> dict[str, tuple[pd.DataFrame, str, list[str]]]:
-    """``name -> (table, caption, notes)`` for every report table."""
+    """``name -> (table, caption, notes)`` for every report table.
+
+    Parameters
+    ----------
+    frames : dict of str to pandas.DataFrame
+        The evaluation tables (:func:`read_evaluation`).
+    meta : dict
+        The evaluation's meta.json (reference, alpha, family, poses, models, n, exclusions).
+
+    Returns
+    -------
+    dict of str to (pandas.DataFrame, str, list of str)
+        ``table1``, ``table2``, ``table3``, ``supp_table1``, ``supp_table9``, ``anova_table``
+        -> (table, caption, notes).
+    """
     ref = meta.get("reference", "EOS")
     alpha, family = meta.get("alpha", 0.05), meta.get("family", 18)
     poses = meta.get("evaluation_poses", [])
@@ -232,7 +282,20 @@ def _n_sentence(meta: dict) -> str:
 
 
 def write_qc(qc_csv: Path, out_dir: Path) -> dict[str, Path]:
-    """``qc.csv`` / ``qc.md``: every flag and warning of the study and what it did (kneepipe.qc)."""
+    """``qc.csv`` / ``qc.md``: every flag and warning of the study and what it did (kneepipe.qc).
+
+    Parameters
+    ----------
+    qc_csv : Path
+        The evaluate stage's ``qc.csv``; when absent an empty table is written.
+    out_dir : Path
+        The report folder.
+
+    Returns
+    -------
+    dict of str to Path
+        ``"qc.csv"`` and ``"qc.md"`` -> written path.
+    """
     if Path(qc_csv).is_file():
         table = pd.read_csv(qc_csv, dtype=str, keep_default_na=False)
     else:  # an evaluation folder from elsewhere: no QC was recorded
@@ -256,7 +319,20 @@ def write_qc(qc_csv: Path, out_dir: Path) -> dict[str, Path]:
 
 
 def write_tables(tables: dict, out_dir: Path) -> dict[str, Path]:
-    """Write every table as CSV, Markdown and LaTeX; returns ``'<name>.<fmt>' -> path``."""
+    """Write every table as CSV, Markdown and LaTeX; returns ``'<name>.<fmt>' -> path``.
+
+    Parameters
+    ----------
+    tables : dict of str to (pandas.DataFrame, str, list of str)
+        Name -> (table, caption, notes), as :func:`build_tables` returns.
+    out_dir : Path
+        The report folder.
+
+    Returns
+    -------
+    dict of str to Path
+        ``"<name>.csv"``, ``"<name>.md"``, ``"<name>.tex"`` -> written path.
+    """
     files = {}
     for name, (table, caption, notes) in tables.items():
         files[f"{name}.csv"] = write_csv(report_file(out_dir, name, "csv"), table)
@@ -283,7 +359,22 @@ _STYLE = {
 
 
 def figure3_points(descriptives: pd.DataFrame, kinematics: pd.DataFrame | None, measures, sources):
-    """Subject means at the measured points: ``source, measure, pose, tf_flexion_deg, value``."""
+    """Subject means at the measured points: ``source, measure, pose, tf_flexion_deg, value``.
+
+    Parameters
+    ----------
+    descriptives : pandas.DataFrame
+        The evaluation's descriptives table (used when ``kinematics`` is None).
+    kinematics : pandas.DataFrame or None
+        Tidy kinematics table; when given, the means are taken from it over subjects.
+    measures, sources : sequence of str
+        Measures and sources to keep.
+
+    Returns
+    -------
+    pandas.DataFrame
+        Columns ``source, measure, pose, tf_flexion_deg, value`` (deg or mm by measure).
+    """
     if kinematics is not None:
         sub = kinematics[kinematics["measure"].isin(measures) & kinematics["source"].isin(sources)]
         sub = sub.dropna(subset=["pose"])
@@ -305,6 +396,18 @@ def figure3_curves(curves: pd.DataFrame, measures, sources) -> pd.DataFrame:
     flexion its TF axis cannot reach). A mean over a changing set of subjects would jump where a
     subject drops out, so the mean is drawn only where every subject of that source has a value
     (NaN elsewhere: a gap in the line), and ``n`` says how many subjects that is.
+
+    Parameters
+    ----------
+    curves : pandas.DataFrame
+        Tidy curves table (``subject, source, tf_flexion_deg, measure, value``).
+    measures, sources : sequence of str
+        Measures and sources to keep.
+
+    Returns
+    -------
+    pandas.DataFrame
+        Columns ``source, measure, tf_flexion_deg, value, n`` (value in deg or mm by measure).
     """
     sub = curves[curves["measure"].isin(measures) & curves["source"].isin(sources)].copy()
     sub["tf_flexion_deg"] = sub["tf_flexion_deg"].astype(float).round(6)
@@ -320,7 +423,24 @@ def figure3_curves(curves: pd.DataFrame, measures, sources) -> pd.DataFrame:
 def plot_figure3(
     points: pd.DataFrame, curves: pd.DataFrame | None, reference: str, sources, measures
 ):
-    """The matplotlib Figure (Agg): one panel per measure, reference black, models coloured."""
+    """The matplotlib Figure (Agg): one panel per measure, reference black, models coloured.
+
+    Parameters
+    ----------
+    points : pandas.DataFrame
+        Subject means at the measured poses (:func:`figure3_points`).
+    curves : pandas.DataFrame or None
+        Subject-mean model curves (:func:`figure3_curves`); None: straight lines between poses.
+    reference : str
+        Reference source, e.g. ``'EOS'``.
+    sources, measures : sequence of str
+        Sources to draw and measures (one panel each, three per row).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        x: TF flexion (deg); y: the measure (mm or deg).
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -377,7 +497,20 @@ def plot_figure3(
 
 
 def write_figure3(fig, out_dir: Path) -> dict[str, Path]:
-    """Save the figure as PNG and SVG atomically."""
+    """Save the figure as PNG and SVG atomically.
+
+    Parameters
+    ----------
+    fig : matplotlib.figure.Figure
+        The figure (:func:`plot_figure3`); closed after saving.
+    out_dir : Path
+        The report folder.
+
+    Returns
+    -------
+    dict of str to Path
+        ``"figure3.png"`` and ``"figure3.svg"`` -> written path.
+    """
     import matplotlib.pyplot as plt
 
     files = {}
@@ -495,12 +628,39 @@ READS = ("study", "stats.reference", "models.ids", "poses")
 
 def settings(cfg: StudyConfig) -> StageConfig:
     """The part of the study config this stage reads (names and labels; the numbers come
-    from its inputs)."""
+    from its inputs).
+
+    Parameters
+    ----------
+    cfg : StudyConfig
+        The validated study config.
+
+    Returns
+    -------
+    StageConfig
+        The read-only view of the fields in ``READS``; part of the stage's cache key.
+    """
     return stage_config(cfg, READS, STAGE)
 
 
 def inputs(cfg: StageConfig, paths: StudyPaths, subjects: list[str]) -> list[Path]:
-    """The evaluation tables, meta.json, and predict/curves.csv when it exists."""
+    """The evaluation tables, meta.json, and predict/curves.csv when it exists.
+
+    Parameters
+    ----------
+    cfg : StageConfig
+        This stage's settings (:func:`settings`); reading an undeclared field raises
+        ``UndeclaredSetting``.
+    paths : StudyPaths
+        The study's input and output paths (:mod:`kneepipe.paths`).
+    subjects : list of str
+        The subject ids of the study (in order).
+
+    Returns
+    -------
+    list of Path
+        The files the stage reads; their hashes are part of the cache key.
+    """
     files = [evaluation_file(paths.evaluate_dir, n) for n in EVALUATION_TABLES]
     files.append(paths.evaluate_dir / "meta.json")
     if (paths.evaluate_dir / "qc.csv").is_file():
@@ -513,7 +673,23 @@ def inputs(cfg: StageConfig, paths: StudyPaths, subjects: list[str]) -> list[Pat
 
 
 def outputs(cfg: StageConfig, paths: StudyPaths, subjects: list[str]) -> list[Path]:
-    """Every table in three formats and figure3.png / .svg."""
+    """Every table in three formats and figure3.png / .svg.
+
+    Parameters
+    ----------
+    cfg : StageConfig
+        This stage's settings (:func:`settings`); reading an undeclared field raises
+        ``UndeclaredSetting``.
+    paths : StudyPaths
+        The study's input and output paths (:mod:`kneepipe.paths`).
+    subjects : list of str
+        The subject ids of the study (in order).
+
+    Returns
+    -------
+    list of Path
+        The files the stage writes; a unit re-runs when one is missing.
+    """
     out = [report_file(paths.report_dir, n, f) for n in TABLE_NAMES for f in FORMATS]
     out += [report_file(paths.report_dir, "qc", f) for f in ("csv", "md")]
     out.append(report_file(paths.report_dir, "index", "html"))
@@ -558,7 +734,28 @@ def _provenance(cfg: StageConfig, subjects: list[str]) -> dict[str, str]:
 
 
 def run(cfg: StageConfig, paths: StudyPaths, subjects: list[str]) -> dict:
-    """Write the study's report; returns a summary."""
+    """Write the study's report; returns a summary.
+
+    Parameters
+    ----------
+    cfg : StageConfig
+        This stage's settings (:func:`settings`); reading an undeclared field raises
+        ``UndeclaredSetting``.
+    paths : StudyPaths
+        The study's input and output paths (:mod:`kneepipe.paths`).
+    subjects : list of str
+        The subject ids of the study (in order).
+
+    Returns
+    -------
+    dict
+        ``stage``, ``files`` (written paths) and ``curves`` (whether curves.csv was drawn).
+
+    Raises
+    ------
+    InputError
+        An evaluation table or meta.json is missing or unusable.
+    """
     curves = paths.curves if paths.curves.is_file() else None
     page = {
         "title": cfg.study,

@@ -101,7 +101,21 @@ class RunOptions:
 # Hashing and records
 # ------------------------------------------------------------------------------------------
 def file_sha256(path: Path, _cache: dict[tuple[str, int, int], str] | None = None) -> str:
-    """SHA-256 of a file's content ('' when it does not exist)."""
+    """SHA-256 of a file's content ('' when it does not exist).
+
+    Parameters
+    ----------
+    path : Path
+        The file.
+    _cache : dict, optional
+        Digests keyed by ``(path, size, mtime_ns)``, read and filled, so a file unchanged
+        within one run is hashed once.
+
+    Returns
+    -------
+    str
+        Hex SHA-256, or ``''`` when the file does not exist.
+    """
     try:
         st = path.stat()
     except FileNotFoundError:
@@ -120,10 +134,43 @@ def file_sha256(path: Path, _cache: dict[tuple[str, int, int], str] | None = Non
 
 
 def unit_record_path(paths: StudyPaths, stage: str, subject: str) -> Path:
+    """Where the record of one unit (stage, subject) is kept.
+
+    Parameters
+    ----------
+    paths : StudyPaths
+        The study's input and output paths (:mod:`kneepipe.paths`).
+    stage : str
+        Stage name.
+    subject : str
+        Subject id, or ``STUDY_SUBJECT`` for a study-level stage.
+
+    Returns
+    -------
+    Path
+        ``<output>/.kneepipe/units/<stage>/<subject>.json``.
+    """
     return paths.output / ".kneepipe" / "units" / stage / f"{subject}.json"
 
 
 def read_record(paths: StudyPaths, stage: str, subject: str) -> dict | None:
+    """The record of one unit's last run (:func:`unit_record_path`).
+
+    Parameters
+    ----------
+    paths : StudyPaths
+        The study's input and output paths (:mod:`kneepipe.paths`).
+    stage : str
+        Stage name.
+    subject : str
+        Subject id, or ``STUDY_SUBJECT`` for a study-level stage.
+
+    Returns
+    -------
+    dict or None
+        The record (settings hash, input hashes, code fingerprint, status, summary, ...); None
+        when it is missing or not valid JSON.
+    """
     try:
         return json.loads(unit_record_path(paths, stage, subject).read_text())
     except (FileNotFoundError, json.JSONDecodeError):
@@ -223,6 +270,31 @@ def run_unit(
 
     ``force`` runs it even when up to date; its reason is then the unit's own when it has one
     (``never run``, ``input changed: ...``), else ``force_reason``.
+
+    Parameters
+    ----------
+    cfg : StudyConfig
+        The validated study config.
+    paths : StudyPaths
+        The study's input and output paths (:mod:`kneepipe.paths`).
+    stage : str
+        Stage name.
+    subject : str
+        Subject id, or ``STUDY_SUBJECT`` for a study-level stage.
+    force : bool
+        Run even when up to date.
+    dry_run : bool
+        Decide only: status ``would_run`` or ``skipped``; nothing is run or written.
+    study_subjects : list of str, optional
+        The subjects a study-level stage covers.
+    force_reason : str
+        The reason recorded when only ``force`` makes it run.
+
+    Returns
+    -------
+    UnitResult
+        Status (``ok``, ``skipped``, ``failed``, ``not_built``, ``would_run``), reason, summary,
+        error and timing.
     """
     api = _stage_api(stage)
     if api is None:
@@ -296,7 +368,29 @@ def run_subject_chain(
     force_stages: tuple[str, ...] = (),
     dry_run: bool = False,
 ) -> list[UnitResult]:
-    """Run one subject's per-subject stages in order (the unit of parallel work)."""
+    """Run one subject's per-subject stages in order (the unit of parallel work).
+
+    A failed or unbuilt stage blocks the later ones (status ``blocked``); in a dry run a stage
+    that would run makes every later stage report ``would_run`` too.
+
+    Parameters
+    ----------
+    cfg : StudyConfig
+        The validated study config.
+    stages : tuple of str
+        The stages requested; per-subject stages among them run in pipeline order.
+    subject : str
+        Subject id.
+    force_stages : tuple of str
+        Stages to run even when up to date.
+    dry_run : bool
+        Decide only; run and write nothing.
+
+    Returns
+    -------
+    list of UnitResult
+        One per requested per-subject stage, in order.
+    """
     paths = StudyPaths.from_config(cfg)
     results: list[UnitResult] = []
     blocked_by = ""
@@ -340,6 +434,25 @@ def run_study(
 
     A run that writes holds the study lock (:func:`kneepipe.io.lock.study_lock`) throughout: a
     second run on the same output folder raises :class:`kneepipe.io.lock.StudyLocked`.
+
+    Parameters
+    ----------
+    cfg : StudyConfig
+        The validated study config.
+    opts : RunOptions
+        Stages, subjects, force, dry run, parallel jobs (the CLI flags).
+    on_result : callable, optional
+        Called with each :class:`UnitResult` as it finishes (progress output).
+
+    Returns
+    -------
+    list of UnitResult
+        Every unit's result in order.
+
+    Raises
+    ------
+    kneepipe.io.lock.StudyLocked
+        Another run holds the output folder's lock.
     """
     paths = StudyPaths.from_config(cfg)
     if opts.dry_run:
@@ -532,7 +645,21 @@ def _map_dask(
 
 
 def write_manifest(cfg: StudyConfig, paths: StudyPaths) -> Path:
-    """Assemble ``manifest.json`` from the unit records on disk."""
+    """Assemble ``manifest.json`` from the unit records on disk.
+
+    Parameters
+    ----------
+    cfg : StudyConfig
+        The validated study config.
+    paths : StudyPaths
+        The study's input and output paths (:mod:`kneepipe.paths`).
+
+    Returns
+    -------
+    Path
+        ``<output>/manifest.json``: version, config and its hash, platform, numerics, and per
+        stage and unit the status, timing, settings hash, input and output hashes and code hash.
+    """
     units_dir = paths.output / ".kneepipe" / "units"
     stages: dict[str, dict[str, Any]] = {}
     for stage in ALL_UNITS:
@@ -576,7 +703,20 @@ def write_manifest(cfg: StudyConfig, paths: StudyPaths) -> Path:
 
 
 def summarise(results: list[UnitResult]) -> dict[str, Any]:
-    """Counts per status, subjects ok/failed, seconds per stage."""
+    """Counts per status, subjects ok/failed, seconds per stage.
+
+    Parameters
+    ----------
+    results : list of UnitResult
+        The results of a run.
+
+    Returns
+    -------
+    dict
+        ``subjects`` (count), ``failed``, ``incomplete`` (blocked or not built) and ``ran``
+        (subject lists), ``counts`` per status, ``seconds_per_stage``,
+        ``cpu_seconds_per_stage`` and ``not_built`` (stages).
+    """
     per_stage: dict[str, float] = {}
     cpu_stage: dict[str, float] = {}
     for r in results:
