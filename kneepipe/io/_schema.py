@@ -82,6 +82,11 @@ def parse_json(
         The words of the error ("not valid JSON", "fix the JSON syntax"); the parser's own
         message (its first 100 characters: line and column) follows ``problem``.
 
+    Returns
+    -------
+    object
+        The parsed document (dict, list, str, number, bool or None).
+
     Raises
     ------
     InputError
@@ -104,6 +109,11 @@ def read_json_artefact(path: Path, what: str, fix: str) -> Any:
         What it is, for the message ("trochlea fits").
     fix : str
         What makes it ("run `kneepipe trochlea --subject S01`").
+
+    Returns
+    -------
+    object
+        The parsed document (not validated against a schema).
 
     Raises
     ------
@@ -193,6 +203,11 @@ def write_artefact(cls: type[A], dest: Path, doc: A | Mapping[str, Any]) -> Path
         The typed artefact, or the document a stage built (numpy arrays allowed; written
         exactly as :func:`kneepipe.io.atomic.dumps_json` gives it).
 
+    Returns
+    -------
+    Path
+        ``dest``.
+
     Raises
     ------
     ValueError
@@ -211,7 +226,18 @@ def write_artefact(cls: type[A], dest: Path, doc: A | Mapping[str, Any]) -> Path
 # pydantic errors in kneepipe's words
 # ------------------------------------------------------------------------------------------
 def field_path(loc: tuple[int | str, ...]) -> str:
-    """Dotted path of an error location (list positions as ``[i]``): ``axes.efc.medial_centre``."""
+    """Dotted path of an error location (list positions as ``[i]``): ``axes.efc.medial_centre``.
+
+    Parameters
+    ----------
+    loc : tuple of int or str
+        A pydantic error location, e.g. ``("axes", "efc", "medial_centre")``.
+
+    Returns
+    -------
+    str
+        The dotted path, e.g. ``"polylines[0][3]"`` for ``("polylines", 0, 3)``.
+    """
     out = ""
     for part in loc:
         out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))

@@ -40,10 +40,23 @@ FloatArray = np.ndarray
 def read_canonical_landmarks(paths: StudyPaths, subject: str) -> dict[str, dict[str, FloatArray]]:
     """A subject's canonical landmarks (``import/<s>/landmarks.json``).
 
+    Parameters
+    ----------
+    paths : StudyPaths
+        The study's input and output paths (:mod:`kneepipe.paths`).
+    subject : str
+        Subject id.
+
     Returns
     -------
     dict
         bone -> landmark name -> (3,) float, bone mesh frame, mm (a patch becomes its mean).
+
+    Raises
+    ------
+    InputError
+        The file is missing or not JSON, or a landmark is not ``[x, y, z]`` or a list of them
+        with finite values.
     """
     path = paths.canonical_landmarks(subject)
     doc = read_json_artefact(
@@ -105,6 +118,13 @@ def acs_frames(
 
 def read_acs_frames(paths: StudyPaths, subject: str) -> tuple[FloatArray, FloatArray, FloatArray]:
     """A subject's three anatomical frames from its canonical landmarks.
+
+    Parameters
+    ----------
+    paths : StudyPaths
+        The study's input and output paths (:mod:`kneepipe.paths`).
+    subject : str
+        Subject id.
 
     Returns
     -------
@@ -188,6 +208,16 @@ class RegisteredPoseFile(Artefact):
 def read_registered_pose_file(path: Path) -> RegisteredPoseFile:
     """Read and validate a whole ``register/<s>/<pose>.json``.
 
+    Parameters
+    ----------
+    path : Path
+        ``register/<s>/<pose>.json``.
+
+    Returns
+    -------
+    RegisteredPoseFile
+        The validated, read-only document.
+
     Raises
     ------
     InputError
@@ -197,7 +227,25 @@ def read_registered_pose_file(path: Path) -> RegisteredPoseFile:
 
 
 def write_registered_pose(path: Path, doc: RegisteredPoseFile | Mapping[str, Any]) -> Path:
-    """Validate and atomically write a ``register/<s>/<pose>.json``."""
+    """Validate and atomically write a ``register/<s>/<pose>.json``.
+
+    Parameters
+    ----------
+    path : Path
+        ``register/<s>/<pose>.json``.
+    doc : RegisteredPoseFile or mapping
+        The typed document, or the one the register stage built (numpy arrays allowed).
+
+    Returns
+    -------
+    Path
+        ``path``.
+
+    Raises
+    ------
+    ValueError
+        The document does not match the schema (nothing is written).
+    """
     return write_artefact(RegisteredPoseFile, path, doc)
 
 
@@ -231,6 +279,12 @@ def read_registered_pose(
         ``register/<s>/<pose>.json``.
     bones : sequence of str
         The bones the caller needs.
+
+    Returns
+    -------
+    RegisteredPose
+        ``T_world_bone`` (4, 4) per bone asked for (bone mesh frame -> EOS world, mm) and the
+        flagged ones among them.
 
     Raises
     ------

@@ -33,6 +33,16 @@ _OUTPUT_ERRNOS = {
 def make_output_folder(folder: str | Path) -> Path:
     """Create a study's output folder (and parents) and check that files can be written in it.
 
+    Parameters
+    ----------
+    folder : str or Path
+        The output folder.
+
+    Returns
+    -------
+    Path
+        ``folder``.
+
     Raises
     ------
     OutputError
@@ -57,6 +67,23 @@ def atomic_path(dest: str | Path, suffix: str | None = None) -> Iterator[Path]:
 
     Use this for writers that insist on a file name (matplotlib, trimesh exporters). The
     temporary name keeps ``dest``'s suffix (or ``suffix``) so format detection by extension works.
+
+    Parameters
+    ----------
+    dest : str or Path
+        The final file; its folder is created if needed.
+    suffix : str, optional
+        Suffix of the temporary name (default: ``dest``'s).
+
+    Yields
+    ------
+    Path
+        The temporary path to write; it is removed if the block raises.
+
+    Raises
+    ------
+    OutputError
+        The folder or the file cannot be written (with the fix).
     """
     dest = Path(dest)
     sfx = dest.suffix if suffix is None else suffix
@@ -88,7 +115,29 @@ def atomic_path(dest: str | Path, suffix: str | None = None) -> Iterator[Path]:
 
 @contextlib.contextmanager
 def atomic_open(dest: str | Path, mode: str = "w", encoding: str | None = "utf-8") -> Iterator[IO]:
-    """Open a temporary file for writing; it replaces ``dest`` only if the block succeeds."""
+    """Open a temporary file for writing; it replaces ``dest`` only if the block succeeds.
+
+    Parameters
+    ----------
+    dest : str or Path
+        The final file.
+    mode : str
+        ``"w"`` (text, ``newline=""``) or ``"wb"``.
+    encoding : str or None
+        Text encoding (ignored in binary mode).
+
+    Yields
+    ------
+    file object
+        The open temporary file.
+
+    Raises
+    ------
+    ValueError
+        ``mode`` reads or appends.
+    OutputError
+        The file cannot be written.
+    """
     if "r" in mode or "a" in mode:
         raise ValueError("atomic_open is for writing only (mode 'w' or 'wb')")
     with atomic_path(dest) as tmp:
@@ -100,14 +149,40 @@ def atomic_open(dest: str | Path, mode: str = "w", encoding: str | None = "utf-8
 
 
 def write_text(dest: str | Path, text: str) -> Path:
-    """Write text atomically; returns ``dest``."""
+    """Write text atomically; returns ``dest``.
+
+    Parameters
+    ----------
+    dest : str or Path
+        The file.
+    text : str
+        Its content (UTF-8).
+
+    Returns
+    -------
+    Path
+        ``dest``.
+    """
     with atomic_open(dest, "w") as fh:
         fh.write(text)
     return Path(dest)
 
 
 def write_bytes(dest: str | Path, data: bytes) -> Path:
-    """Write bytes atomically; returns ``dest``."""
+    """Write bytes atomically; returns ``dest``.
+
+    Parameters
+    ----------
+    dest : str or Path
+        The file.
+    data : bytes
+        Its content.
+
+    Returns
+    -------
+    Path
+        ``dest``.
+    """
     with atomic_open(dest, "wb") as fh:
         fh.write(data)
     return Path(dest)
@@ -124,17 +199,61 @@ def _json_default(obj: Any) -> Any:
 
 
 def dumps_json(obj: Any) -> str:
-    """Deterministic JSON text (sorted keys off: callers order dicts; NaN rejected)."""
+    """Deterministic JSON text (sorted keys off: callers order dicts; NaN rejected).
+
+    Parameters
+    ----------
+    obj : object
+        JSON-ready data; numpy arrays become lists, numpy scalars numbers and paths strings.
+
+    Returns
+    -------
+    str
+        Indented (2 spaces) JSON text ending in a newline.
+
+    Raises
+    ------
+    ValueError
+        ``obj`` holds NaN or infinity.
+    """
     return json.dumps(obj, indent=2, default=_json_default, allow_nan=False) + "\n"
 
 
 def write_json(dest: str | Path, obj: Any) -> Path:
-    """Write ``obj`` as pretty JSON atomically (numpy arrays become lists)."""
+    """Write ``obj`` as pretty JSON atomically (numpy arrays become lists).
+
+    Parameters
+    ----------
+    dest : str or Path
+        The file.
+    obj : object
+        JSON-ready data (:func:`dumps_json`).
+
+    Returns
+    -------
+    Path
+        ``dest``.
+    """
     return write_text(dest, dumps_json(obj))
 
 
 def write_csv(dest: str | Path, frame: Any, **kwargs: Any) -> Path:
-    """Write a pandas DataFrame as CSV atomically (``index=False`` unless given)."""
+    """Write a pandas DataFrame as CSV atomically (``index=False`` unless given).
+
+    Parameters
+    ----------
+    dest : str or Path
+        The file.
+    frame : pandas.DataFrame
+        The table.
+    **kwargs
+        Passed to ``DataFrame.to_csv`` (``lineterminator`` defaults to ``"\\n"``).
+
+    Returns
+    -------
+    Path
+        ``dest``.
+    """
     kwargs.setdefault("index", False)
     kwargs.setdefault("lineterminator", "\n")
     with atomic_open(dest, "w") as fh:
@@ -177,6 +296,11 @@ def write_figure(
         ``"png"``, ``"svg"`` or ``"pdf"``.
     **savefig_kw
         Passed to ``Figure.savefig`` (e.g. ``dpi``).
+
+    Returns
+    -------
+    Path
+        ``dest``.
     """
     import matplotlib as mpl
 

@@ -42,12 +42,48 @@ class CanonicalOutlines(Artefact):
 
 
 def read_canonical_outlines(path: Path, subject: str | None = None) -> CanonicalOutlines:
-    """Read and validate an ``outlines.json`` (InputError naming the field and the fix)."""
+    """Read and validate an ``outlines.json`` (InputError naming the field and the fix).
+
+    Parameters
+    ----------
+    path : Path
+        ``import/<s>/outlines.json``.
+    subject : str, optional
+        Subject id, named in the fix.
+
+    Returns
+    -------
+    CanonicalOutlines
+        The validated, read-only document (outlines in detector mm at the isocentre, ``(u, v)``).
+
+    Raises
+    ------
+    InputError
+        Missing, not JSON, or a field that does not match the schema.
+    """
     who = f" --subject {subject}" if subject else ""
     return read_artefact(CanonicalOutlines, path, f"re-run `kneepipe import --force{who}`",
                          f"run `kneepipe import{who}` first")
 
 
 def write_canonical_outlines(path: Path, doc: CanonicalOutlines | Mapping[str, Any]) -> Path:
-    """Validate and atomically write an ``outlines.json``."""
+    """Validate and atomically write an ``outlines.json``.
+
+    Parameters
+    ----------
+    path : Path
+        ``import/<s>/outlines.json``.
+    doc : CanonicalOutlines or mapping
+        The typed document, or the one the import stage built.
+
+    Returns
+    -------
+    Path
+        ``path``.
+
+    Raises
+    ------
+    ValueError
+        The document does not match the schema (nothing is written).
+    """
     return write_artefact(CanonicalOutlines, path, doc)

@@ -43,7 +43,13 @@ ALLOWED_KEYWORDS = ("PixelSpacing", "ImagerPixelSpacing", "DistanceSourceToIsoce
 
 
 def has_pydicom() -> bool:
-    """True when the optional pydicom dependency is installed."""
+    """True when the optional pydicom dependency is installed.
+
+    Returns
+    -------
+    bool
+        Whether ``import pydicom`` succeeds.
+    """
     try:
         import pydicom  # noqa: F401
     except ImportError:
@@ -276,6 +282,11 @@ def write_eos_dicom(
         ``RescaleSlope`` / ``RescaleIntercept``: what a stored value means.
     description : str
         ``SeriesDescription``. No patient attribute is written.
+
+    Returns
+    -------
+    Path
+        ``path``.
 
     Raises
     ------

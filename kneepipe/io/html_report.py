@@ -40,18 +40,53 @@ dt { font-weight: bold; }
 
 
 def png_data_uri(data: bytes) -> str:
-    """A PNG as a ``data:`` URI."""
+    """A PNG as a ``data:`` URI.
+
+    Parameters
+    ----------
+    data : bytes
+        The PNG file's bytes.
+
+    Returns
+    -------
+    str
+        ``"data:image/png;base64,..."``.
+    """
     return "data:image/png;base64," + base64.b64encode(data).decode("ascii")
 
 
 def jpeg_data_uri(data: bytes) -> str:
-    """A JPEG as a ``data:`` URI."""
+    """A JPEG as a ``data:`` URI.
+
+    Parameters
+    ----------
+    data : bytes
+        The JPEG file's bytes.
+
+    Returns
+    -------
+    str
+        ``"data:image/jpeg;base64,..."``.
+    """
     return "data:image/jpeg;base64," + base64.b64encode(data).decode("ascii")
 
 
 def thumbnail_jpeg(path: Path, width: int = THUMB_PX) -> bytes:
     """The picture at ``path`` scaled to ``width`` pixels (aspect kept), as JPEG bytes (about
-    10 kB: a 100-subject report stays near 10 MB)."""
+    10 kB: a 100-subject report stays near 10 MB).
+
+    Parameters
+    ----------
+    path : Path
+        A picture PIL can open (PNG of a QC overlay or trochlea picture).
+    width : int
+        Width of the thumbnail (pixels).
+
+    Returns
+    -------
+    bytes
+        JPEG (quality 80) of the RGB picture resized with Lanczos.
+    """
     from PIL import Image
 
     with Image.open(path) as im:
@@ -118,6 +153,11 @@ def write_html_report(
         its file relative to ``dest``).
     provenance : mapping str -> str
         What made the report (version, config, config hash, numerics, ...).
+
+    Returns
+    -------
+    Path
+        ``dest``.
     """
     from .atomic import write_text
 

@@ -389,6 +389,22 @@ def read_landmarks(path: str | Path) -> Landmarks:
 
     See :func:`read_landmark_file` (same parameters and errors) and the module docstring for the
     formats.
+
+    Parameters
+    ----------
+    path : str or Path
+        ``.json``, ``.csv``, ``.fcsv`` or ``.mrk.json`` (module docstring).
+
+    Returns
+    -------
+    Landmarks
+        bone -> landmark name -> (3,) float, mesh frame (RAS for Slicer files), mm; patches
+        averaged.
+
+    Raises
+    ------
+    InputError
+        As :func:`read_landmark_file`.
     """
     return read_landmark_file(path)[0]
 

@@ -57,7 +57,18 @@ class StudyLocked(KneepipeError):
 
 
 def lock_path(output: Path) -> Path:
-    """The lock file of a study (``<output>/.kneepipe/lock``)."""
+    """The lock file of a study (``<output>/.kneepipe/lock``).
+
+    Parameters
+    ----------
+    output : Path
+        The study's output folder.
+
+    Returns
+    -------
+    Path
+        ``<output>/.kneepipe/lock``.
+    """
     return Path(output) / ".kneepipe" / LOCK_NAME
 
 
@@ -86,6 +97,16 @@ def _holder_words(text: str) -> str:
 @contextlib.contextmanager
 def study_lock(output: Path) -> Iterator[Path]:
     """Hold the study lock of ``output`` for the duration of the block (module docstring).
+
+    Parameters
+    ----------
+    output : Path
+        The study's output folder.
+
+    Yields
+    ------
+    Path
+        The lock file (it holds the pid, host, start time and command of this run).
 
     Raises
     ------

@@ -316,7 +316,25 @@ def units_check(diagonal: float, *, bone: str | None, source: str | Path | None 
 
 def read_canonical_surface(path: Path, bone: str) -> Surface:
     """A canonical mesh written by ``kneepipe import`` (``import/<s>/<bone>.ply``) as a
-    :class:`~kneepipe.geometry.mesh.Surface` (its own mesh frame, mm)."""
+    :class:`~kneepipe.geometry.mesh.Surface` (its own mesh frame, mm).
+
+    Parameters
+    ----------
+    path : Path
+        ``import/<s>/<bone>.ply``.
+    bone : str
+        ``femur``, ``tibia`` or ``patella`` (named in errors).
+
+    Returns
+    -------
+    Surface
+        Vertices (n, 3) float (mm) and faces (m, 3) int64, as written (not processed).
+
+    Raises
+    ------
+    InputError
+        The file is missing or cannot be read.
+    """
     if not path.is_file():
         raise InputError(path, f"canonical {bone} mesh is missing", "run `kneepipe import` first")
     try:
@@ -439,6 +457,20 @@ def decimated(mesh: trimesh.Trimesh, max_faces: int) -> tuple[trimesh.Trimesh, s
     Quadric-error decimation (``trimesh.Trimesh.simplify_quadric_decimation``, the
     fast-simplification library). A result that is no longer watertight when the input was, or
     that lost more than 0.5 % of the volume, is not used (the note says so).
+
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh
+        The mesh (mm).
+    max_faces : int
+        Face budget; 0 or less keeps the mesh.
+
+    Returns
+    -------
+    mesh : trimesh.Trimesh
+        The decimated mesh, or ``mesh`` itself when it is within budget or decimation is refused.
+    note : str or None
+        What was done (``import_report.json``); None when the mesh was within budget.
     """
     n = len(mesh.faces)
     if max_faces <= 0 or n <= max_faces:

@@ -63,7 +63,18 @@ class CalibratedModels(Artefact):
 
 
 def models_fix(subject: str | None = None) -> str:
-    """What recreates a subject's models.json."""
+    """What recreates a subject's models.json.
+
+    Parameters
+    ----------
+    subject : str, optional
+        Subject id; None: the command without ``--subject``.
+
+    Returns
+    -------
+    str
+        E.g. ``"re-run `kneepipe calibrate --force --subject S01`"``.
+    """
     who = f" --subject {subject}" if subject else ""
     return f"re-run `kneepipe calibrate --force{who}`"
 
@@ -83,6 +94,11 @@ def read_models_file(path: Path, subject: str | None = None) -> CalibratedModels
     subject : str, optional
         Named in the fix.
 
+    Returns
+    -------
+    CalibratedModels
+        The validated, read-only document (model parameters in the femur mesh frame, mm and deg).
+
     Raises
     ------
     InputError
@@ -92,5 +108,23 @@ def read_models_file(path: Path, subject: str | None = None) -> CalibratedModels
 
 
 def write_models_file(path: Path, models: CalibratedModels | Mapping[str, Any]) -> Path:
-    """Validate and atomically write a ``models.json``."""
+    """Validate and atomically write a ``models.json``.
+
+    Parameters
+    ----------
+    path : Path
+        ``calibrate/<s>/models.json``.
+    models : CalibratedModels or mapping
+        The typed document, or the one the calibrate stage built.
+
+    Returns
+    -------
+    Path
+        ``path``.
+
+    Raises
+    ------
+    ValueError
+        The document does not match the schema (nothing is written).
+    """
     return write_artefact(CalibratedModels, path, models)

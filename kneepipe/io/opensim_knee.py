@@ -41,6 +41,11 @@ def read_knee_translation_splines(
     joint : str
         The CustomJoint name.
 
+    Returns
+    -------
+    dict of str to (list of float, list of float)
+        ``"tx"`` and ``"ty"`` -> (knee angle knots in rad, tibia translation in m).
+
     Raises
     ------
     InputError

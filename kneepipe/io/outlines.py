@@ -279,7 +279,18 @@ def resample_polyline(points_mm: NDArray, spacing_mm: float, *, closed: bool
 
 
 def mask_sidecar_path(mask_path: str | Path) -> Path:
-    """``<view>_<bone>.mask.json`` beside a mask image ``<view>_<bone>.png|.tif|.tiff``."""
+    """``<view>_<bone>.mask.json`` beside a mask image ``<view>_<bone>.png|.tif|.tiff``.
+
+    Parameters
+    ----------
+    mask_path : str or Path
+        The mask image.
+
+    Returns
+    -------
+    Path
+        The sidecar's path (it may not exist).
+    """
     mask_path = Path(mask_path)
     return mask_path.with_name(mask_path.stem + ".mask.json")
 

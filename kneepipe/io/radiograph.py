@@ -79,6 +79,12 @@ def read_radiograph(path: str | Path, grid: str | Path | None = None) -> Radiogr
         (:meth:`kneepipe.paths.SubjectInputs.eos_radiograph_grid`; default the file of that
         name beside ``path``). A missing file means no sidecar.
 
+    Returns
+    -------
+    Radiograph
+        Rescaled image (rows, cols) float, row 0 at the top, its pitch at the isocentre plane
+        (mm) and the pixel of the detector origin ``u = v = 0``.
+
     Raises
     ------
     InputError

@@ -40,7 +40,29 @@ SUMMARY_COLUMNS = (
 
 
 def write_summary(cfg: StudyConfig, paths: StudyPaths, subjects: list[str] | None = None) -> Path:
-    """Rewrite ``register/summary.csv``: one row per subject, pose and bone (flags included)."""
+    """Rewrite ``register/summary.csv``: one row per subject, pose and bone (flags included).
+
+    Parameters
+    ----------
+    cfg : StudyConfig
+        The validated study config.
+    paths : StudyPaths
+        The study's input and output paths (:mod:`kneepipe.paths`).
+    subjects : list of str, optional
+        Subjects to list (default: every folder under ``register/``); poses without a register
+        file are skipped.
+
+    Returns
+    -------
+    Path
+        ``register/summary.csv`` (columns ``SUMMARY_COLUMNS``; RMS in mm, uncertainty in mm and
+        deg).
+
+    Raises
+    ------
+    InputError
+        A register file does not match its schema.
+    """
     root = paths.output / "register"
     if subjects is None:
         subjects = sorted(p.name for p in root.iterdir() if p.is_dir()) if root.is_dir() else []

@@ -61,14 +61,50 @@ class PredictionChecks(Artefact):
 
 
 def read_prediction_checks(path: Path, subject: str | None = None) -> PredictionChecks:
-    """Read and validate a ``checks.json`` (InputError naming the field and the fix)."""
+    """Read and validate a ``checks.json`` (InputError naming the field and the fix).
+
+    Parameters
+    ----------
+    path : Path
+        ``predict/<s>/checks.json``.
+    subject : str, optional
+        Named in the fix.
+
+    Returns
+    -------
+    PredictionChecks
+        The validated, read-only document.
+
+    Raises
+    ------
+    InputError
+        Missing, not JSON, or a field that does not match the schema.
+    """
     who = f" --subject {subject}" if subject else ""
     return read_artefact(PredictionChecks, path, f"re-run `kneepipe predict --force{who}`",
                          f"run `kneepipe predict{who}`")
 
 
 def write_prediction_checks(path: Path, checks: PredictionChecks | Mapping[str, Any]) -> Path:
-    """Validate and atomically write a ``checks.json``."""
+    """Validate and atomically write a ``checks.json``.
+
+    Parameters
+    ----------
+    path : Path
+        ``predict/<s>/checks.json``.
+    checks : PredictionChecks or mapping
+        The typed document, or the one the predict stage built.
+
+    Returns
+    -------
+    Path
+        ``path``.
+
+    Raises
+    ------
+    ValueError
+        The document does not match the schema (a bug in the caller: nothing is written).
+    """
     return write_artefact(PredictionChecks, path, checks)
 
 
@@ -124,12 +160,48 @@ class EvaluationMeta(Artefact):
 
 
 def read_evaluation_meta(path: Path, fix: str) -> EvaluationMeta:
-    """Read and validate an ``evaluate/meta.json``; ``fix`` is what recreates it."""
+    """Read and validate an ``evaluate/meta.json``; ``fix`` is what recreates it.
+
+    Parameters
+    ----------
+    path : Path
+        ``evaluate/meta.json``.
+    fix : str
+        E.g. ``"re-run `kneepipe evaluate --force`"``.
+
+    Returns
+    -------
+    EvaluationMeta
+        The validated, read-only document.
+
+    Raises
+    ------
+    InputError
+        Missing, not JSON, or a field that does not match the schema.
+    """
     return read_artefact(EvaluationMeta, path, fix)
 
 
 def write_evaluation_meta(path: Path, meta: EvaluationMeta | Mapping[str, Any]) -> Path:
-    """Validate and atomically write an ``evaluate/meta.json``."""
+    """Validate and atomically write an ``evaluate/meta.json``.
+
+    Parameters
+    ----------
+    path : Path
+        ``evaluate/meta.json``.
+    meta : EvaluationMeta or mapping
+        The typed document, or the one the evaluate stage built.
+
+    Returns
+    -------
+    Path
+        ``path``.
+
+    Raises
+    ------
+    ValueError
+        The document does not match the schema (a bug in the caller: nothing is written).
+    """
     return write_artefact(EvaluationMeta, path, meta)
 
 
@@ -145,14 +217,48 @@ class ExcludedSubjects(Artefact):
 
 
 def read_excluded_subjects(path: Path) -> dict[str, str]:
-    """Subject -> reason of ``excluded_subjects.json`` (empty when the file is absent)."""
+    """Subject -> reason of ``excluded_subjects.json`` (empty when the file is absent).
+
+    Parameters
+    ----------
+    path : Path
+        ``<output>/excluded_subjects.json``.
+
+    Returns
+    -------
+    dict of str to str
+        Subject -> reason.
+
+    Raises
+    ------
+    InputError
+        The file exists but is not JSON or does not match the schema.
+    """
     if not Path(path).is_file():
         return {}
     return dict(read_artefact(ExcludedSubjects, path, "re-run `kneepipe run`").excluded)
 
 
 def write_excluded_subjects(path: Path, excluded: Mapping[str, str]) -> Path:
-    """Validate and atomically write ``excluded_subjects.json``."""
+    """Validate and atomically write ``excluded_subjects.json``.
+
+    Parameters
+    ----------
+    path : Path
+        ``<output>/excluded_subjects.json``.
+    excluded : mapping of str to str
+        Subject -> reason.
+
+    Returns
+    -------
+    Path
+        ``path``.
+
+    Raises
+    ------
+    ValueError
+        The document does not match the schema (a bug in the caller: nothing is written).
+    """
     return write_artefact(ExcludedSubjects, path, {"excluded": dict(excluded)})
 
 
@@ -170,6 +276,18 @@ class ImportSide(Artefact):
 
 def read_import_side(path: Path, subject: str | None = None) -> str:
     """The knee's side as import recorded it (``right`` when there is no report).
+
+    Parameters
+    ----------
+    path : Path
+        ``import/<s>/import_report.json``.
+    subject : str, optional
+        Named in the fix.
+
+    Returns
+    -------
+    str
+        ``"right"`` or ``"left"``.
 
     Raises
     ------

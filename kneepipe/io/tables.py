@@ -150,6 +150,12 @@ def read_stage_table(path: Path, fix: str) -> pd.DataFrame:
     fix : str
         What recreates it.
 
+    Returns
+    -------
+    pandas.DataFrame
+        Columns :data:`COLUMNS` (``subject, source, pose, tf_flexion_deg, measure, value``;
+        values in mm or deg by measure).
+
     Raises
     ------
     InputError
@@ -178,6 +184,18 @@ def _read_csv(path: Path, fix: str) -> pd.DataFrame:
 
 def write_table(path: Path, frame: pd.DataFrame) -> Path:
     """Atomically write a tidy kinematics or curves table; returns ``path``.
+
+    Parameters
+    ----------
+    path : Path
+        ``predict/<s>/kinematics.csv``, ``curves.csv`` or a study table.
+    frame : pandas.DataFrame
+        Columns :data:`COLUMNS` in that order (values in mm or deg by measure).
+
+    Returns
+    -------
+    Path
+        ``path``.
 
     Raises
     ------

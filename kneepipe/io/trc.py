@@ -170,10 +170,21 @@ def read_trc(path: str | Path) -> MarkerTrial:
 def read_opensim_table(path: str | Path):
     """Read an OpenSim .mot/.sto table into a pandas DataFrame (columns as in the file).
 
+    Parameters
+    ----------
+    path : str or Path
+        A tab-separated ``.mot`` or ``.sto`` file.
+
+    Returns
+    -------
+    pandas.DataFrame
+        One float column per file column (names stripped), one row per non-blank data line;
+        units as in the file (OpenSim: deg or rad per ``inDegrees``, m).
+
     Raises
     ------
     InputError
-        No ``endheader`` line, or a non-numeric table.
+        Unreadable file, no ``endheader`` line, or a non-numeric table.
     """
     import pandas as pd
 

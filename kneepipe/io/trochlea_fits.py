@@ -81,7 +81,18 @@ class TrochleaFits(Artefact):
 
 
 def trochlea_fix(subject: str | None = None) -> str:
-    """What recreates a subject's fits.json."""
+    """What recreates a subject's fits.json.
+
+    Parameters
+    ----------
+    subject : str, optional
+        Subject id; None: the command without ``--subject``.
+
+    Returns
+    -------
+    str
+        E.g. ``"re-run `kneepipe trochlea --force --subject S01`"``.
+    """
     who = f" --subject {subject}" if subject else ""
     return f"re-run `kneepipe trochlea --force{who}`"
 
@@ -101,6 +112,11 @@ def read_trochlea_fits(path: Path, subject: str | None = None) -> TrochleaFits:
     subject : str, optional
         Named in the fix.
 
+    Returns
+    -------
+    TrochleaFits
+        The validated, read-only document (femur mesh frame, mm).
+
     Raises
     ------
     InputError
@@ -110,5 +126,23 @@ def read_trochlea_fits(path: Path, subject: str | None = None) -> TrochleaFits:
 
 
 def write_trochlea_fits(path: Path, fits: TrochleaFits | Mapping[str, Any]) -> Path:
-    """Validate and atomically write a ``fits.json`` (numpy arrays allowed in a mapping)."""
+    """Validate and atomically write a ``fits.json`` (numpy arrays allowed in a mapping).
+
+    Parameters
+    ----------
+    path : Path
+        ``trochlea/<s>/fits.json``.
+    fits : TrochleaFits or mapping
+        The typed document, or the one the trochlea stage built.
+
+    Returns
+    -------
+    Path
+        ``path``.
+
+    Raises
+    ------
+    ValueError
+        The document does not match the schema (a bug in the caller: nothing is written).
+    """
     return write_artefact(TrochleaFits, path, fits)

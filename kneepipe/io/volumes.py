@@ -227,7 +227,19 @@ def surface_from_labels(
 
 
 def volume_info(volume: LabelVolume) -> dict[str, Any]:
-    """JSON-able description of a volume for the import report."""
+    """JSON-able description of a volume for the import report.
+
+    Parameters
+    ----------
+    volume : LabelVolume
+        The label volume read for the import.
+
+    Returns
+    -------
+    dict
+        ``source``, ``frame``, ``shape`` (voxels), ``voxel_size_mm``, ``T_mm_index`` (4x4
+        nested list: voxel index -> mm), ``labels_present``, ``segments`` and ``notes``.
+    """
     return {"source": volume.source, "frame": volume.frame, "shape": list(volume.labels.shape),
             "voxel_size_mm": [float(x) for x in volume.voxel_size_mm],
             "T_mm_index": volume.T_mm_index.tolist(), "labels_present": volume.present_labels(),
