@@ -816,7 +816,22 @@ def export(
 
 
 def missing_inputs(cfg: Any, subjects: list[str]) -> list[str]:
-    """Every required input file that a subject lacks, with its folder and the fix."""
+    """Every required input file that a subject lacks, with its folder and the fix.
+
+    Parameters
+    ----------
+    cfg : StudyConfig
+        The validated study config.
+    subjects : list of str
+        Subject ids to check.
+
+    Returns
+    -------
+    list of str
+        One message per missing mesh (when there is no label volume either) or outline of an
+        active pose, with a did-you-mean when a close name exists; an unusable subject folder
+        gives its error's text instead. Empty when nothing is missing.
+    """
     from .config import BONES, VIEWS
     from .errors import InputError
     from .paths import OUTLINE_SUFFIXES, StudyPaths

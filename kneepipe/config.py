@@ -298,7 +298,19 @@ _PLAIN_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*")
 
 
 def is_plain_id(name: str) -> bool:
-    """A subject id that is safe as one path component (see ``subjects.ids``)."""
+    """A subject id that is safe as one path component (see ``subjects.ids``).
+
+    Parameters
+    ----------
+    name : str
+        A subject id.
+
+    Returns
+    -------
+    bool
+        True when it starts with a letter or digit, holds only letters, digits, ``.``, ``_`` and
+        ``-``, has no ``..`` and is at most ``MAX_ID_LENGTH`` characters.
+    """
     return bool(_PLAIN_ID.fullmatch(name)) and len(name) <= MAX_ID_LENGTH and ".." not in name
 
 
@@ -908,7 +920,26 @@ def _check_files(
 
 
 def load_config(path: str | Path, check_files: bool = True) -> StudyConfig:
-    """Read and validate a study.yaml; raise ConfigError with every problem found."""
+    """Read and validate a study.yaml; raise ConfigError with every problem found.
+
+    Parameters
+    ----------
+    path : str or Path
+        The study.yaml (relative paths in it resolve against its folder).
+    check_files : bool
+        Also check that folders exist (subject folders, output not inside inputs).
+
+    Returns
+    -------
+    StudyConfig
+        The validated study (read-only).
+
+    Raises
+    ------
+    ConfigError
+        The file is missing, not UTF-8, not valid YAML, has a key twice in one mapping, or
+        does not match the schema (``problems`` lists every problem).
+    """
     path = Path(path)
     if not path.is_file():
         raise ConfigError(path, [f"{path}: file not found"])
@@ -960,7 +991,18 @@ def _load_yaml_checking_duplicates(text: str) -> tuple[Any, list[tuple[str, int,
 
 
 def config_hash(cfg: StudyConfig) -> str:
-    """SHA-256 of the whole validated config (recorded in manifest.json)."""
+    """SHA-256 of the whole validated config (recorded in manifest.json).
+
+    Parameters
+    ----------
+    cfg : StudyConfig
+        The validated study config.
+
+    Returns
+    -------
+    str
+        Hex SHA-256 of its key-sorted JSON.
+    """
     return hashlib.sha256(
         json.dumps(_jsonable(cfg), sort_keys=True, default=str).encode()
     ).hexdigest()
@@ -995,7 +1037,13 @@ def schema_reference() -> list[tuple[str, str, str]]:
 
 
 def reference_markdown() -> str:
-    """The study.yaml reference as Markdown (docs/config.md is this text; a test keeps it so)."""
+    """The study.yaml reference as Markdown (docs/config.md is this text; a test keeps it so).
+
+    Returns
+    -------
+    str
+        The page: intro and one table row per key (key, default, meaning).
+    """
     lines = [
         "# study.yaml reference",
         "",

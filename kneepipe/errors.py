@@ -101,7 +101,20 @@ _OUTPUT_ERRNO = {
 
 
 def output_error(path: str | Path, exc: OSError) -> OutputError:
-    """An :class:`OutputError` for an ``OSError`` raised while writing ``path``."""
+    """An :class:`OutputError` for an ``OSError`` raised while writing ``path``.
+
+    Parameters
+    ----------
+    path : str or Path
+        The file or folder being written.
+    exc : OSError
+        The error; its errno picks the explanation and the fix.
+
+    Returns
+    -------
+    OutputError
+        ``"<path>: cannot write (<what>) -> <fix>"`` (not raised here).
+    """
     import errno
 
     name = errno.errorcode.get(exc.errno or 0, "")

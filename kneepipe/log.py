@@ -15,7 +15,18 @@ LOGGER_NAME = "kneepipe"
 
 
 def get_logger(name: str | None = None) -> logging.Logger:
-    """The package logger, or a child of it (``get_logger("register")``)."""
+    """The package logger, or a child of it (``get_logger("register")``).
+
+    Parameters
+    ----------
+    name : str, optional
+        Child name; None or empty: the package logger.
+
+    Returns
+    -------
+    logging.Logger
+        ``kneepipe`` or ``kneepipe.<name>``.
+    """
     return logging.getLogger(LOGGER_NAME if not name else f"{LOGGER_NAME}.{name}")
 
 
@@ -28,6 +39,11 @@ def setup_logging(verbosity: int = 0, log_file: str | Path | None = None) -> log
         -1 quiet (warnings and errors), 0 normal (info), 1 verbose (debug).
     log_file : path, optional
         Also write every record (debug and up) to this file.
+
+    Returns
+    -------
+    logging.Logger
+        The package logger (its previous handlers removed).
     """
     logger = get_logger()
     logger.handlers.clear()
@@ -53,5 +69,16 @@ def _log_warning(message, category, filename, lineno, file=None, line=None) -> N
 
 
 def progress_enabled(quiet: bool) -> bool:
-    """Show progress bars only on an interactive terminal and when not quiet."""
+    """Show progress bars only on an interactive terminal and when not quiet.
+
+    Parameters
+    ----------
+    quiet : bool
+        The ``--quiet`` flag.
+
+    Returns
+    -------
+    bool
+        Whether to show progress bars.
+    """
     return not quiet and sys.stderr.isatty()

@@ -68,7 +68,20 @@ def _numpy_targets() -> str:
 
 
 def pinnable(machine: str | None = None, flags: set[str] | None = None) -> bool:
-    """True on an x86-64 CPU with AVX2 and FMA (the pinned kernels run there)."""
+    """True on an x86-64 CPU with AVX2 and FMA (the pinned kernels run there).
+
+    Parameters
+    ----------
+    machine : str, optional
+        ``platform.machine()`` value (default: this machine's).
+    flags : set of str, optional
+        CPU flags (default: this CPU's).
+
+    Returns
+    -------
+    bool
+        Whether the pinned kernels can run.
+    """
     machine = platform.machine() if machine is None else machine
     if machine.lower() not in ("x86_64", "amd64"):
         return False

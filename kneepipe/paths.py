@@ -66,6 +66,24 @@ def find_named_file(
     something that is not the bone (:data:`NOT_BONE_WORDS`, e.g. ``femur_cartilage.stl``). An
     exact name wins over prefixed ones; between the suffixes, the order of ``suffixes``.
 
+    Parameters
+    ----------
+    folder : Path
+        The folder to look in (a missing folder gives None).
+    stem : str
+        The name without suffix, e.g. ``"femur"``.
+    suffixes : tuple of str
+        Accepted suffixes in order of preference, e.g. ``(".stl", ".ply")``.
+    what : str
+        What the file is, for the error.
+    prefixed : bool
+        Also accept names that continue after the stem.
+
+    Returns
+    -------
+    Path or None
+        The file, or None when none matches.
+
     Raises
     ------
     InputError
@@ -105,7 +123,24 @@ def close_names(
     folder: Path, stem: str, suffixes: tuple[str, ...], taken: Iterable[str] = ()
 ) -> list[str]:
     """Names of files in ``folder`` with one of ``suffixes`` whose stem is close to ``stem``
-    (leaving out stems in ``taken``: files that are already something else's)."""
+    (leaving out stems in ``taken``: files that are already something else's).
+
+    Parameters
+    ----------
+    folder : Path
+        The folder to look in (a missing folder gives an empty list).
+    stem : str
+        The expected name without suffix.
+    suffixes : tuple of str
+        Accepted suffixes.
+    taken : iterable of str
+        Stems to leave out.
+
+    Returns
+    -------
+    list of str
+        Up to three file names, closest first (``difflib`` ratio at least 0.6).
+    """
     import difflib
 
     if not folder.is_dir():
@@ -362,10 +397,38 @@ class StudyPaths:
 
 
 def evaluation_file(folder: Path, name: str) -> Path:
-    """``<folder>/<name>.csv`` for the evaluate stage's tables (rmse, mean_diff, ...)."""
+    """``<folder>/<name>.csv`` for the evaluate stage's tables (rmse, mean_diff, ...).
+
+    Parameters
+    ----------
+    folder : Path
+        The evaluate folder.
+    name : str
+        Table name.
+
+    Returns
+    -------
+    Path
+        ``<folder>/<name>.csv``.
+    """
     return Path(folder) / f"{name}.csv"
 
 
 def report_file(folder: Path, name: str, suffix: str) -> Path:
-    """``<folder>/<name>.<suffix>`` for report tables and figures."""
+    """``<folder>/<name>.<suffix>`` for report tables and figures.
+
+    Parameters
+    ----------
+    folder : Path
+        The report folder.
+    name : str
+        Table or figure name.
+    suffix : str
+        File suffix, with or without the dot.
+
+    Returns
+    -------
+    Path
+        ``<folder>/<name>.<suffix>``.
+    """
     return Path(folder) / f"{name}.{suffix.lstrip('.')}"

@@ -23,19 +23,43 @@ _queue: Any = None
 
 
 def listen(callback: Callable[[Event], None] | None) -> None:
-    """Send this process's events to ``callback`` (None: stop)."""
+    """Send this process's events to ``callback`` (None: stop).
+
+    Parameters
+    ----------
+    callback : callable or None
+        Called with each :data:`Event` ``(kind, stage, subject, detail, time)``.
+    """
     global _listener
     _listener = callback
 
 
 def use_queue(queue: Any) -> None:
-    """In a pool worker: send events to ``queue`` (a multiprocessing queue)."""
+    """In a pool worker: send events to ``queue`` (a multiprocessing queue).
+
+    Parameters
+    ----------
+    queue : multiprocessing queue
+        The queue the runner forwards to its listener.
+    """
     global _queue
     _queue = queue
 
 
 def emit(kind: str, stage: str, subject: str, detail: str = "") -> None:
-    """Announce an event; never raises (progress must not break a run)."""
+    """Announce an event; never raises (progress must not break a run).
+
+    Parameters
+    ----------
+    kind : str
+        ``"start"``, ``"detail"`` or ``"done"``.
+    stage : str
+        Stage name.
+    subject : str
+        Subject id.
+    detail : str
+        What the unit is doing, e.g. ``"EOS_0 femur"``.
+    """
     event: Event = (kind, stage, subject, detail, time.time())
     with contextlib.suppress(Exception):
         if _queue is not None:

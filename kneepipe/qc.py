@@ -51,7 +51,20 @@ class Finding:
 
 
 def register_findings(subject: str, pose: str, doc: Mapping) -> list[Finding]:
-    """The flags of one ``register/<subject>/<pose>.json`` document."""
+    """The flags of one ``register/<subject>/<pose>.json`` document.
+
+    Parameters
+    ----------
+    subject, pose : str
+        Where the document comes from.
+    doc : mapping
+        The register file's document (``bones``, and ``missing`` for bones not registered).
+
+    Returns
+    -------
+    list of Finding
+        One ``"flag"`` per flagged bone (its reasons joined) and per bone not registered.
+    """
     out = []
     for bone, entry in doc.get("bones", {}).items():
         if entry.get("flagged"):
@@ -63,7 +76,20 @@ def register_findings(subject: str, pose: str, doc: Mapping) -> list[Finding]:
 
 
 def calibrate_findings(subject: str, doc: Mapping) -> list[Finding]:
-    """The models one ``calibrate/<subject>/models.json`` leaves undefined."""
+    """The models one ``calibrate/<subject>/models.json`` leaves undefined.
+
+    Parameters
+    ----------
+    subject : str
+        Subject id.
+    doc : mapping
+        The models.json document.
+
+    Returns
+    -------
+    list of Finding
+        One ``"undefined"`` finding per model (``bone`` holds the model id; ``pose`` empty).
+    """
     return [
         Finding(subject, "", m, "calibrate", "undefined", f"model {m} undefined: {reason}")
         for m, reason in (doc.get("undefined") or {}).items()
@@ -72,7 +98,20 @@ def calibrate_findings(subject: str, doc: Mapping) -> list[Finding]:
 
 def predict_findings(subject: str, doc: Mapping) -> list[Finding]:
     """The implausible model predictions of one ``predict/<subject>/checks.json``: warnings
-    (a model's wrong prediction is part of its evaluation, so it stays in the statistics)."""
+    (a model's wrong prediction is part of its evaluation, so it stays in the statistics).
+
+    Parameters
+    ----------
+    subject : str
+        Subject id.
+    doc : mapping
+        The checks.json document.
+
+    Returns
+    -------
+    list of Finding
+        One ``"warning"`` per implausible prediction (``bone`` holds the model id).
+    """
     return [
         Finding(subject, str(f["pose"]), str(f["model"]), "predict", "warning", str(f["reason"]))
         for f in doc.get("implausible", [])
@@ -80,7 +119,20 @@ def predict_findings(subject: str, doc: Mapping) -> list[Finding]:
 
 
 def trochlea_findings(subject: str, doc: Mapping) -> list[Finding]:
-    """The warnings of one ``trochlea/<subject>/fits.json`` document."""
+    """The warnings of one ``trochlea/<subject>/fits.json`` document.
+
+    Parameters
+    ----------
+    subject : str
+        Subject id.
+    doc : mapping
+        The fits.json document.
+
+    Returns
+    -------
+    list of Finding
+        One ``"warning"`` per entry of its ``warnings`` (``pose`` and ``bone`` empty).
+    """
     warnings = doc.get("warnings", [])
     return [Finding(subject, "", "", "trochlea", "warning", str(w)) for w in warnings]
 
@@ -116,6 +168,14 @@ def decide(
         ``"calibration"`` or ``"evaluation"`` (study.yaml ``poses``).
     exclude_flagged : bool
         ``qc.exclude_flagged``.
+
+    Returns
+    -------
+    Exclusions
+        With ``exclude_flagged``: the subjects flagged at a calibration pose and the
+        subject-poses flagged at an evaluation pose (excluded, with reasons); always the
+        table of every finding with its action (columns :data:`QC_COLUMNS`, sorted by
+        subject, pose, bone, stage, reason).
     """
     findings = sorted(findings, key=lambda f: (f.subject, f.pose, f.bone, f.stage, f.reason))
     subjects: dict[str, str] = {}
@@ -149,7 +209,20 @@ def decide(
 
 
 def drop_excluded(data: pd.DataFrame, exclusions: Exclusions) -> pd.DataFrame:
-    """Rows of a tidy kinematics table left after the exclusions (every source)."""
+    """Rows of a tidy kinematics table left after the exclusions (every source).
+
+    Parameters
+    ----------
+    data : pandas.DataFrame
+        Tidy kinematics table (``subject, source, pose, tf_flexion_deg, measure, value``).
+    exclusions : Exclusions
+        As :func:`decide` returns.
+
+    Returns
+    -------
+    pandas.DataFrame
+        ``data`` without the excluded subjects' rows and the excluded subject-poses' rows.
+    """
     keep = ~data["subject"].isin(list(exclusions.subjects))
     if exclusions.poses:
         pairs = pd.MultiIndex.from_tuples(list(exclusions.poses), names=["subject", "pose"])

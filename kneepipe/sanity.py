@@ -187,6 +187,13 @@ def joint_centre_problems(
     condyles for the hip, the plateau for the ankle); see :data:`FEMUR_LENGTH_MM` and
     :data:`TIBIA_LENGTH_MM`.
 
+    Parameters
+    ----------
+    landmarks : mapping of str to mapping of str to (3,) float
+        bone -> landmark name -> point, bone mesh frame, mm.
+    meshes : mapping of str to mesh
+        bone -> mesh with ``vertices`` (n, 3) float, same frame, mm.
+
     Returns
     -------
     list of LandmarkProblem
@@ -215,7 +222,18 @@ def joint_centre_problems(
 
 
 def bone_dimensions_mm(vertices: ArrayLike) -> tuple[float, float]:
-    """(smallest width, largest dimension) of a bone, mm: the extents along its principal axes."""
+    """(smallest width, largest dimension) of a bone, mm: the extents along its principal axes.
+
+    Parameters
+    ----------
+    vertices : (n, 3) float
+        The bone's mesh vertices, mm.
+
+    Returns
+    -------
+    width_mm, length_mm : float
+        Smallest and largest extent along the principal axes (mm).
+    """
     V = np.asarray(vertices, dtype=float)
     d = V - V.mean(axis=0)
     _, vecs = np.linalg.eigh(d.T @ d)
@@ -224,7 +242,18 @@ def bone_dimensions_mm(vertices: ArrayLike) -> tuple[float, float]:
 
 
 def largest_chord_mm(points_uv: ArrayLike) -> float:
-    """Largest distance between two points of a 2-D point set (mm), from its convex hull."""
+    """Largest distance between two points of a 2-D point set (mm), from its convex hull.
+
+    Parameters
+    ----------
+    points_uv : (n, 2) float
+        Points, detector mm.
+
+    Returns
+    -------
+    float
+        The largest pairwise distance (mm); 0 for no point.
+    """
     from scipy.spatial import ConvexHull, QhullError
 
     P = np.asarray(points_uv, dtype=float)
@@ -251,6 +280,12 @@ def outline_extent_problem(
         The bone's mesh vertices, mm.
     bone : str
         For the message.
+
+    Returns
+    -------
+    str or None
+        The message when the outline's largest chord is outside
+        ``MIN_EXTENT_OF_WIDTH * width`` .. ``MAX_EXTENT_OF_LENGTH * length``; else None.
     """
     pts = np.vstack([np.asarray(p, dtype=float).reshape(-1, 2) for p in polylines_uv])
     chord = largest_chord_mm(pts)
@@ -272,6 +307,18 @@ def joint_end_heights(
 
     A closed outline gives both; an open one (a long bone traced near the knee) only the end
     away from its open ends (the polyline end points).
+
+    Parameters
+    ----------
+    polylines_uv : sequence of (n, 2) float
+        The traced polylines, detector mm.
+    closed : bool
+        Whether the outline is closed.
+
+    Returns
+    -------
+    lowest_v, highest_v : float or None
+        In mm; None for the end an open outline leaves open.
     """
     polys = [np.asarray(p, dtype=float).reshape(-1, 2) for p in polylines_uv]
     pts = np.vstack(polys)
@@ -283,7 +330,19 @@ def joint_end_heights(
 
 
 def height_overlap(a: Sequence[ArrayLike], b: Sequence[ArrayLike]) -> float:
-    """Shared ``v`` range of two outlines as a fraction of the shorter one's (0-1)."""
+    """Shared ``v`` range of two outlines as a fraction of the shorter one's (0-1).
+
+    Parameters
+    ----------
+    a, b : sequence of (n, 2) float
+        Each outline's polylines, detector mm.
+
+    Returns
+    -------
+    float
+        Shared ``v`` range over the shorter ``v`` range, clipped to 0-1; 0 when one range is
+        empty.
+    """
     va = np.concatenate([np.asarray(p, dtype=float).reshape(-1, 2)[:, 1] for p in a])
     vb = np.concatenate([np.asarray(p, dtype=float).reshape(-1, 2)[:, 1] for p in b])
     shared = min(va.max(), vb.max()) - max(va.min(), vb.min())
@@ -300,6 +359,13 @@ def view_consistency_problem(
     ----------
     frontal, lateral : (polylines, closed)
         The bone's traced polylines (detector mm) and whether they are closed, per view.
+
+    Returns
+    -------
+    str or None
+        The message when the views share less than ``VIEW_MIN_OVERLAP`` of the height range, or
+        (both closed) a lowest or highest point differs by more than ``VIEW_V_TOLERANCE_MM``;
+        else None.
     """
     a = joint_end_heights(*frontal)
     b = joint_end_heights(*lateral)
@@ -400,6 +466,20 @@ def split_at(points_uv: ArrayLike, run: tuple[int, int], closed: bool) -> list[F
 
     The run's end points stay (they are traced bone); a closed polyline becomes one open
     polyline from the run's end round to its start.
+
+    Parameters
+    ----------
+    points_uv : (n, 2) float
+        The polyline, detector mm.
+    run : (int, int)
+        ``(i, j)``: the run is points ``i`` to ``j - 1``.
+    closed : bool
+        Whether the polyline is closed.
+
+    Returns
+    -------
+    list of (k, 2) float
+        The parts left (one for a closed polyline; up to two for an open one).
     """
     P = np.asarray(points_uv, dtype=float)
     n = len(P)
