@@ -62,7 +62,23 @@ _JOINTS = (("TF", "TibiaACS", "tibia ACS"), ("PF", "PatellaACS", "patella ACS"))
 
 
 def number(value: float) -> str:
-    """A float as AnyScript text with every digit (``repr``: round-trips exactly)."""
+    """A float as AnyScript text with every digit (``repr``: round-trips exactly).
+
+    Parameters
+    ----------
+    value : float
+        The number.
+
+    Returns
+    -------
+    str
+        Its shortest round-trip ``repr`` (``-0.0`` written as ``0.0``).
+
+    Raises
+    ------
+    ValueError
+        ``value`` is NaN or infinite.
+    """
     v = float(value)
     if not np.isfinite(v):
         raise ValueError(f"not a finite number: {v}")
@@ -77,7 +93,20 @@ def _array(values: Sequence[float] | FloatArray, per_line: int = 4, indent: str 
 
 def joint_data(table: JointTable) -> tuple[FloatArray, FloatArray]:
     """``(T_rad, Data)`` of one joint as written: the knots (rad) and the (6, n) rows of
-    :data:`DATA_ROWS` (m, rad; the z angle is minus the table's first rotation)."""
+    :data:`DATA_ROWS` (m, rad; the z angle is minus the table's first rotation).
+
+    Parameters
+    ----------
+    table : JointTable
+        One joint's export table (knots in deg, rotations in rad, translations in m).
+
+    Returns
+    -------
+    T_rad : (n,) float
+        The knots (rad).
+    Data : (6, n) float
+        Rows :data:`DATA_ROWS`: translations (m), then the three angles (rad).
+    """
     data = np.vstack([table.translations_m.T, -table.rotations_rad[:, 0],
                       table.rotations_rad[:, 1], table.rotations_rad[:, 2]])
     return np.radians(table.knots_deg), data

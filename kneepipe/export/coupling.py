@@ -122,6 +122,21 @@ def knee_coupling_from_table(
     model is clamped outside its measured poses) are left out, the first of each run kept: a
     coupling is a function of its own flexion.
 
+    Parameters
+    ----------
+    table : JointTable
+        The TF table (knots in deg, rotations in rad, translations in m).
+    axis : (3,) float
+        The coupling's flexion axis in the femur ACS (default its z).
+    source : str
+        Written into the coupling.
+
+    Returns
+    -------
+    KneeCoupling
+        ``flexion_deg`` (deg), ``translation_m`` (k, 3) m and ``rotation_deg`` (k, 2) deg,
+        relative to the 0-deg knot.
+
     Raises
     ------
     ValueError
@@ -153,7 +168,21 @@ def displacements_from_coupling(
     coupling: KneeCoupling, axis: ArrayLike = (0.0, 0.0, 1.0)
 ) -> FloatArray:
     """(n, 4, 4) ``T_P_C`` (m) rebuilt from a coupling as OpenSim composes it (the inverse of
-    :func:`knee_coupling_from_displacements`)."""
+    :func:`knee_coupling_from_displacements`).
+
+    Parameters
+    ----------
+    coupling : KneeCoupling
+        The coupling (flexion and rotations in deg, translations in m).
+    axis : (3,) float
+        Its flexion axis in ``P`` (normalised here; default the femur ACS z).
+
+    Returns
+    -------
+    (n, 4, 4) float
+        ``T_P_C`` per coupling knot: rotation about ``axis`` by minus the flexion, then about y
+        and x by ``rotation_deg``; translation ``translation_m`` (m).
+    """
     a = np.asarray(axis, dtype=float)
     a = a / np.linalg.norm(a)
     q = np.asarray(coupling.flexion_deg, dtype=float)
@@ -170,7 +199,18 @@ def displacements_from_coupling(
 
 def mirrored_coupling(coupling: KneeCoupling) -> KneeCoupling:
     """The coupling of the mirror-image (left) knee in the same femur axes: ``t_z``, ``r_y`` and
-    ``r_x`` change sign, flexion and the sagittal translations do not."""
+    ``r_x`` change sign, flexion and the sagittal translations do not.
+
+    Parameters
+    ----------
+    coupling : KneeCoupling
+        A right knee's coupling (deg, m).
+
+    Returns
+    -------
+    KneeCoupling
+        The left knee's, its ``source`` marked ``"mirrored to the left"``.
+    """
     t = np.asarray(coupling.translation_m, dtype=float) * np.array([1.0, 1.0, -1.0])
     rot = None if coupling.rotation_deg is None else -np.asarray(coupling.rotation_deg)
     return KneeCoupling(np.asarray(coupling.flexion_deg), t, rot,
@@ -178,7 +218,21 @@ def mirrored_coupling(coupling: KneeCoupling) -> KneeCoupling:
 
 
 def coupling_rows(coupling: KneeCoupling, side: str) -> list[dict[str, float | str]]:
-    """Rows of the gait study's knee_coupling CSV (:data:`COUPLING_COLUMNS`; mm, deg)."""
+    """Rows of the gait study's knee_coupling CSV (:data:`COUPLING_COLUMNS`; mm, deg).
+
+    Parameters
+    ----------
+    coupling : KneeCoupling
+        The coupling (deg, m).
+    side : str
+        Written in each row's ``side`` (``"r"`` or ``"l"``).
+
+    Returns
+    -------
+    list of dict
+        One row per knot: ``side, flexion_deg, tx_mm, ty_mm, tz_mm, rot_y_deg, rot_x_deg``
+        (zero rotations when the coupling has none).
+    """
     rot = (np.zeros((len(coupling.flexion_deg), 2)) if coupling.rotation_deg is None
            else np.asarray(coupling.rotation_deg, dtype=float))
     t_mm = 1e3 * np.asarray(coupling.translation_m, dtype=float)

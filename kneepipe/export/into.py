@@ -67,7 +67,26 @@ QUADRICEPS = ("rect_fem_r", "vas_med_r", "vas_int_r", "vas_lat_r")
 
 
 def load_generic(path: Path) -> Any:
-    """The generic model at ``path`` (checked: gait2392-type, no patella)."""
+    """The generic model at ``path`` (checked: gait2392-type, no patella).
+
+    Parameters
+    ----------
+    path : Path
+        The generic ``.osim`` model (gait2392 / gait2354 or a scaled copy).
+
+    Returns
+    -------
+    opensim.Model
+        The loaded, initialised model.
+
+    Raises
+    ------
+    InputError
+        The file is missing or OpenSim cannot load it, it has no CustomJoint ``knee_r``
+        (femur_r -> tibia_r on ``knee_angle_r``), or it has a ``patella_r`` body already.
+    OpenSimMissing
+        The opensim package is not installed.
+    """
     osim = require_opensim()
     path = Path(path)
     if not path.is_file():
@@ -159,6 +178,18 @@ def knee_frames_in_bodies(X_gen0: np.ndarray, tables: KneeTables) -> tuple[np.nd
 
     P: at the generic tibia origin at zero knee angle, femur axes. C: such that
     ``P @ T_tf(0) @ inv(C) = X_gen0`` (the tibia where the generic model has it at 0 deg).
+
+    Parameters
+    ----------
+    X_gen0 : (4, 4) float
+        The generic model's tibia_r frame in femur_r at ``knee_angle_r = 0`` (m).
+    tables : KneeTables
+        The model's export tables (:func:`kneepipe.export.tables.knee_tables`).
+
+    Returns
+    -------
+    P, C : (4, 4) float
+        ``P``: femur ACS in femur_r; ``C``: tibia ACS in tibia_r (m).
     """
     P = np.eye(4)
     P[:3, 3] = X_gen0[:3, 3]

@@ -79,7 +79,20 @@ def _offset(T_bone_acs_mm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def exact_function(x: np.ndarray, y: np.ndarray) -> tuple[str, tuple[float, ...]]:
     """How OpenSim can represent y(x): ``("constant", (c,))``, ``("linear", (slope, offset))``
-    within :data:`EXACT_TOL`, else ``("spline", ())``."""
+    within :data:`EXACT_TOL`, else ``("spline", ())``.
+
+    Parameters
+    ----------
+    x, y : (n,) float
+        The coordinate's knots and one column's values.
+
+    Returns
+    -------
+    kind : str
+        ``"constant"``, ``"linear"`` or ``"spline"``.
+    coefficients : tuple of float
+        ``(c,)``, ``(slope, offset)`` or ``()``.
+    """
     x = np.asarray(x, dtype=float)
     y = np.asarray(y, dtype=float)
     if np.ptp(y) <= EXACT_TOL:
@@ -214,7 +227,22 @@ def spline_columns(table: JointTable, negate_coordinate: bool = False) -> tuple[
                                                                              list[np.ndarray]]:
     """(x (n,) rad increasing, six y columns) of a joint's splines, as they are written: x is
     the knots in radians, or minus them reversed when the coordinate is minus the TF flexion
-    (gait2392's ``knee_angle_r``)."""
+    (gait2392's ``knee_angle_r``).
+
+    Parameters
+    ----------
+    table : JointTable
+        One joint's export table (knots in deg, rotations in rad, translations in m).
+    negate_coordinate : bool
+        The joint's coordinate is minus the TF flexion.
+
+    Returns
+    -------
+    x : (n,) float
+        Increasing coordinate values (rad).
+    columns : list of (n,) float
+        Three rotations (rad) then three translations (m), in the order of ``x``.
+    """
     x = np.radians(table.knots_deg)
     columns = [*table.rotations_rad.T, *table.translations_m.T]
     if negate_coordinate:
@@ -227,7 +255,20 @@ def print_model(model: Any, path: Path, splines: dict[str, tuple[np.ndarray, lis
     restore the splines' full precision: OpenSim prints a SimmSpline's ``x`` and ``y`` with 6
     significant digits (1e-4 mm, 5e-4 deg at the knots), single numbers with 17.
 
-    ``splines``: CustomJoint name -> :func:`spline_columns` of the table it was built from."""
+    Parameters
+    ----------
+    model : opensim.Model
+        The model to write.
+    path : Path
+        The ``.osim`` file.
+    splines : dict of str to (ndarray, list of ndarray)
+        CustomJoint name -> :func:`spline_columns` of the table it was built from.
+
+    Raises
+    ------
+    OSError
+        OpenSim could not write the file.
+    """
     if not model.printToXML(str(path)):
         raise OSError(f"OpenSim could not write {path}")
     full_precision_splines(path, splines)
@@ -239,7 +280,15 @@ def _numbers(values: np.ndarray) -> str:
 
 def full_precision_splines(path: Path, splines: dict[str, tuple[np.ndarray, list]]) -> None:
     """Rewrite the ``x`` / ``y`` of every SimmSpline of the named CustomJoints in an .osim file
-    with all digits (Python's shortest round-trip repr) from the values they were built from."""
+    with all digits (Python's shortest round-trip repr) from the values they were built from.
+
+    Parameters
+    ----------
+    path : Path
+        The ``.osim`` file, rewritten in place.
+    splines : dict of str to (ndarray, list of ndarray)
+        CustomJoint name -> ``(x, columns)`` of :func:`spline_columns` (rad, m).
+    """
     import xml.etree.ElementTree as ET
 
     tree = ET.parse(path, ET.XMLParser(target=ET.TreeBuilder(insert_comments=True)))

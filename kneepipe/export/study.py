@@ -120,10 +120,25 @@ def plan_subject(
 
     Parameters
     ----------
+    cfg : StudyConfig
+        The validated study config.
+    paths : StudyPaths
+        The study's input and output paths (:mod:`kneepipe.paths`).
+    subject : str
+        Subject id.
     model_ids : sequence of str
         ``<tf>-<pf>`` ids; empty: every model of ``models.ids`` that calibrate defined.
+    fmt : str
+        Export format (``"opensim"``, ``"coupling"`` or ``"anybody"``): names the files.
     into : Path, optional
         A generic full-body model to put the knee into (needs the patella's superior pole).
+
+    Returns
+    -------
+    SubjectExport
+        The models with their export tables (checked against predict's curves), the canonical
+        mesh paths, the ACS frames (4, 4; bone mesh frame, mm), the output folder, the
+        patella's superior pole (3,) mm (with ``into``) and the knee's side.
 
     Raises
     ------
@@ -363,6 +378,7 @@ def export_study(
     Parameters
     ----------
     cfg : StudyConfig
+        The validated study config.
     fmt : {"opensim", "coupling", "anybody"}
         ``coupling``: per subject and model, the TF model as the gait study's knee_coupling
         CSV (:mod:`kneepipe.export.coupling`; rows for both sides, the left mirrored; no
@@ -375,6 +391,11 @@ def export_study(
     into : Path, optional
         Also put each knee into this generic gait2392-type model
         (:mod:`kneepipe.export.into`).
+
+    Returns
+    -------
+    ExportResult
+        The files written, one entry per exported model, and the wall time (s).
 
     Raises
     ------

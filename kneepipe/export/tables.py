@@ -95,7 +95,18 @@ def model_breakpoints_deg(model: KneeModel) -> FloatArray:
     types need no change here): the knots of piecewise models (``knots_deg``: the INT TF
     model's measured poses) and the ends of an axis schedule (``joint.theta0_deg`` /
     ``theta1_deg``: the moving axis is clamped outside its calibration poses). Empty for
-    smooth models."""
+    smooth models.
+
+    Parameters
+    ----------
+    model : KneeModel
+        A calibrated TF + PF model.
+
+    Returns
+    -------
+    (b,) float
+        Sorted unique breakpoints (deg).
+    """
     pts: list[float] = []
     for part in (model.tf, model.pf):
         pts.extend(np.asarray(getattr(part, "knots_deg", []), dtype=float).ravel().tolist())
@@ -118,6 +129,16 @@ def export_knots_deg(grid_deg: ArrayLike, breakpoints_deg: ArrayLike = ()) -> Fl
         The curve grid (deg), e.g. -10 ... 120 step 1 (``models.curve_range_deg``).
     breakpoints_deg : (b,) float
         From :func:`model_breakpoints_deg`.
+
+    Returns
+    -------
+    (n,) float
+        Sorted unique knots (deg).
+
+    Raises
+    ------
+    ValueError
+        The grid has fewer than two distinct angles.
     """
     grid = np.unique(np.asarray(grid_deg, dtype=float))
     if grid.size < 2:
@@ -131,7 +152,20 @@ def export_knots_deg(grid_deg: ArrayLike, breakpoints_deg: ArrayLike = ()) -> Fl
 
 def model_poses(model: KneeModel, th_deg: ArrayLike) -> tuple[FloatArray, FloatArray]:
     """``(T_femur_tibia, T_femur_patella)`` (n, 4, 4), femur mesh frame, mm; NaN where the model
-    has no pose (as :mod:`kneepipe.models.predict` leaves those angles out of the curves)."""
+    has no pose (as :mod:`kneepipe.models.predict` leaves those angles out of the curves).
+
+    Parameters
+    ----------
+    model : KneeModel
+        A calibrated TF + PF model.
+    th_deg : (n,) float
+        TF flexion (deg).
+
+    Returns
+    -------
+    T_femur_tibia, T_femur_patella : (n, 4, 4) float
+        Bone mesh frame -> femur mesh frame (mm); all NaN at an angle with no pose.
+    """
     th = np.asarray(th_deg, dtype=float).ravel()
     try:
         T_femur_tibia = model.tf.pose(th)
@@ -162,6 +196,12 @@ def joint_table(
         Child mesh frame -> parent (femur) mesh frame, mm.
     T_parent_acs, T_child_acs : (4, 4) float
         Each bone's ACS in its mesh frame, mm.
+
+    Returns
+    -------
+    JointTable
+        The knots (deg), the child ACS's angles in the parent ACS (:data:`ROTATION_AXES`, rad,
+        unwrapped) and its origin in parent ACS axes (m).
     """
     T = invert_transform(np.asarray(T_parent_acs, dtype=float)) @ np.asarray(
         T_parent_child, dtype=float) @ np.asarray(T_child_acs, dtype=float)
@@ -217,7 +257,20 @@ def knee_tables(
 
 def joint_transform(rotations_rad: ArrayLike, translations_m: ArrayLike) -> FloatArray:
     """Child frame -> parent frame (n, 4, 4), in METRES, of rotation and translation values
-    (the forward map of :func:`joint_table`, as OpenSim's CustomJoint composes them)."""
+    (the forward map of :func:`joint_table`, as OpenSim's CustomJoint composes them).
+
+    Parameters
+    ----------
+    rotations_rad : (n, 3) or (3,) float
+        Angles about :data:`ROTATION_AXES` (rad).
+    translations_m : (n, 3) or (3,) float
+        Child origin in parent axes (m).
+
+    Returns
+    -------
+    (n, 4, 4) float
+        Child ACS -> parent ACS, translation in m.
+    """
     rot = np.atleast_2d(np.asarray(rotations_rad, dtype=float))
     out = np.tile(np.eye(4), (len(rot), 1, 1))
     out[:, :3, :3] = Rotation.from_euler(EULER_SEQUENCE, rot * _ROTATION_SIGNS).as_matrix()
@@ -229,7 +282,22 @@ def bone_poses_from_table(
     table: JointTable, T_parent_acs: ArrayLike, T_child_acs: ArrayLike,
     rows: Sequence[int] | slice = slice(None),
 ) -> FloatArray:
-    """``T_parent_child`` (n, 4, 4), mesh frames, mm, rebuilt from a table (its knots)."""
+    """``T_parent_child`` (n, 4, 4), mesh frames, mm, rebuilt from a table (its knots).
+
+    Parameters
+    ----------
+    table : JointTable
+        One joint's table (deg, rad, m).
+    T_parent_acs, T_child_acs : (4, 4) float
+        Each bone's ACS in its mesh frame, mm.
+    rows : sequence of int or slice
+        Knots to rebuild (default all).
+
+    Returns
+    -------
+    (n, 4, 4) float
+        Child mesh frame -> parent mesh frame (mm), one per selected knot.
+    """
     T = joint_transform(table.rotations_rad[rows], table.translations_m[rows])
     T[:, :3, 3] /= MM_TO_M
     return np.asarray(T_parent_acs, dtype=float) @ T @ invert_transform(

@@ -23,7 +23,22 @@ from .tables import model_poses
 def pose_errors(
     T_femur_child_a: ArrayLike, T_femur_child_b: ArrayLike, T_child_acs: ArrayLike
 ) -> tuple[FloatArray, FloatArray]:
-    """Per-pose (mm at the child ACS origin, deg) differences of two pose series (n, 4, 4), mm."""
+    """Per-pose (mm at the child ACS origin, deg) differences of two pose series (n, 4, 4), mm.
+
+    Parameters
+    ----------
+    T_femur_child_a, T_femur_child_b : (n, 4, 4) float
+        Two series of child mesh frame -> femur mesh frame poses (mm).
+    T_child_acs : (4, 4) float
+        The child's ACS in its mesh frame (mm).
+
+    Returns
+    -------
+    distance_mm : (n,) float
+        Distance between the two ACS origins (mm).
+    angle_deg : (n,) float
+        Angle of the relative rotation of the two ACS (deg).
+    """
     A = np.asarray(T_femur_child_a, dtype=float) @ np.asarray(T_child_acs, dtype=float)
     B = np.asarray(T_femur_child_b, dtype=float) @ np.asarray(T_child_acs, dtype=float)
     dist = np.linalg.norm(A[:, :3, 3] - B[:, :3, 3], axis=1)
@@ -32,7 +47,25 @@ def pose_errors(
 
 
 def load_osim(path: str | Path) -> tuple[Any, Any]:
-    """(model, state) of an .osim file after ``initSystem`` (OpenSim's errors propagate)."""
+    """(model, state) of an .osim file after ``initSystem`` (OpenSim's errors propagate).
+
+    Parameters
+    ----------
+    path : str or Path
+        An ``.osim`` file.
+
+    Returns
+    -------
+    model : opensim.Model
+        The loaded model.
+    state : opensim.State
+        Its state after ``initSystem``.
+
+    Raises
+    ------
+    OpenSimMissing
+        The opensim package is not installed.
+    """
     from ..gait.osim_models import require_opensim
 
     osim = require_opensim()
@@ -74,6 +107,12 @@ def round_trip(
         The spline knots (driving TF flexion, deg).
     T_tibia_acs, T_patella_acs : (4, 4) float
         ACS in the tibia and patella mesh frames (mm).
+
+    Returns
+    -------
+    RoundTrip
+        Largest distance (mm, at the ACS origin) and angle (deg) over both bones, at the knots
+        and between them, and how many of each were compared.
     """
     from .opensim import poses_in_femur
 
