@@ -68,6 +68,11 @@ def render_subject_picture(
         Output PNG (written atomically).
     pose : str
         Pose name in truth/poses.json.
+
+    Returns
+    -------
+    Path
+        ``out_png``.
     """
     import matplotlib
 

@@ -126,6 +126,17 @@ def sample_shape(rng: np.random.Generator) -> BoneShape:
     subjects were men of 1.82 +/- 0.07 m). Shape: facet slopes and crest widths, sulcus depth
     (x0.75-1.25) and position, trochlear profile offset/slope and tilt, condylar heights, patellar
     facet angles and ridge position, plateau dimensions.
+
+    Parameters
+    ----------
+    rng : numpy.random.Generator
+        The subject's random stream.
+
+    Returns
+    -------
+    BoneShape
+        Scale and shape parameters (lengths in mm at unit scale, angles in deg), each drawn
+        from a clipped normal.
     """
 
     def n(mean: float, sd: float, lo: float, hi: float) -> float:
@@ -204,7 +215,20 @@ def _smoothstep(x: FloatArray, a: float, b: float) -> FloatArray:
 # Femur
 # --------------------------------------------------------------------------------------------
 def groove_radius(phi_deg: FloatArray, shape: BoneShape) -> FloatArray:
-    """Sagittal sulcus radius ``r_g(phi)`` (mm, unit scale) about the epicondylar midpoint."""
+    """Sagittal sulcus radius ``r_g(phi)`` (mm, unit scale) about the epicondylar midpoint.
+
+    Parameters
+    ----------
+    phi_deg : (n,) float
+        Polar angle in the sagittal (x, y) plane (deg; -260 to 100, 0 = anterior, -90 = distal).
+    shape : BoneShape
+        The subject's bone shape (:func:`sample_shape`).
+
+    Returns
+    -------
+    (n,) float
+        Radius (mm, unit scale).
+    """
     base = PchipInterpolator(_GROOVE_PHI_DEG, _GROOVE_R_MM, extrapolate=True)(phi_deg)
     w = _smoothstep(phi_deg, -110.0, -80.0)  # subject variation acts on the trochlea only
     return base + w * (shape.groove_offset + shape.groove_slope * (phi_deg + 30.0) / 60.0)
@@ -267,6 +291,13 @@ def femur_sdf(P: FloatArray, s: BoneShape) -> FloatArray:
     ----------
     P : (n, 3) float
         Points, femur canonical frame, mm at unit scale.
+    s : BoneShape
+        The subject's bone shape (:func:`sample_shape`).
+
+    Returns
+    -------
+    (n,) float
+        Field value (about mm at unit scale; negative inside).
     """
     x, y, z = P[:, 0], P[:, 1], P[:, 2]
     # trochlear profile may be tilted about the AP axis (facet orientation)
@@ -357,7 +388,20 @@ def _tibia_base_sdf(P: FloatArray, s: BoneShape) -> FloatArray:
 
 
 def tibia_anterior_x(y: float, z: float, s: BoneShape) -> float:
-    """x (mm, unit scale) of the anterior tibial surface without the tuberosity at (y, z)."""
+    """x (mm, unit scale) of the anterior tibial surface without the tuberosity at (y, z).
+
+    Parameters
+    ----------
+    y, z : float
+        Height and mediolateral position, tibia canonical frame, mm at unit scale.
+    s : BoneShape
+        The subject's bone shape (:func:`sample_shape`).
+
+    Returns
+    -------
+    float
+        The surface's x (bisection, 50 steps between -5 and 60 mm).
+    """
     lo, hi = -5.0, 60.0
     for _ in range(50):
         mid = 0.5 * (lo + hi)
@@ -373,8 +417,17 @@ def tibia_sdf(P: FloatArray, s: BoneShape, tuberosity: FloatArray) -> FloatArray
 
     Parameters
     ----------
+    P : (n, 3) float
+        Points, tibia canonical frame (x anterior, y superior, z lateral), mm at unit scale.
+    s : BoneShape
+        The subject's bone shape (:func:`sample_shape`).
     tuberosity : (3,) float
         Apex of the tuberosity bump (tendon insertion), unit-scale canonical mm.
+
+    Returns
+    -------
+    (n,) float
+        Field value (about mm at unit scale; negative inside).
     """
     d = _tibia_base_sdf(P, s)
     x_surf = tibia_anterior_x(float(tuberosity[1]), float(tuberosity[2]), s)
@@ -424,7 +477,20 @@ TIBIA_BOUNDS = ((-36.0, 50.0), (-TIBIA_CUT_DEPTH - 2.0, 12.0), (-46.0, 46.0))
 # Patella
 # --------------------------------------------------------------------------------------------
 def patella_articular_x(y: FloatArray, z: FloatArray, s: BoneShape) -> FloatArray:
-    """x (mm, unit scale) of the patellar articular (posterior) surface at (y, z)."""
+    """x (mm, unit scale) of the patellar articular (posterior) surface at (y, z).
+
+    Parameters
+    ----------
+    y, z : (n,) float
+        Patella canonical frame, mm at unit scale.
+    s : BoneShape
+        The subject's bone shape (:func:`sample_shape`).
+
+    Returns
+    -------
+    (n,) float
+        x of the articular surface (mm, unit scale).
+    """
     u = z - s.pat_ridge_z
     a = _soft_abs(u, 2.5)
     facet = (
@@ -436,7 +502,20 @@ def patella_articular_x(y: FloatArray, z: FloatArray, s: BoneShape) -> FloatArra
 
 
 def patella_sdf(P: FloatArray, s: BoneShape) -> FloatArray:
-    """Field of the patella (negative inside), canonical frame, unit scale."""
+    """Field of the patella (negative inside), canonical frame, unit scale.
+
+    Parameters
+    ----------
+    P : (n, 3) float
+        Points, patella canonical frame (x anterior, y superior, z lateral), mm at unit scale.
+    s : BoneShape
+        The subject's bone shape (:func:`sample_shape`).
+
+    Returns
+    -------
+    (n,) float
+        Field value (about mm at unit scale; negative inside).
+    """
     x, y, z = P[:, 0], P[:, 1], P[:, 2]
     # egg: narrower and thinner towards the inferior pole (apex)
     taper = 1.0 - 0.3 * _smoothstep(-y, 0.0, s.pat_half_height)
@@ -481,6 +560,8 @@ def mesh_from_sdf(
         Subject scale; the mesh is in canonical mm at this scale.
     target_faces : int
         Face budget aimed at.
+    min_faces, max_faces : int
+        Accepted face counts (a mesh outside them raises).
     voxel_mm : float, optional
         Use this voxel size instead of the estimate (same grid as an earlier call).
 
@@ -535,12 +616,38 @@ def mesh_from_sdf(
 
 
 def build_femur(shape: BoneShape, target_faces: int) -> trimesh.Trimesh:
-    """Femur mesh, canonical frame scaled by ``shape.scale`` (mm)."""
+    """Femur mesh, canonical frame scaled by ``shape.scale`` (mm).
+
+    Parameters
+    ----------
+    shape : BoneShape
+        The subject's bone shape (:func:`sample_shape`).
+    target_faces : int
+        Face budget aimed at (:func:`mesh_from_sdf`).
+
+    Returns
+    -------
+    trimesh.Trimesh
+        Closed mesh, femur canonical frame, mm.
+    """
     return mesh_from_sdf(lambda p: femur_sdf(p, shape), FEMUR_BOUNDS, shape.scale, target_faces)[0]
 
 
 def build_patella(shape: BoneShape, target_faces: int) -> trimesh.Trimesh:
-    """Patella mesh, canonical frame scaled by ``shape.scale`` (mm)."""
+    """Patella mesh, canonical frame scaled by ``shape.scale`` (mm).
+
+    Parameters
+    ----------
+    shape : BoneShape
+        The subject's bone shape (:func:`sample_shape`).
+    target_faces : int
+        Face budget aimed at (:func:`mesh_from_sdf`).
+
+    Returns
+    -------
+    trimesh.Trimesh
+        Closed mesh, patella canonical frame, mm.
+    """
     return mesh_from_sdf(
         lambda p: patella_sdf(p, shape), PATELLA_BOUNDS, shape.scale, target_faces
     )[0]
@@ -557,10 +664,21 @@ def build_tibia(
 
     Parameters
     ----------
+    shape : BoneShape
+        The subject's bone shape (:func:`sample_shape`).
     tuberosity_unit : (3,) float
         Tuberosity apex, unit-scale canonical mm.
+    target_faces : int
+        Face budget aimed at (:func:`mesh_from_sdf`).
     voxel_mm : float, optional
         Reuse a voxel size (the generator meshes the tibia twice on the same grid).
+
+    Returns
+    -------
+    mesh : trimesh.Trimesh
+        Closed mesh, tibia canonical frame, mm.
+    voxel_mm : float
+        The marching-cubes voxel size (mm).
     """
     return mesh_from_sdf(
         lambda p: tibia_sdf(p, shape, tuberosity_unit),
@@ -576,7 +694,20 @@ def build_tibia(
 # --------------------------------------------------------------------------------------------
 def femur_landmarks(mesh: trimesh.Trimesh, shape: BoneShape) -> dict[str, FloatArray]:
     """Epicondyles = most medial / most lateral vertex of the distal femur (y < 30 mm, scaled);
-    hip centre = analytic point on the mechanical (+y) axis."""
+    hip centre = analytic point on the mechanical (+y) axis.
+
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh
+        The femur (:func:`build_femur`), canonical frame, mm.
+    shape : BoneShape
+        The subject's bone shape (:func:`sample_shape`).
+
+    Returns
+    -------
+    dict of str to (3,) float
+        ``medial_epicondyle``, ``lateral_epicondyle``, ``hip_centre``; canonical frame, mm.
+    """
     v = mesh.vertices
     distal = v[v[:, 1] < 30.0 * shape.scale]
     med = distal[np.argmin(distal[:, 2])]
@@ -588,7 +719,21 @@ def femur_landmarks(mesh: trimesh.Trimesh, shape: BoneShape) -> dict[str, FloatA
 
 def patella_landmarks(mesh: trimesh.Trimesh, shape: BoneShape) -> dict[str, FloatArray]:
     """Outermost superior, inferior, medial, lateral vertices; ``tendon_origin`` = the inferior
-    pole (apex) vertex."""
+    pole (apex) vertex.
+
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh
+        The patella (:func:`build_patella`), canonical frame, mm.
+    shape : BoneShape
+        The subject's bone shape (:func:`sample_shape`).
+
+    Returns
+    -------
+    dict of str to (3,) float
+        ``superior``, ``inferior``, ``medial``, ``lateral``, ``tendon_origin``; canonical frame,
+        mm.
+    """
     v = mesh.vertices
     sup = v[np.argmax(v[:, 1])]
     inf = v[np.argmin(v[:, 1])]
@@ -607,7 +752,23 @@ def tibia_landmarks(
     mesh: trimesh.Trimesh, shape: BoneShape, tuberosity_unit: FloatArray
 ) -> dict[str, FloatArray]:
     """Condyle points = most medial / lateral vertex of the plateau rim (top 8 mm, scaled);
-    ankle centre analytic on the shaft axis; tuberosity = the mesh vertex nearest the bump apex."""
+    ankle centre analytic on the shaft axis; tuberosity = the mesh vertex nearest the bump apex.
+
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh
+        The tibia (:func:`build_tibia`), canonical frame, mm.
+    shape : BoneShape
+        The subject's bone shape (:func:`sample_shape`).
+    tuberosity_unit : (3,) float
+        Tuberosity apex, unit-scale canonical mm.
+
+    Returns
+    -------
+    dict of str to (3,) float
+        ``medial_condyle``, ``lateral_condyle``, ``ankle_centre``, ``tuberosity``; canonical
+        frame, mm.
+    """
     v = mesh.vertices
     top = v[v[:, 1] > -8.0 * shape.scale]  # the plateau rim
     med = top[np.argmin(top[:, 2])]

@@ -42,7 +42,23 @@ MAX_ATTEMPTS = 20
 # small writers
 # --------------------------------------------------------------------------------------------
 def stl_bytes(vertices: FloatArray, faces: NDArray[np.int64], name: str) -> bytes:
-    """Binary STL (float32) with a fixed 80-byte header: deterministic bytes."""
+    """Binary STL (float32) with a fixed 80-byte header: deterministic bytes.
+
+    Parameters
+    ----------
+    vertices : (n, 3) float
+        Vertices (mm), written as float32.
+    faces : (m, 3) int
+        Triangles (indices into ``vertices``), outward-oriented.
+    name : str
+        Bone name, in the header.
+
+    Returns
+    -------
+    bytes
+        The file's content: header, triangle count, per triangle its unit normal and three
+        vertices.
+    """
     v = np.asarray(vertices, dtype=np.float64)
     tri = v[np.asarray(faces)]
     nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
@@ -245,12 +261,20 @@ def sample_seated_pf(rng: np.random.Generator, target_faces: int = 6000) -> tupl
     Runs the generator's own draw-mesh-seat step (same random stream, same rejections) and
     returns the seated PF measures.
 
+    Parameters
+    ----------
+    rng : numpy.random.Generator
+        The subject's random stream.
+    target_faces : int
+        Femur and tibia face budget (as the generator's).
+
     Returns
     -------
     pf : (n_poses, 6) float
         Seated PF measures in the femoral-axis reading (:mod:`kneepipe.synth.kinematics`), poses
-        EOS_0..EOS_90 then MRI.
+        EOS_0..EOS_90 then MRI: ``ml, ap, si`` (mm), ``flexion, rotation, tilt`` (deg).
     attempts : int
+        Draws made until one could be seated (1 when the first fitted).
     """
     seated, attempts = _seat(rng, "cohort-sample", target_faces)
     pf = np.array(
@@ -562,7 +586,24 @@ def _trochlea_truth(seated: _Seated, T_mri_fc: FloatArray) -> dict:
 # cohort
 # --------------------------------------------------------------------------------------------
 def study_yaml_text(name: str, projection: str, write_masks: bool, mask_pixel_mm: float) -> str:
-    """study.yaml for a generated cohort (subjects under ./subjects, output in ./output)."""
+    """study.yaml for a generated cohort (subjects under ./subjects, output in ./output).
+
+    Parameters
+    ----------
+    name : str
+        The study name.
+    projection : str
+        ``imaging.<view>.projection`` of both views.
+    write_masks : bool
+        Masks were written (adds ``import.mask_pixel_mm``).
+    mask_pixel_mm : float
+        Pixel pitch at the isocentre plane (mm) of the images and masks.
+
+    Returns
+    -------
+    str
+        The YAML text: EOS_0 and EOS_90 calibration poses, the others evaluation.
+    """
     lines = [
         "# Synthetic kneepipe cohort written by kneepipe.synth.generate_cohort.",
         "# Ground truth lives in subjects/<id>/truth/ and truth/: no stage reads it.",
@@ -683,7 +724,22 @@ def generate_cohort(
 def render_subject_picture(
     subject_dir: str | Path, out_png: str | Path, pose: str = "EOS_45"
 ) -> Path:
-    """Shaded picture of one subject's three bones at one true pose (see :mod:`._render`)."""
+    """Shaded picture of one subject's three bones at one true pose (see :mod:`._render`).
+
+    Parameters
+    ----------
+    subject_dir : str or Path
+        A subject folder written by :func:`kneepipe.synth.generate_subject`.
+    out_png : str or Path
+        Output PNG (written atomically).
+    pose : str
+        Pose name in truth/poses.json.
+
+    Returns
+    -------
+    Path
+        ``out_png``.
+    """
     from kneepipe.synth._render import render_subject_picture as _r
 
     return _r(subject_dir, out_png, pose)

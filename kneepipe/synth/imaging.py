@@ -158,10 +158,17 @@ def lunge_femur_poses(
 
     Parameters
     ----------
+    rng : numpy.random.Generator
+        The subject's random stream (lean, yaw, abduction and position jitter).
     tf_flexion_deg : (n,) float
         Actual TF flexion of each pose (deg).
     femur_origin_canonical : (3,) float
         Epicondylar midpoint in the femur canonical frame (mm); it is placed near the isocentre.
+
+    Returns
+    -------
+    (n, 4, 4) float
+        Femur canonical frame -> EOS world (mm), one per pose.
     """
     th = np.asarray(tf_flexion_deg, dtype=float)
     n = len(th)
@@ -187,7 +194,22 @@ def lunge_femur_poses(
 def projected_union(
     verts_world_mm: FloatArray, faces: NDArray[np.int64], projection: Projection
 ) -> shapely.Polygon | shapely.MultiPolygon:
-    """Union of the projections of the front-facing triangles (detector mm, isocentre plane)."""
+    """Union of the projections of the front-facing triangles (detector mm, isocentre plane).
+
+    Parameters
+    ----------
+    verts_world_mm : (n, 3) float
+        Mesh vertices, EOS world, mm.
+    faces : (m, 3) int64
+        Outward-oriented triangles.
+    projection : Projection
+        The view's projection model.
+
+    Returns
+    -------
+    shapely.Polygon or shapely.MultiPolygon
+        The silhouette, detector mm at the isocentre plane ``(u, v)``.
+    """
     uv = projection.project(verts_world_mm)
     tri = verts_world_mm[faces]
     nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
@@ -306,11 +328,15 @@ def noisy_outline(
 
     Parameters
     ----------
+    rng : numpy.random.Generator
+        The subject's random stream.
     polylines : list of (k, 2) float
         True outline (detector mm).
     closed : bool
     others : list of shapely.Polygon
         Silhouettes of the other bones in the same view (overlap regions).
+    noise : NoiseModel
+        The segmentation error model.
 
     Returns
     -------
@@ -487,6 +513,18 @@ def mask_png(silhouette: shapely.Polygon, pixel_mm: float) -> bytes:
     ``u = (col - c0) * pixel_mm``, ``v = (r0 - row) * pixel_mm`` with ``c0 = (n_cols - 1) / 2``,
     ``r0 = (n_rows - 1) / 2`` (kneepipe.geometry.projection: ``col = u / pixel_mm + c0``,
     ``row = r0 - v / pixel_mm``). Bone = 255, background = 0, 8-bit greyscale.
+
+    Parameters
+    ----------
+    silhouette : shapely.Polygon
+        The silhouette, detector mm at the isocentre plane (exterior filled, holes cleared).
+    pixel_mm : float
+        Pixel pitch at the isocentre plane (mm).
+
+    Returns
+    -------
+    bytes
+        The PNG file's content.
     """
     from PIL import Image, ImageDraw
 

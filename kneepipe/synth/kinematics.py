@@ -146,12 +146,34 @@ def _pchip(values: FloatArray) -> PchipInterpolator:
 
 
 def paper_mean_curve(tf_flexion_deg: FloatArray) -> FloatArray:
-    """Table 2 mean PF measures (n, 6) at TF flexion (deg), PCHIP through the five poses."""
+    """Table 2 mean PF measures (n, 6) at TF flexion (deg), PCHIP through the five poses.
+
+    Parameters
+    ----------
+    tf_flexion_deg : (n,) float
+        TF flexion (deg).
+
+    Returns
+    -------
+    (n, 6) float
+        ``ml, ap, si`` (mm), ``flexion, rotation, tilt`` (deg) (:data:`PF_MEASURES` order).
+    """
     return _pchip(PAPER_PF_MEAN)(np.asarray(tf_flexion_deg, dtype=float))
 
 
 def paper_sd_curve(tf_flexion_deg: FloatArray) -> FloatArray:
-    """Table 2 PF SDs (n, 6) at TF flexion (deg), PCHIP through the five poses (kept >= 0.5)."""
+    """Table 2 PF SDs (n, 6) at TF flexion (deg), PCHIP through the five poses (kept >= 0.5).
+
+    Parameters
+    ----------
+    tf_flexion_deg : (n,) float
+        TF flexion (deg).
+
+    Returns
+    -------
+    (n, 6) float
+        SDs of ``ml, ap, si`` (mm), ``flexion, rotation, tilt`` (deg), each at least 0.5.
+    """
     return np.maximum(_pchip(PAPER_PF_SD)(np.asarray(tf_flexion_deg, dtype=float)), 0.5)
 
 
@@ -164,7 +186,19 @@ def _gp(rng: np.random.Generator, x_deg: FloatArray, n: int, length_deg: float) 
 
 
 def sample_tf_flexion(rng: np.random.Generator) -> FloatArray:
-    """Actual TF flexion (deg) at EOS_0..EOS_90 and MRI: nominal + jitter, strictly increasing."""
+    """Actual TF flexion (deg) at EOS_0..EOS_90 and MRI: nominal + jitter, strictly increasing.
+
+    Parameters
+    ----------
+    rng : numpy.random.Generator
+        The subject's random stream.
+
+    Returns
+    -------
+    (6,) float
+        TF flexion (deg) at EOS_0, EOS_20, EOS_45, EOS_60, EOS_90 (each at least 8 deg above the
+        previous) and MRI (uniform 0-6 deg).
+    """
     nominal = np.array(NOMINAL_FLEXION_DEG)
     sd = np.array([2.5, 2.5, 2.5, 2.5, 4.0])
     shift = np.array([3.0, 0.0, 0.0, 0.0, 0.0])
@@ -177,7 +211,21 @@ def sample_tf_flexion(rng: np.random.Generator) -> FloatArray:
 
 
 def sample_tf_measures(rng: np.random.Generator, theta_deg: FloatArray) -> FloatArray:
-    """Loaded-lunge TF measures (n, 6) at the given flexion (deg); tf_proximal is a placeholder."""
+    """Loaded-lunge TF measures (n, 6) at the given flexion (deg); tf_proximal is a placeholder.
+
+    Parameters
+    ----------
+    rng : numpy.random.Generator
+        The subject's random stream.
+    theta_deg : (n,) float
+        TF flexion of each pose (deg).
+
+    Returns
+    -------
+    (n, 6) float
+        :data:`TF_MEASURES` order: flexion (= ``theta_deg``), adduction, internal rotation (deg),
+        medial, anterior (mm), proximal (mm; -30, replaced by the seating).
+    """
     th = np.asarray(theta_deg, dtype=float)
     a0, a2 = rng.normal(1.0, 1.2), rng.normal(1.0, 1.0)
     r0 = rng.normal(-2.0, 2.5)
@@ -196,7 +244,20 @@ def sample_tf_measures(rng: np.random.Generator, theta_deg: FloatArray) -> Float
 
 
 def sample_pf_targets(rng: np.random.Generator, theta_deg: FloatArray) -> FloatArray:
-    """PF targets (n, 6) at TF flexion (deg): Table 2 mean + SD x smooth subject deviation."""
+    """PF targets (n, 6) at TF flexion (deg): Table 2 mean + SD x smooth subject deviation.
+
+    Parameters
+    ----------
+    rng : numpy.random.Generator
+        The subject's random stream.
+    theta_deg : (n,) float
+        TF flexion of each pose (deg).
+
+    Returns
+    -------
+    (n, 6) float
+        ``ml, ap, si`` (mm), ``flexion, rotation, tilt`` (deg) (:data:`PF_MEASURES` order).
+    """
     th = np.asarray(theta_deg, dtype=float)
     z0 = rng.standard_normal(6)
     g = _gp(rng, th, 6, PF_GP_LENGTH_DEG)
@@ -205,7 +266,19 @@ def sample_pf_targets(rng: np.random.Generator, theta_deg: FloatArray) -> FloatA
 
 
 def sample_kinematics(rng: np.random.Generator) -> SubjectKinematics:
-    """Draw one subject's (pre-seating) kinematics at the five EOS poses and the MRI pose."""
+    """Draw one subject's (pre-seating) kinematics at the five EOS poses and the MRI pose.
+
+    Parameters
+    ----------
+    rng : numpy.random.Generator
+        The subject's random stream.
+
+    Returns
+    -------
+    SubjectKinematics
+        TF measures and PF targets (n_poses, 6), bone gaps (mm) and tendon strain at EOS_0..EOS_90
+        and MRI.
+    """
     theta = sample_tf_flexion(rng)
     tf = sample_tf_measures(rng, theta)
     pf = sample_pf_targets(rng, theta)
@@ -274,6 +347,12 @@ def solve_gap(
     span, tol : float
         Search half-width and tolerance (mm).
 
+    Returns
+    -------
+    float
+        The translation (mm) on the separated side of the bracket, within ``tol`` of the
+        crossing (distance at least ``target_mm``).
+
     Raises
     ------
     RuntimeError
@@ -334,7 +413,21 @@ def patella_pose_from_femoral_axes(
 def femoral_axes_from_pose(
     T_femur_patella: FloatArray, T_femur_acs: FloatArray, T_patella_acs: FloatArray
 ) -> FloatArray:
-    """Inverse of :func:`patella_pose_from_femoral_axes`: (4, 4) -> (6,) measures."""
+    """Inverse of :func:`patella_pose_from_femoral_axes`: (4, 4) -> (6,) measures.
+
+    Parameters
+    ----------
+    T_femur_patella : (4, 4) float
+        Patella mesh frame -> femur mesh frame (mm).
+    T_femur_acs, T_patella_acs : (4, 4) float
+        Anatomical frames in their mesh frames (mm).
+
+    Returns
+    -------
+    (6,) float
+        ``ml, ap, si`` (mm), ``flexion, rotation, tilt`` (deg): the patella ACS origin along the
+        femur ACS z, x, y axes and the Cardan ``Rz Rx Ry`` angles.
+    """
     from kneepipe.geometry.transforms import invert_transform
     from kneepipe.kinematics.jcs import cardan_zxy_from_matrix
 
@@ -417,6 +510,8 @@ def seat_patella(
         Femoral-axis PF measures (:func:`patella_pose_from_femoral_axes`); ``ap`` is the start.
     gap_mm : float
         Bone-to-bone distance to reach.
+    T_femur_acs, T_patella_acs : (4, 4) float
+        Anatomical frames in their mesh frames (mm).
 
     Returns
     -------
@@ -526,10 +621,28 @@ def seat_tibia(
 ) -> tuple[float, FloatArray]:
     """Slide the tibia along its long axis (``tf_proximal``) to ``gap_mm`` off the femur.
 
+    Parameters
+    ----------
+    pair : BonePair
+        Femur (a) and tibia (b) meshes.
+    tf_target : (6,) float
+        TF measures (:data:`TF_MEASURES` order; deg, mm); ``tf_proximal`` is replaced.
+    gap_mm : float
+        Bone-to-bone distance to reach (mm).
+    T_femur_acs, T_tibia_acs : (4, 4) float
+        Anatomical frames in their mesh frames (mm).
+    start : float
+        Start value of ``tf_proximal`` (mm).
+
     Returns
     -------
     tf_proximal_mm : float
     T_femur_tibia : (4, 4) float
+
+    Raises
+    ------
+    RuntimeError
+        No touching or separated position within the search (:func:`solve_gap`).
     """
     from kneepipe.kinematics.jcs import pose_from_tf_measures
 

@@ -170,6 +170,14 @@ def soft_tissue_mesh(
         plateau, y proximal) in the EOS world at this pose.
     scale : float
         Subject scale (the bones' lengths).
+    model : RadiographModel
+        Soft-tissue radii and image margin (mm).
+
+    Returns
+    -------
+    trimesh.Trimesh
+        Closed surface of two capsules (thigh, shank) and a knee sphere, EOS world, mm; it
+        reaches past the bones' cut ends.
     """
     knee = T_world_femur_c[:3, 3]
     beyond = model.margin_mm + 20.0  # past the bones' cut ends: past the image's edge
@@ -216,6 +224,12 @@ def line_integral(
         bone -> :class:`BoneLayers` already posed in the EOS world (mm).
     soft_world : trimesh.Trimesh
         The soft-tissue body in the world (mm).
+    projection : Projection
+        The view's projection model.
+    grid : DetectorGrid
+        The image's pixel grid (detector mm at the isocentre plane).
+    model : RadiographModel
+        Attenuation coefficients of the tissues (per mm).
 
     Returns
     -------
@@ -241,7 +255,22 @@ def smooth_path_length(
     mesh: trimesh.Trimesh, projection: Projection, grid: DetectorGrid
 ) -> FloatArray:
     """Path length (mm) through a smooth body on ``grid``, rendered on a coarser grid
-    (:data:`SOFT_TISSUE_COARSENING`) and interpolated bilinearly."""
+    (:data:`SOFT_TISSUE_COARSENING`) and interpolated bilinearly.
+
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh
+        A closed body, EOS world, mm.
+    projection : Projection
+        The view's projection model.
+    grid : DetectorGrid
+        The image's pixel grid (detector mm at the isocentre plane).
+
+    Returns
+    -------
+    (n_rows, n_cols) float
+        Path length of each pixel's ray through the body (mm).
+    """
     from scipy.ndimage import map_coordinates
 
     k = SOFT_TISSUE_COARSENING
@@ -261,6 +290,20 @@ def expose(attenuation: FloatArray, model: RadiographModel, rng: np.random.Gener
     The expected counts ``I0 exp(-attenuation)`` are blurred by the detector's Gaussian
     (``blur_fwhm_mm``) and drawn from a Poisson law; a pixel that counts nothing is given half
     a photon (its log attenuation stays finite).
+
+    Parameters
+    ----------
+    attenuation : (n_rows, n_cols) float
+        Line integral of the attenuation per pixel (dimensionless).
+    model : RadiographModel
+        The renderer's physics and anatomy (lengths mm).
+    rng : numpy.random.Generator
+        The photon noise.
+
+    Returns
+    -------
+    (n_rows, n_cols) float
+        Measured log attenuation (dimensionless).
     """
     sigma_px = model.blur_fwhm_mm / (2.0 * np.sqrt(2.0 * np.log(2.0))) / model.pixel_mm
     expected = gaussian_filter(
@@ -271,20 +314,57 @@ def expose(attenuation: FloatArray, model: RadiographModel, rng: np.random.Gener
 
 
 def encode_uint16(log_attenuation: FloatArray) -> NDArray[np.uint16]:
-    """The 16-bit pixel values of :data:`RESCALE_SLOPE` / :data:`RESCALE_OFFSET`."""
+    """The 16-bit pixel values of :data:`RESCALE_SLOPE` / :data:`RESCALE_OFFSET`.
+
+    Parameters
+    ----------
+    log_attenuation : (n_rows, n_cols) float
+        Log attenuation (dimensionless).
+
+    Returns
+    -------
+    (n_rows, n_cols) uint16
+        ``round((log_attenuation + RESCALE_OFFSET) / RESCALE_SLOPE)``, clipped to 0-65535.
+    """
     value = np.round((log_attenuation + RESCALE_OFFSET) / RESCALE_SLOPE)
     return np.clip(value, 0, 65535).astype(np.uint16)
 
 
 def decode_uint16(pixels: NDArray[np.integer]) -> FloatArray:
-    """Log attenuation from the 16-bit values (the inverse of :func:`encode_uint16`)."""
+    """Log attenuation from the 16-bit values (the inverse of :func:`encode_uint16`).
+
+    Parameters
+    ----------
+    pixels : (n_rows, n_cols) integer
+        Stored values.
+
+    Returns
+    -------
+    (n_rows, n_cols) float
+        ``pixels * RESCALE_SLOPE - RESCALE_OFFSET``.
+    """
     return np.asarray(pixels, dtype=float) * RESCALE_SLOPE - RESCALE_OFFSET
 
 
 def knee_grid(
     bones_world: dict[str, BoneLayers], projection: Projection, model: RadiographModel
 ) -> DetectorGrid:
-    """The pixel grid covering the projected bones plus ``margin_mm`` on every side."""
+    """The pixel grid covering the projected bones plus ``margin_mm`` on every side.
+
+    Parameters
+    ----------
+    bones_world : dict of str to BoneLayers
+        The posed bones, EOS world, mm.
+    projection : Projection
+        The view's projection model.
+    model : RadiographModel
+        The renderer's physics and anatomy (lengths mm).
+
+    Returns
+    -------
+    DetectorGrid
+        Pitch ``model.pixel_mm``; bounds rounded outward to whole pixels from ``u = v = 0``.
+    """
     uv = np.vstack([projection.project(b.outer.vertices) for b in bones_world.values()])
     lo, hi = uv.min(axis=0) - model.margin_mm, uv.max(axis=0) + model.margin_mm
     px = model.pixel_mm  # whole pixels from u = v = 0, so that the origin is a pixel centre
@@ -293,7 +373,20 @@ def knee_grid(
 
 
 def posed(layers: BoneLayers, T_world_c: FloatArray) -> BoneLayers:
-    """Both surfaces moved by ``T_world_c`` (4, 4)."""
+    """Both surfaces moved by ``T_world_c`` (4, 4).
+
+    Parameters
+    ----------
+    layers : BoneLayers
+        Outer and inner surfaces, bone canonical frame (mm).
+    T_world_c : (4, 4) float
+        Bone canonical frame -> EOS world (mm).
+
+    Returns
+    -------
+    BoneLayers
+        Moved copies (``layers`` is unchanged).
+    """
     return BoneLayers(
         layers.outer.copy().apply_transform(T_world_c),
         layers.inner.copy().apply_transform(T_world_c),
@@ -305,6 +398,18 @@ def subject_poses(subject_dir: Path) -> tuple[dict, dict[str, dict[str, FloatArr
 
     ``T_world_c = T_world_mesh @ T_mri_canonical`` from truth/poses.json and
     truth/generation.json (the truth the generator wrote; nothing the pipeline computes).
+
+    Parameters
+    ----------
+    subject_dir : Path
+        A subject folder written by :func:`kneepipe.synth.generate_subject`.
+
+    Returns
+    -------
+    generation : dict
+        The content of truth/generation.json.
+    frames : dict of str to dict of str to (4, 4) float
+        Pose -> bone -> ``T_world_c`` (mm), for every pose of truth/poses.json.
     """
     truth = subject_dir / "truth"
     gen = json.loads((truth / "generation.json").read_text())
@@ -423,6 +528,17 @@ def render_cohort(
 
     Subject ``i`` (in folder order) draws its photon noise from
     ``SeedSequence([seed, IMAGE_STREAM]).spawn(n)[i]``: the same seed gives the same images.
+
+    Parameters
+    ----------
+    out_dir : str or Path
+        The cohort folder (it holds ``subjects/``).
+    seed : int
+        The image seed.
+    model : RadiographModel, optional
+        Passed to :func:`render_subject`.
+    image_format : {'dicom', 'tiff'}
+        Passed to :func:`render_subject`.
 
     Returns
     -------

@@ -548,7 +548,20 @@ def cylinder_fit(points: FloatArray, ml_dir: FloatArray) -> TruthFit:
 
 
 def convex_fraction(fit: TruthFit, points: FloatArray, normals: FloatArray) -> float:
-    """Share of a patch's outward normals pointing away from the cylinder axis (1: convex)."""
+    """Share of a patch's outward normals pointing away from the cylinder axis (1: convex).
+
+    Parameters
+    ----------
+    fit : TruthFit
+        The facet's cylinder (femur frame, mm).
+    points, normals : (n, 3) float
+        The patch's points (femur frame, mm) and outward unit normals.
+
+    Returns
+    -------
+    float
+        Fraction (0-1) of normals with a positive component along the radial direction.
+    """
     q = points - fit.point
     radial = q - np.outer(q @ fit.direction, fit.direction)
     return float(np.mean(np.einsum("ij,ij->i", radial, normals) > 0))
@@ -558,6 +571,21 @@ def sphere_fit(points: FloatArray) -> dict[str, object]:
     """Least-squares sphere (algebraic, exact for points on a sphere): a diagnostic only.
 
     Returns ``{"centre": (3,), "radius": float, "rms_mm": float}`` (mm).
+
+    Parameters
+    ----------
+    points : (n, 3) float
+        Patch points (mm); at least ``MIN_FIT_POINTS``.
+
+    Returns
+    -------
+    dict
+        ``centre`` (3,) float, ``radius`` and ``rms_mm`` (RMS of the radial residuals), mm.
+
+    Raises
+    ------
+    ValueError
+        ``points`` is not (n, 3) or has too few points.
     """
     p = _checked(points)
     A = np.column_stack([2 * p, np.ones(len(p))])
@@ -578,7 +606,23 @@ def _checked(points: FloatArray) -> FloatArray:
 
 
 def rule_for(facet_rule: str) -> TruthRule:
-    """The :class:`TruthRule` of a facet rule name (ValueError for an unknown one)."""
+    """The :class:`TruthRule` of a facet rule name (ValueError for an unknown one).
+
+    Parameters
+    ----------
+    facet_rule : str
+        A key of :data:`FACET_RULES`.
+
+    Returns
+    -------
+    TruthRule
+        Its ML-constrained and radius-bounded axes.
+
+    Raises
+    ------
+    ValueError
+        ``facet_rule`` is not a key of :data:`FACET_RULES`.
+    """
     if facet_rule not in FACET_RULES:
         raise ValueError(f"unknown facet_rule {facet_rule!r}; choose one of {sorted(FACET_RULES)}")
     return FACET_RULES[facet_rule]
@@ -657,6 +701,24 @@ def truth_patches(
     """The contact patches of every facet (module docstring, steps 1-2), femur frame.
 
     Parameters are those of :func:`trochlea_truth` (without ``ml_dir`` and ``facet_rule``).
+
+    Parameters
+    ----------
+    femur, patella, tibia : trimesh.Trimesh
+        Noise-free meshes in their own (canonical) frames, mm.
+    femur_field, patella_field, tibia_field : callable
+        The exact implicit bones, each in its mesh frame (mm, negative inside).
+    T_femur_patella : mapping of str to (4, 4) float
+        True patella pose in the femur frame at every EOS pose.
+    T_femur_tibia : mapping of str to (4, 4) float
+        True tibia pose in the femur frame, at least at the extension and flexion poses.
+    medial_trochlea, medial_condyle : callable
+        ``f(points (k, 3)) -> (k,) bool``: the constructed medial/lateral splits.
+    extension_pose, flexion_pose : str
+        The poses of the extension facets (``efc``, ``tf_extension``) and the flexion facets
+        (``ffc``, ``tf_flexion``).
+    spacing_mm : float
+        Dense sample spacing (mm).
 
     Returns
     -------

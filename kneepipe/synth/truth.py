@@ -34,7 +34,26 @@ def tidy_rows(
     pf_names: tuple[str, ...],
     tf_names: tuple[str, ...],
 ) -> str:
-    """Tidy CSV text (header + rows): subject, source, pose, tf_flexion_deg, measure, value."""
+    """Tidy CSV text (header + rows): subject, source, pose, tf_flexion_deg, measure, value.
+
+    Parameters
+    ----------
+    subject : str
+        Subject id.
+    poses : list of str
+        Pose names (n).
+    tf_flexion_deg : (n,) float
+        TF flexion of each pose (deg).
+    pf, tf : (n, 6) float
+        PF and TF measures per pose, in the order of ``pf_names`` and ``tf_names`` (mm, deg).
+    pf_names, tf_names : tuple of str
+        Measure names (:data:`~kneepipe.kinematics.jcs.PF_MEASURES`, ``TF_MEASURES``).
+
+    Returns
+    -------
+    str
+        CSV text, source ``truth``, values with 6 decimals, one row per pose and measure.
+    """
     lines = ["subject,source,pose,tf_flexion_deg,measure,value"]
     for i, pose in enumerate(poses):
         for names, vals in ((pf_names, pf[i]), (tf_names, tf[i])):
@@ -44,7 +63,21 @@ def tidy_rows(
 
 
 def jsonable(obj: object, ndigits: int = 6) -> object:
-    """Nested dict/list of numpy values -> plain Python with floats rounded (deterministic text)."""
+    """Nested dict/list of numpy values -> plain Python with floats rounded (deterministic text).
+
+    Parameters
+    ----------
+    obj : object
+        Dicts, lists, tuples, numpy arrays and scalars, nested.
+    ndigits : int
+        Decimals kept of each float.
+
+    Returns
+    -------
+    object
+        The same structure in dicts (keys as str), lists, floats (``-0.0`` written as ``0.0``),
+        ints and bools; other values as they are.
+    """
     if isinstance(obj, dict):
         return {str(k): jsonable(v, ndigits) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
