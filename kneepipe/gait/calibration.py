@@ -175,7 +175,22 @@ class SideCalibration:
 
 def lowpass_markers(points_mm: FloatArray, rate_hz: float, cutoff_hz: float) -> FloatArray:
     """Zero-lag second-order Butterworth low-pass of marker trajectories along time (axis 0),
-    as the study filtered its calibration data (6 Hz; Pietersma 2014, section 2.3)."""
+    as the study filtered its calibration data (6 Hz; Pietersma 2014, section 2.3).
+
+    Parameters
+    ----------
+    points_mm : (n_frames, ...) float
+        Marker trajectories, time along axis 0 (mm).
+    rate_hz : float
+        Sampling rate (Hz).
+    cutoff_hz : float
+        Cut-off (Hz); outside (0, rate_hz / 2) the data are returned unfiltered.
+
+    Returns
+    -------
+    (n_frames, ...) float
+        Filtered trajectories (mm), same shape.
+    """
     if cutoff_hz <= 0 or cutoff_hz >= rate_hz / 2:
         return np.asarray(points_mm, dtype=float)
     b, a = butter(2, cutoff_hz / (rate_hz / 2))
@@ -187,6 +202,16 @@ def pelvis_frame(r_asis: FloatArray, l_asis: FloatArray, sacrum: FloatArray) -> 
 
     Origin at the ASIS midpoint; z = unit(RASIS - LASIS); x = the component of (ASIS midpoint -
     sacrum) perpendicular to z (anterior); y = z x x (superior).
+
+    Parameters
+    ----------
+    r_asis, l_asis, sacrum : (3,) float
+        Marker positions, static lab frame (mm).
+
+    Returns
+    -------
+    (4, 4) float
+        ``T_lab_pelvis``: pelvis anatomical frame -> lab (mm).
     """
     origin = 0.5 * (r_asis + l_asis)
     z = r_asis - l_asis
@@ -227,6 +252,16 @@ def hip_centre_regression(
         7.9) mm. ``bell``: Bell, Pedersen & Brand (1990) J Biomech 23:617-621 as usually
         tabulated: x = -0.19 PW, y = -0.30 PW, z = +/-0.36 PW (the study's MB hip,
         Pietersma 2014, Appendix C1.1).
+
+    Returns
+    -------
+    (3,) float
+        The hip centre, anatomical pelvis frame (:func:`pelvis_frame`), mm.
+
+    Raises
+    ------
+    ValueError
+        ``method`` is not one of ``HIP_REGRESSIONS``.
 
     Notes
     -----

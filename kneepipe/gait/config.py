@@ -94,7 +94,24 @@ _INPUT_FILES = (
 
 def known_keys(section: str, mapping: dict, fields: dict, probs: list[str]) -> dict[str, Any]:
     """The entries of a config section whose key is a field; each other key appended to
-    ``probs`` as ``<section>.<key>: unknown key`` with the closest field as a did-you-mean."""
+    ``probs`` as ``<section>.<key>: unknown key`` with the closest field as a did-you-mean.
+
+    Parameters
+    ----------
+    section : str
+        Section name, in messages.
+    mapping : dict
+        The section as parsed.
+    fields : dict
+        Field name -> field of the section's dataclass.
+    probs : list of str
+        Problems found so far; appended to.
+
+    Returns
+    -------
+    dict
+        The entries whose key is a field.
+    """
     values: dict[str, Any] = {}
     for key, value in mapping.items():
         if key not in fields:
@@ -107,7 +124,28 @@ def known_keys(section: str, mapping: dict, fields: dict, probs: list[str]) -> d
 
 
 def gait_config_from_dict(raw: Any, path: Path, check_files: bool = True) -> GaitConfig:
-    """Validate a parsed YAML document; raise ConfigError listing every problem."""
+    """Validate a parsed YAML document; raise ConfigError listing every problem.
+
+    Parameters
+    ----------
+    raw : object
+        The parsed YAML document (a mapping with a ``gait`` section).
+    path : Path
+        The config file (relative paths resolve against its folder; named in messages).
+    check_files : bool
+        Also check that the files it names exist.
+
+    Returns
+    -------
+    GaitConfig
+        The validated config.
+
+    Raises
+    ------
+    ConfigError
+        Every problem found (no ``gait`` section, unknown or missing keys, wrong types or
+        choices, missing files).
+    """
     base = path.parent
     probs: list[str] = []
     if not isinstance(raw, dict) or "gait" not in raw:
@@ -181,7 +219,25 @@ def gait_config_from_dict(raw: Any, path: Path, check_files: bool = True) -> Gai
 
 
 def load_gait_config(path: str | Path, check_files: bool = True) -> GaitConfig:
-    """Read and validate a gait config file (``yaml.safe_load``)."""
+    """Read and validate a gait config file (``yaml.safe_load``).
+
+    Parameters
+    ----------
+    path : str or Path
+        The gait config file.
+    check_files : bool
+        Also check that the files it names exist.
+
+    Returns
+    -------
+    GaitConfig
+        The validated config.
+
+    Raises
+    ------
+    ConfigError
+        The file cannot be read, is not valid YAML, or does not validate.
+    """
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8")

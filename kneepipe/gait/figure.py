@@ -36,6 +36,11 @@ def mt_curves_figure(mt: pd.DataFrame, side: str, title: str, foot_strikes_s=())
     foot_strikes_s : sequence of float, optional
         Times of this side's foot strikes (from the ground reaction forces), drawn as dotted
         lines: a gait cycle runs from one to the next.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        2 x len(MUSCLES) panels: x time (s), y length / rest length and rest lengths / s.
     """
     import matplotlib
 

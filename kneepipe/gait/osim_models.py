@@ -39,7 +39,18 @@ class OpenSimMissing(KneepipeError):
 
 
 def require_opensim() -> Any:
-    """Import and return the ``opensim`` module, or raise :class:`OpenSimMissing` with the fix."""
+    """Import and return the ``opensim`` module, or raise :class:`OpenSimMissing` with the fix.
+
+    Returns
+    -------
+    module
+        ``opensim``, its logger set to warnings and no log file.
+
+    Raises
+    ------
+    OpenSimMissing
+        The opensim package is not installed (with the install command).
+    """
     try:
         import opensim
     except ImportError as exc:  # pragma: no cover - depends on the environment
@@ -80,7 +91,20 @@ class ModelSpec:
 
 
 def study_models(hip_fc: str = "sphere", knee_fc: str = "helical") -> list[ModelSpec]:
-    """The six models of Pietersma (2014), Table 1 and section 2.4.2."""
+    """The six models of Pietersma (2014), Table 1 and section 2.4.2.
+
+    Parameters
+    ----------
+    hip_fc : str
+        Functional hip-centre method of the HF and HKF models.
+    knee_fc : str
+        Functional knee-axis method of the KF, HKF, KF-D and KF-S models.
+
+    Returns
+    -------
+    list of ModelSpec
+        MB, HF, KF, HKF, KF-D, KF-S (hip and knee sources, knee translation, reference model).
+    """
     return [
         ModelSpec("MB", "mb", "mb"),
         ModelSpec("HF", hip_fc, "mb", reference="MB"),
@@ -92,7 +116,25 @@ def study_models(hip_fc: str = "sphere", knee_fc: str = "helical") -> list[Model
 
 
 def load_model(path: str | Path) -> Any:
-    """Load an .osim model (OpenSim's own warnings about missing display meshes are harmless)."""
+    """Load an .osim model (OpenSim's own warnings about missing display meshes are harmless).
+
+    Parameters
+    ----------
+    path : str or Path
+        An ``.osim`` file.
+
+    Returns
+    -------
+    opensim.Model
+        The loaded model after ``initSystem``.
+
+    Raises
+    ------
+    InputError
+        The file is missing or OpenSim cannot load it.
+    OpenSimMissing
+        The opensim package is not installed.
+    """
     osim = require_opensim()
     from kneepipe.errors import InputError
 
@@ -112,7 +154,18 @@ def load_model(path: str | Path) -> Any:
 
 
 def model_markers(model: Any) -> ModelMarkers:
-    """The model's virtual markers: name -> (body name, location in the body, m)."""
+    """The model's virtual markers: name -> (body name, location in the body, m).
+
+    Parameters
+    ----------
+    model : opensim.Model
+        A loaded model.
+
+    Returns
+    -------
+    ModelMarkers
+        Marker name -> (parent body name, (3,) location in that body, m), and the model's file.
+    """
     ms = model.getMarkerSet()
     out = {}
     for i in range(ms.getSize()):
@@ -141,6 +194,20 @@ def knee_translation_curves(
     Returns the x (anterior) and y (superior) translations of the tibia origin in the femur
     frame, as gait2392's ``knee_<s>`` ``translation1`` and ``translation2`` functions give them
     (SimmSpline x scale factor), evaluated by OpenSim.
+
+    Parameters
+    ----------
+    model : opensim.Model
+        A gait2392-type model (scaled).
+    side : str
+        ``r`` or ``l``.
+    angles_rad : (n,) float
+        Values of ``knee_angle_<s>`` (rad; negative in flexion).
+
+    Returns
+    -------
+    tx_m, ty_m : (n,) float
+        Anterior and superior translation of the tibia origin in the femur frame (m).
     """
     osim = require_opensim()
     st = osim.CustomJoint.safeDownCast(
@@ -201,7 +268,23 @@ class KneeCoupling:
 def delp_coupling(base: Any, side: str, held_beyond_deg: float | None = None) -> KneeCoupling:
     """The scaled model's own Yamaguchi-Zajac / Delp (1990) knee translations as a coupling,
     minus their value at zero flexion; ``held_beyond_deg`` holds them constant beyond that
-    flexion (KF-S: translation in stance only, Pietersma 2014 section 2.4.2)."""
+    flexion (KF-S: translation in stance only, Pietersma 2014 section 2.4.2).
+
+    Parameters
+    ----------
+    base : opensim.Model
+        The scaled gait2392-type model.
+    side : str
+        ``r`` or ``l``.
+    held_beyond_deg : float, optional
+        Flexion (deg) beyond which the translations are held.
+
+    Returns
+    -------
+    KneeCoupling
+        Flexion -10 to 120 deg in 2.5 deg steps; translations (m) with ``t_z = 0``; no extra
+        rotations.
+    """
     flexion = np.arange(-10.0, 120.0 + 1e-9, 2.5)
     tx, ty = knee_translation_curves(base, side, np.radians(-flexion))
     tx0, ty0 = knee_translation_curves(base, side, np.zeros(1))
@@ -259,6 +342,16 @@ def derive_model(
         side (``r``, ``l``) -> its calibration.
     couplings : dict, optional
         side -> :class:`KneeCoupling`, for ``translation="coupling"``.
+
+    Returns
+    -------
+    opensim.Model
+        The derived model, named ``<base name>_<spec.name>``, after ``initSystem``.
+
+    Raises
+    ------
+    ValueError
+        An unknown ``spec.translation``, or ``coupling`` without a coupling for a side.
     """
     osim = require_opensim()
     model = osim.Model(base)  # deep copy

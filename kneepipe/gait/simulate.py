@@ -112,6 +112,12 @@ def marker_errors_mm(
         The .trc trial (names, (n, m, 3) mm, (n,) s).
     markers : list of str
         The markers to report (those present in both).
+
+    Returns
+    -------
+    pandas.DataFrame
+        ``time`` (s) and one column per reported marker: distance (mm) to the measured marker
+        at the nearest trial frame.
     """
     rows = {}
     idx = [int(np.argmin(np.abs(trial_time_s - t))) for t in locations["time"].to_numpy()]
@@ -158,18 +164,44 @@ def _set_coordinates(model: Any, state: Any, row: pd.Series) -> None:
 
 
 def muscle_names(sides: tuple[str, ...]) -> list[str]:
-    """gait2392 names of the study's muscles for the given sides (``r``, ``l``)."""
+    """gait2392 names of the study's muscles for the given sides (``r``, ``l``).
+
+    Parameters
+    ----------
+    sides : tuple of str
+        ``r`` and/or ``l``.
+
+    Returns
+    -------
+    list of str
+        ``<muscle>_<side>`` for each side in order, muscles in :data:`MUSCLES` order.
+    """
     return [f"{m}_{s}" for s in sides for m in MUSCLES]
 
 
 def muscle_tendon_lengths(model: Any, coords: pd.DataFrame, names: list[str]) -> pd.DataFrame:
     """MT length (m) of each muscle at each IK frame, and at rest (all coordinates zero).
 
+    Parameters
+    ----------
+    model : opensim.Model
+        The model IK was run with.
+    coords : pandas.DataFrame
+        IK coordinates: ``time`` (s) and one column per coordinate (rotations in deg,
+        translations in m).
+    names : list of str
+        Muscle names in the model.
+
     Returns
     -------
     DataFrame
         ``time`` and one column per muscle (m); ``attrs['rest_length_m']`` maps muscle -> MT
         length in the anatomical position (m).
+
+    Raises
+    ------
+    InputError
+        The model lacks one of the muscles.
     """
     state = model.initSystem()
     muscles = model.getMuscles()
@@ -207,6 +239,16 @@ def smoothed_velocity(
         Odd window length (frames); 9 frames = 0.15 s at 60 Hz.
     polyorder : int
         Local polynomial order.
+
+    Returns
+    -------
+    (n, ...) float
+        The derivative (units of ``values`` per second), same shape.
+
+    Raises
+    ------
+    ValueError
+        ``window_frames`` is even or not larger than ``polyorder``.
     """
     if window_frames % 2 == 0 or window_frames <= polyorder:
         raise ValueError("window_frames must be odd and larger than polyorder")

@@ -155,6 +155,22 @@ def analysis_windows(
     without the velocity filter's half window at each end (its edge estimates are poorer).
 
     Returns side -> (start_s, end_s, what).
+
+    Parameters
+    ----------
+    start_s, end_s : float
+        The trial's time range (s).
+    strikes : dict of str to (k,) float
+        Side -> foot-strike times (s).
+    sides : tuple of str
+        ``r`` and/or ``l``.
+    edge_s : float
+        Half the velocity filter's window (s).
+
+    Returns
+    -------
+    dict of str to (float, float, str)
+        Side -> (start_s, end_s, what the window is).
     """
     out = {}
     for side in sides:
@@ -246,6 +262,24 @@ def read_knee_coupling(path: Path, sides: tuple[str, ...]) -> dict[str, KneeCoup
     (tibia joint frame in the femur joint frame, femur axes of that side's OpenSim body,
     relative to zero flexion), optional ``rot_y_deg``, ``rot_x_deg`` and ``side`` (``r``/``l``;
     without it the rows serve every side; nothing is mirrored).
+
+    Parameters
+    ----------
+    path : Path
+        The CSV file.
+    sides : tuple of str
+        The sides to read (``r``, ``l``).
+
+    Returns
+    -------
+    dict of str to KneeCoupling
+        Side -> coupling (flexion and rotations in deg, translations converted to m).
+
+    Raises
+    ------
+    InputError
+        The CSV cannot be read, lacks a required column, or has no rows for a side, or a
+        side's flexion is not increasing with at least 3 values.
     """
     try:
         frame = pd.read_csv(path)

@@ -45,7 +45,18 @@ PAPER_VELOCITY_DIFF_PCT = {
 
 
 def mean_sd(values: pd.Series) -> str:
-    """'mean +/- SD' (sample SD; n = number of values) or the single value."""
+    """'mean +/- SD' (sample SD; n = number of values) or the single value.
+
+    Parameters
+    ----------
+    values : pandas.Series
+        Numbers; NaN are dropped.
+
+    Returns
+    -------
+    str
+        ``"m ± s"`` with one decimal, the single value, or ``"-"`` when there is none.
+    """
     v = values.dropna().to_numpy(dtype=float)
     if len(v) == 0:
         return "-"
@@ -60,6 +71,17 @@ def peak_table(mt: pd.DataFrame) -> pd.DataFrame:
 
     ``mt`` is the tidy MT table: model, side, muscle, time_s, length_mm, velocity_mm_s,
     length_norm, velocity_norm_per_s.
+
+    Parameters
+    ----------
+    mt : pandas.DataFrame
+        The tidy MT table (also ``rest_length_mm``).
+
+    Returns
+    -------
+    pandas.DataFrame
+        ``model, side, muscle, peak_length_mm, peak_velocity_mm_s, min_velocity_mm_s,
+        peak_length_norm, peak_velocity_norm_per_s, rest_length_mm, velocity_range_mm_s``.
     """
     g = mt.groupby(["model", "side", "muscle"], sort=False)
     out = g.agg(
@@ -110,7 +132,21 @@ def peak_differences(peaks: pd.DataFrame, references: dict[str, str]) -> pd.Data
 
 def differences_beside_paper(diffs: pd.DataFrame, quantity: str) -> pd.DataFrame:
     """Mean +/- SD over sides of ``length_diff_pct`` or ``velocity_diff_pct`` per model and
-    muscle, beside the study's mean (UI gait, Tables 5 and 6)."""
+    muscle, beside the study's mean (UI gait, Tables 5 and 6).
+
+    Parameters
+    ----------
+    diffs : pandas.DataFrame
+        Per model, reference, side and muscle the differences in percent.
+    quantity : str
+        ``"length_diff_pct"`` or ``"velocity_diff_pct"``.
+
+    Returns
+    -------
+    pandas.DataFrame
+        ``model, reference, muscle, this_trial_pct`` (text ``mean ± SD``), ``right_pct``,
+        ``left_pct`` and ``paper_mean_pct`` (NaN when the study has no value).
+    """
     paper = PAPER_LENGTH_DIFF_PCT if quantity == "length_diff_pct" else PAPER_VELOCITY_DIFF_PCT
     rows = []
     for (model, muscle), g in diffs.groupby(["model", "muscle"], sort=False):
@@ -200,7 +236,20 @@ def clinical_decisions(
 
 
 def to_markdown(frame: pd.DataFrame, floatfmt: str = ".2f") -> str:
-    """A GitHub-flavoured Markdown table (no tabulate dependency)."""
+    """A GitHub-flavoured Markdown table (no tabulate dependency).
+
+    Parameters
+    ----------
+    frame : pandas.DataFrame
+        The table.
+    floatfmt : str
+        Format of float cells (non-finite floats print as ``-``).
+
+    Returns
+    -------
+    str
+        Header, separator and one line per row, ending in a newline.
+    """
 
     def fmt(v: object) -> str:
         if isinstance(v, float | np.floating):
