@@ -98,7 +98,18 @@ class PedalConfig:
 
 
 def contact_variant_name(k: float) -> str:
-    """The knee name of the contact knee's ``k`` SD variant, e.g. ``contact+2sd``."""
+    """The knee name of the contact knee's ``k`` SD variant, e.g. ``contact+2sd``.
+
+    Parameters
+    ----------
+    k : float
+        SD multiple of the contact knee's curves, e.g. 2 or -1.5.
+
+    Returns
+    -------
+    str
+        ``contact<signed k>sd``, e.g. ``contact+2sd``, ``contact-1.5sd``.
+    """
     return f"contact{k:+g}sd"
 
 
@@ -182,6 +193,16 @@ def _check_values(values: dict[str, Any], probs: list[str]) -> None:
 
 def load_pedal_config(path: Path) -> PedalConfig:
     """Read and validate the ``pedal:`` section of ``path``.
+
+    Parameters
+    ----------
+    path : Path
+        The pedal config file (relative paths resolve against its folder).
+
+    Returns
+    -------
+    PedalConfig
+        The validated config.
 
     Raises
     ------

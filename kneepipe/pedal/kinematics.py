@@ -53,7 +53,18 @@ class PedalProfile:
 
 
 def tdc_deg(seat: SeatGeometry) -> float:
-    """Crank angle (deg, [0, 360)) at which the right crank arm points at the hip."""
+    """Crank angle (deg, [0, 360)) at which the right crank arm points at the hip.
+
+    Parameters
+    ----------
+    seat : SeatGeometry
+        The seat and crank placement (m).
+
+    Returns
+    -------
+    float
+        Top dead centre of the right crank (deg).
+    """
     dx, dy = seat.crank_from_hip_m
     # crank arm direction at theta: (sin theta, cos theta); pointing at the hip: -(dx, dy)
     return float(np.degrees(np.arctan2(-dx, -dy)) % 360.0)

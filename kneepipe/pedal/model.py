@@ -272,7 +272,20 @@ def _simm_spline(osim: Any, x: np.ndarray, y: np.ndarray) -> Any:
 
 
 def contact_translation_at_zero(model: Any, side: str) -> np.ndarray:
-    """(3,) m: the contact (gait2392) knee's tibia origin in femur_<side> at knee_angle 0."""
+    """(3,) m: the contact (gait2392) knee's tibia origin in femur_<side> at knee_angle 0.
+
+    Parameters
+    ----------
+    model : opensim.Model
+        A gait2392-type model whose ``knee_<side>`` is still the contact knee.
+    side : str
+        ``r`` or ``l``.
+
+    Returns
+    -------
+    (3,) float
+        Translation functions 1-3 of the knee at ``knee_angle_<side> = 0`` (m, femur axes).
+    """
     osim = require_opensim()
     st = osim.CustomJoint.safeDownCast(
         model.getJointSet().get(f"knee_{side}")
@@ -286,7 +299,21 @@ KNOT_FLEXION_DEG = np.arange(-10.0, 150.0 + 1e-9, 2.5)
 
 
 def knee_translations(knee: KneeSpec, flexion_deg: np.ndarray) -> np.ndarray:
-    """(n, 2) m: the pin / four-bar / coupling knee-frame translation (femur axes)."""
+    """(n, 2) m: the pin / four-bar / coupling knee-frame translation (femur axes).
+
+    Parameters
+    ----------
+    knee : KneeSpec
+        A ``pin``, ``fourbar`` or ``coupling`` knee.
+    flexion_deg : (n,) float
+        Knee flexion (deg, positive = flexion).
+
+    Returns
+    -------
+    (n, 2) float
+        Anterior and superior translations (m): zeros for the pin, the four-bar curves, or the
+        coupling table interpolated linearly (held at its ends).
+    """
     if knee.kind == "pin":
         return np.zeros((len(flexion_deg), 2))
     if knee.kind == "fourbar":
@@ -305,6 +332,15 @@ def set_knee(model: Any, side: str, knee: KneeSpec) -> None:
     so at full extension the tibia sits where the contact model has it; ``translation1`` and
     ``translation2`` become the model's translation (a constant 0 for the pin, so the tibia
     turns about the epicondylar axis).
+
+    Parameters
+    ----------
+    model : opensim.Model
+        The model, changed in place.
+    side : str
+        ``r`` or ``l`` (the left knee's centre is mirrored, z -> -z).
+    knee : KneeSpec
+        The knee model.
     """
     if knee.kind == "contact":
         if knee.coupling_sd:
@@ -350,7 +386,23 @@ def _vary_contact_curves(model: Any, side: str, k: float) -> None:
 
 
 def spindle_in_calcn(model: Any, seat: SeatGeometry, side: str) -> np.ndarray:
-    """(3,) m: the pedal spindle in calcn_<side>."""
+    """(3,) m: the pedal spindle in calcn_<side>.
+
+    Parameters
+    ----------
+    model : opensim.Model
+        A gait2392-type model.
+    seat : SeatGeometry
+        Its ``spindle_in_calcn_m`` (right side) when given.
+    side : str
+        ``r`` or ``l`` (the left point mirrored, z -> -z).
+
+    Returns
+    -------
+    (3,) float
+        The spindle in calcn_<side> (m): ``seat.spindle_in_calcn_m``, else the origin of the
+        ``mtp_<side>`` joint's parent frame.
+    """
     if seat.spindle_in_calcn_m is not None:
         p = np.asarray(seat.spindle_in_calcn_m, dtype=float)
         return p * np.array([1.0, 1.0, -1.0]) if side == "l" else p

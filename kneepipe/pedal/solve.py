@@ -136,6 +136,11 @@ def kinematics_table(
     coordinates : list of (name, absolute path)
     period_s : float
         Duration of one revolution; time = crank_deg / 360 * period.
+
+    Returns
+    -------
+    opensim.TimeSeriesTable
+        One row per crank angle, columns ``<path>/value``, ``inDegrees = no``.
     """
     osim = require_opensim()
     table = osim.TimeSeriesTable()
@@ -153,7 +158,20 @@ def kinematics_table(
 
 def add_reserves(model: Any, optimal_force: float) -> list[str]:
     """Add a CoordinateActuator ``reserve_<coordinate>`` on the hip, knee and ankle of each side;
-    return their names. The model is finalised again."""
+    return their names. The model is finalised again.
+
+    Parameters
+    ----------
+    model : opensim.Model
+        The model, changed in place.
+    optimal_force : float
+        Optimal force of each reserve (N m per unit control).
+
+    Returns
+    -------
+    list of str
+        The reserves' names, ``reserve_<joint>_<side>`` for :data:`RESERVED` and both sides.
+    """
     osim = require_opensim()
     names = []
     for joint in RESERVED:
@@ -170,7 +188,20 @@ def add_reserves(model: Any, optimal_force: float) -> list[str]:
 
 
 def processed_model(model: Any, settings: SolverSettings) -> Any:
-    """A copy of ``model`` with De Groote muscles (rigid tendons) and reserves."""
+    """A copy of ``model`` with De Groote muscles (rigid tendons) and reserves.
+
+    Parameters
+    ----------
+    model : opensim.Model
+        The model with its knee set (not changed).
+    settings : SolverSettings
+        Its ``reserve_optimal_force`` (N m).
+
+    Returns
+    -------
+    opensim.Model
+        The processed copy, initialised.
+    """
     osim = require_opensim()
     copy = model.clone()
     add_reserves(copy, settings.reserve_optimal_force)
@@ -310,6 +341,17 @@ def dynamic_residuals(osim: Any, model: Any, moco: Any, table: Any) -> dict[str,
     of the kinematics table that MocoInverse prescribes (:class:`PositionMotion`); the muscle
     activations and all controls from the solution.
 
+    Parameters
+    ----------
+    osim : module
+        ``opensim``.
+    model : opensim.Model
+        The processed model (:func:`processed_model`).
+    moco : opensim.MocoTrajectory
+        The MocoInverse solution.
+    table : opensim.TimeSeriesTable
+        The prescribed kinematics (:func:`kinematics_table`).
+
     Returns
     -------
     dict
@@ -415,6 +457,13 @@ def joint_reactions(model: Any, state: Any) -> dict[str, float]:
     tendon would; the patellofemoral force (their pull on the femur at their knee via points)
     is not a joint reaction here and is not reported.
 
+    Parameters
+    ----------
+    model : opensim.Model
+        The model.
+    state : opensim.State
+        Realised to Acceleration.
+
     Returns
     -------
     dict
@@ -436,7 +485,20 @@ def joint_reactions(model: Any, state: Any) -> dict[str, float]:
 
 def quadriceps_geometry(model: Any, state: Any) -> dict[str, float]:
     """Knee moment arm (m, about ``knee_angle_r``: positive extends) and MT length (m) of each
-    muscle of :data:`QUADRICEPS` present."""
+    muscle of :data:`QUADRICEPS` present.
+
+    Parameters
+    ----------
+    model : opensim.Model
+        The model.
+    state : opensim.State
+        Realised to Position or later.
+
+    Returns
+    -------
+    dict of str to float
+        ``quad_mt_<muscle>`` (m) and ``quad_ma_<muscle>`` (m) per muscle present.
+    """
     knee = model.getCoordinateSet().get("knee_angle_r")
     out = {}
     muscles = model.getMuscles()
@@ -452,7 +514,22 @@ def quadriceps_geometry(model: Any, state: Any) -> dict[str, float]:
 def pedal_forces(osim: Any, model: Any, state: Any) -> dict[str, tuple[float, float]]:
     """Force of each foot on its pedal spindle (N), radial (towards the crank axis) and
     tangential (pedaling direction), from the pedal-on-crank constraint forces (the state must
-    be realised to Acceleration)."""
+    be realised to Acceleration).
+
+    Parameters
+    ----------
+    osim : module
+        ``opensim``.
+    model : opensim.Model
+        The pedaling model (crank and pedal-on-crank constraints).
+    state : opensim.State
+        Realised to Acceleration.
+
+    Returns
+    -------
+    dict of str to (float, float)
+        Side -> (radial, tangential) force (N).
+    """
     theta = model.getCoordinateSet().get(CRANK_COORDINATE).getValue(state)
     out = {}
     for side in SIDES:

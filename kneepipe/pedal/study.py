@@ -57,7 +57,13 @@ class PedalResult:
 
 
 def paper_table1() -> pd.DataFrame:
-    """The paper's Table 1 (four-bar and pin vs contact, %), as shipped in kneepipe/data."""
+    """The paper's Table 1 (four-bar and pin vs contact, %), as shipped in kneepipe/data.
+
+    Returns
+    -------
+    pandas.DataFrame
+        ``kind, name, fourbar, pin, normaliser, note``: one row per output, RMS in %.
+    """
     with resources.files("kneepipe.data").joinpath("pedal_paper_table1.csv").open() as fh:
         return pd.read_csv(fh, comment="#")
 
@@ -72,6 +78,23 @@ def knee_spec(cfg: PedalConfig, knee: str) -> KneeSpec:
     anterior and superior translations of gait2392's knee), so its ``tx``/``ty`` columns are
     used and ``tz``, ``rot_y`` and ``rot_x`` are not; the curves turn about gait2392's
     epicondylar midpoint (placement, not scaling: docs/pedal.md).
+
+    Parameters
+    ----------
+    cfg : PedalConfig
+        The validated pedal config.
+    knee : str
+        Knee model name.
+
+    Returns
+    -------
+    KneeSpec
+        The knee (a subject knee as ``coupling``: flexion in deg, translations in m).
+
+    Raises
+    ------
+    InputError
+        A subject knee's CSV is unusable (:func:`kneepipe.gait.study.read_knee_coupling`).
     """
     for k in cfg.contact_sd:
         if knee == contact_variant_name(k):
@@ -90,12 +113,24 @@ def knee_spec(cfg: PedalConfig, knee: str) -> KneeSpec:
 def dropped_motion(cfg: PedalConfig, knee: str) -> dict[str, float] | None:
     """What the planar pedaling knee leaves out of a subject knee's coupling table.
 
+    Parameters
+    ----------
+    cfg : PedalConfig
+        The validated pedal config.
+    knee : str
+        Knee model name.
+
     Returns
     -------
     dict or None
         The largest absolute ML translation ``tz_mm`` (mm) and rotations ``rot_y_deg``,
         ``rot_x_deg`` (deg) of the table's right side over its flexion range; None for a knee
         that is not a subject knee of ``cfg.coupling_knees``.
+
+    Raises
+    ------
+    InputError
+        A subject knee's CSV is unusable.
     """
     if knee not in cfg.coupling_knees:
         return None
@@ -149,7 +184,20 @@ def _solve_knee(
 
 def rms_against_reference(curves: dict[str, pd.DataFrame]) -> pd.DataFrame:
     """Long table of every model's normalised RMS differences against the contact knee, with
-    the paper's Table 1 value where it has one (``paper_percent``)."""
+    the paper's Table 1 value where it has one (``paper_percent``).
+
+    Parameters
+    ----------
+    curves : dict of str to pandas.DataFrame
+        Knee name -> its outputs over the crank angle
+        (:func:`~kneepipe.pedal.compare.paper_outputs`); holds the contact knee.
+
+    Returns
+    -------
+    pandas.DataFrame
+        ``kind, name, model, rms, normaliser, rms_percent, paper_percent`` (NaN where the paper
+        has no value); empty with those columns when only the contact knee was solved.
+    """
     paper = paper_table1()
     frames = []
     for knee, c in curves.items():
@@ -173,7 +221,18 @@ def rms_against_reference(curves: dict[str, pd.DataFrame]) -> pd.DataFrame:
 
 
 def rms_markdown(rms: pd.DataFrame) -> str:
-    """The RMS table as Markdown: one row per output, kneepipe's and the paper's % per model."""
+    """The RMS table as Markdown: one row per output, kneepipe's and the paper's % per model.
+
+    Parameters
+    ----------
+    rms : pandas.DataFrame
+        As :func:`rms_against_reference` returns.
+
+    Returns
+    -------
+    str
+        Markdown table with the normaliser (``100 % =``, with its unit) per output.
+    """
     if rms.empty:
         return "No model besides the contact knee was solved.\n"
     models = sorted(rms["model"].unique())
@@ -200,7 +259,19 @@ def rms_markdown(rms: pd.DataFrame) -> str:
 
 def curves_figure(curves: dict[str, pd.DataFrame]) -> object:
     """Knee reaction, quadriceps and hamstring forces, quadriceps moment arm and MT length over
-    the crank angle, one line per knee model."""
+    the crank angle, one line per knee model.
+
+    Parameters
+    ----------
+    curves : dict of str to pandas.DataFrame
+        Knee name -> its outputs over the crank angle
+        (:func:`~kneepipe.pedal.compare.paper_outputs`).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        2 x 3 panels over crank angle 0-360 deg (forces in N, moment arm and length in m).
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -228,6 +299,18 @@ def curves_figure(curves: dict[str, pd.DataFrame]) -> object:
 
 def run_pedal_study(cfg: PedalConfig, log: Callable[[str], None] = print) -> PedalResult:
     """Solve every knee model of ``cfg`` and write the outputs (see the module docstring).
+
+    Parameters
+    ----------
+    cfg : PedalConfig
+        The validated pedal config.
+    log : callable
+        Called with a progress line per step.
+
+    Returns
+    -------
+    PedalResult
+        Output folder, RMS table, per-knee summaries and wall time (s).
 
     Raises
     ------
