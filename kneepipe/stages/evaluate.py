@@ -91,7 +91,8 @@ def evaluate_frame(
         Model sources (the reference is dropped from it); default: every source except the
         reference and ``truth`` (:func:`kneepipe.stats.agreement.select_sources`).
     measures : sequence of str, optional
-        Measures to evaluate; default: every measure of ``data``.
+        Measures to evaluate, each present; default: the PF measures present, in the paper's
+        order (:func:`kneepipe.stats.agreement.select_measures`).
 
     Returns
     -------
@@ -101,7 +102,7 @@ def evaluate_frame(
     Raises
     ------
     ValueError
-        A requested model source is absent from ``data``.
+        A requested model source or measure is absent from ``data``.
     """
     sources = None if models is None else [m for m in models if m != reference]
     kw: dict[str, Any] = dict(
@@ -393,7 +394,7 @@ def outputs(cfg: StageConfig, paths: StudyPaths, subjects: list[str]) -> list[Pa
     Returns
     -------
     list of Path
-        The files the stage writes; a unit re-runs when one is missing.
+        The files the stage writes; a unit re-runs when one is missing or modified.
     """
     return [evaluation_file(paths.evaluate_dir, n) for n in TABLES] + [
         paths.evaluate_dir / "meta.json",

@@ -112,7 +112,7 @@ def outputs(cfg: StageConfig, paths: StudyPaths, subject: str) -> list[Path]:
     Returns
     -------
     list of Path
-        The files the stage writes for ``subject``; a unit re-runs when one is missing.
+        The files the stage writes for ``subject``; a unit re-runs when one is missing or modified.
     """
     return [
         paths.subject_kinematics(subject),

@@ -184,7 +184,7 @@ def outputs(cfg: StageConfig, paths: StudyPaths, subject: str) -> list[Path]:
     Returns
     -------
     list of Path
-        The files the stage writes for ``subject``; a unit re-runs when one is missing.
+        The files the stage writes for ``subject``; a unit re-runs when one is missing or modified.
     """
     out = [paths.registered_pose(subject, p) for p in cfg.active_poses]
     if cfg.registration.qc_figures:

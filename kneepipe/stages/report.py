@@ -688,7 +688,7 @@ def outputs(cfg: StageConfig, paths: StudyPaths, subjects: list[str]) -> list[Pa
     Returns
     -------
     list of Path
-        The files the stage writes; a unit re-runs when one is missing.
+        The files the stage writes; a unit re-runs when one is missing or modified.
     """
     out = [report_file(paths.report_dir, n, f) for n in TABLE_NAMES for f in FORMATS]
     out += [report_file(paths.report_dir, "qc", f) for f in ("csv", "md")]
