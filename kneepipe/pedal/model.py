@@ -400,8 +400,8 @@ def spindle_in_calcn(model: Any, seat: SeatGeometry, side: str) -> np.ndarray:
     Returns
     -------
     (3,) float
-        The spindle in calcn_<side> (m): ``seat.spindle_in_calcn_m``, else the origin of the
-        ``mtp_<side>`` joint's parent frame.
+        The spindle in calcn_<side> (m): ``seat.spindle_in_calcn_m``, else the translation of
+        the ``mtp_<side>`` joint's parent offset frame (the MTP joint centre).
     """
     if seat.spindle_in_calcn_m is not None:
         p = np.asarray(seat.spindle_in_calcn_m, dtype=float)

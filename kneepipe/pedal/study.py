@@ -231,7 +231,8 @@ def rms_markdown(rms: pd.DataFrame) -> str:
     Returns
     -------
     str
-        Markdown table with the normaliser (``100 % =``, with its unit) per output.
+        Markdown table with the normaliser (``100 % =``, with its unit) per output; one
+        sentence when ``rms`` is empty.
     """
     if rms.empty:
         return "No model besides the contact knee was solved.\n"

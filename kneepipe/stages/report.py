@@ -95,8 +95,9 @@ def paper_values() -> pd.DataFrame:
     Returns
     -------
     pandas.DataFrame
-        One row per published value (``value``, ``spread``; NaN when blank), with its ``mark`` and
-        ``note`` as text.
+        One row per published value: ``table, source, row, measure, value, spread,
+        spread_kind, mark, note`` (``value`` and ``spread`` NaN when blank; ``mark`` and
+        ``note`` text).
     """
     ref = resources.files("kneepipe") / "data" / "paper_values.csv"
     with resources.as_file(ref) as path:
@@ -368,7 +369,7 @@ def figure3_points(descriptives: pd.DataFrame, kinematics: pd.DataFrame | None, 
     kinematics : pandas.DataFrame or None
         Tidy kinematics table; when given, the means are taken from it over subjects.
     measures, sources : sequence of str
-        Measures and sources to keep.
+        Measures and sources to keep from ``kinematics``.
 
     Returns
     -------
