@@ -215,6 +215,8 @@ def dumps_json(obj: Any) -> str:
     ------
     ValueError
         ``obj`` holds NaN or infinity.
+    TypeError
+        ``obj`` holds a value that is not JSON-able.
     """
     return json.dumps(obj, indent=2, default=_json_default, allow_nan=False) + "\n"
 
