@@ -10,9 +10,10 @@ The code a stage runs is fingerprinted from source: the stage's module and every
 it imports, transitively (function-level imports included, found in the sources, not by
 importing them; a module loaded by name through importlib is not seen), plus the versions of
 the third-party distributions those modules import and the floating-point code path
-(:mod:`kneepipe.numerics`). An edit to ``kneepipe/models/tf.py`` thus re-runs the stages that
-import it (calibrate, predict, ...) and nothing upstream, and no hand-kept version number is
-needed.
+(:mod:`kneepipe.numerics`). An edit to ``kneepipe/models/tf.py`` thus re-runs the stages
+that use it (calibrate, predict, ...) and nothing upstream, and no hand-kept version number is
+needed. The scan is textual, so a docstring line that starts with ``import x`` counts too;
+a name that is not installed costs nothing and records "not installed".
 """
 
 from __future__ import annotations
@@ -248,6 +249,10 @@ def _distributions() -> dict[str, list[str]]:
 
 @cache
 def _distribution_version(top: str) -> str:
+    from importlib.util import find_spec
+
+    if find_spec(top) is None:  # not importable: no scan of every installed distribution
+        return "not installed"
     for dist in (_DISTRIBUTION_OF.get(top, top),):
         try:
             return f"{dist} {metadata.version(dist)}"
