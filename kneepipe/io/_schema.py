@@ -67,6 +67,27 @@ class Artefact(ArtefactPart):
         return _in_order_of(out, self._read) if self._read is not None else out
 
 
+def command_fix(stage: str, subject: str | None = None, *, force: bool = True) -> str:
+    """The fix that recreates a stage's artefact, e.g. ``"re-run `kneepipe trochlea --force
+    --subject S01`"`` (``force``) or ``"run `kneepipe trochlea --subject S01`"``.
+
+    Parameters
+    ----------
+    stage : str
+        The stage command (``import``, ``trochlea``, ``calibrate``, ``predict``, ...).
+    subject : str, optional
+        Subject id; None: the command without ``--subject``.
+    force : bool
+        A re-run with ``--force`` (the file exists but is wrong), else a first run (missing).
+
+    Returns
+    -------
+    str
+    """
+    who = f" --subject {subject}" if subject else ""
+    return f"re-run `kneepipe {stage} --force{who}`" if force else f"run `kneepipe {stage}{who}`"
+
+
 def parse_json(
     path: Path, text: str, problem: str = "not valid JSON", fix: str = "fix the JSON syntax"
 ) -> Any:

@@ -17,7 +17,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Literal
 
-from ._schema import Artefact, ArtefactPart, read_artefact, write_artefact
+from ._schema import Artefact, ArtefactPart, command_fix, read_artefact, write_artefact
 
 
 class OutlineEntry(ArtefactPart):
@@ -61,9 +61,8 @@ def read_canonical_outlines(path: Path, subject: str | None = None) -> Canonical
     InputError
         Missing, not JSON, or a field that does not match the schema.
     """
-    who = f" --subject {subject}" if subject else ""
-    return read_artefact(CanonicalOutlines, path, f"re-run `kneepipe import --force{who}`",
-                         f"run `kneepipe import{who}` first")
+    return read_artefact(CanonicalOutlines, path, command_fix("import", subject),
+                         command_fix("import", subject, force=False) + " first")
 
 
 def write_canonical_outlines(path: Path, doc: CanonicalOutlines | Mapping[str, Any]) -> Path:

@@ -22,7 +22,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Literal
 
-from ._schema import Artefact, ArtefactPart, read_artefact, write_artefact
+from ._schema import Artefact, ArtefactPart, command_fix, read_artefact, write_artefact
 
 
 class ModelEntry(ArtefactPart):
@@ -62,28 +62,6 @@ class CalibratedModels(Artefact):
     undefined: dict[str, str]
 
 
-def models_fix(subject: str | None = None) -> str:
-    """What recreates a subject's models.json.
-
-    Parameters
-    ----------
-    subject : str, optional
-        Subject id; None: the command without ``--subject``.
-
-    Returns
-    -------
-    str
-        E.g. ``"re-run `kneepipe calibrate --force --subject S01`"``.
-    """
-    who = f" --subject {subject}" if subject else ""
-    return f"re-run `kneepipe calibrate --force{who}`"
-
-
-def _missing_fix(subject: str | None) -> str:
-    who = f" --subject {subject}" if subject else ""
-    return f"run `kneepipe calibrate{who}`"
-
-
 def read_models_file(path: Path, subject: str | None = None) -> CalibratedModels:
     """Read and validate a ``models.json``.
 
@@ -104,7 +82,8 @@ def read_models_file(path: Path, subject: str | None = None) -> CalibratedModels
     InputError
         Missing, not JSON, or a field that does not match the schema.
     """
-    return read_artefact(CalibratedModels, path, models_fix(subject), _missing_fix(subject))
+    return read_artefact(CalibratedModels, path, command_fix("calibrate", subject),
+                         command_fix("calibrate", subject, force=False))
 
 
 def write_models_file(path: Path, models: CalibratedModels | Mapping[str, Any]) -> Path:

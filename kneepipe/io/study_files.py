@@ -21,7 +21,7 @@ from typing import Any, Literal
 
 from pydantic import ConfigDict
 
-from ._schema import Artefact, ArtefactPart, read_artefact, write_artefact
+from ._schema import Artefact, ArtefactPart, command_fix, read_artefact, write_artefact
 
 
 # ------------------------------------------------------------------------------------------
@@ -80,9 +80,8 @@ def read_prediction_checks(path: Path, subject: str | None = None) -> Prediction
     InputError
         Missing, not JSON, or a field that does not match the schema.
     """
-    who = f" --subject {subject}" if subject else ""
-    return read_artefact(PredictionChecks, path, f"re-run `kneepipe predict --force{who}`",
-                         f"run `kneepipe predict{who}`")
+    return read_artefact(PredictionChecks, path, command_fix("predict", subject),
+                         command_fix("predict", subject, force=False))
 
 
 def write_prediction_checks(path: Path, checks: PredictionChecks | Mapping[str, Any]) -> Path:
@@ -296,5 +295,4 @@ def read_import_side(path: Path, subject: str | None = None) -> str:
     """
     if not Path(path).is_file():
         return "right"
-    who = f" --subject {subject}" if subject else ""
-    return read_artefact(ImportSide, path, f"re-run `kneepipe import --force{who}`").side
+    return read_artefact(ImportSide, path, command_fix("import", subject)).side

@@ -23,7 +23,7 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import ConfigDict, Field
 
-from ._schema import Artefact, ArtefactPart, read_artefact, write_artefact
+from ._schema import Artefact, ArtefactPart, command_fix, read_artefact, write_artefact
 
 FloatArray = np.ndarray
 Point = tuple[float, float, float]
@@ -80,28 +80,6 @@ class TrochleaFits(Artefact):
         return out
 
 
-def trochlea_fix(subject: str | None = None) -> str:
-    """What recreates a subject's fits.json.
-
-    Parameters
-    ----------
-    subject : str, optional
-        Subject id; None: the command without ``--subject``.
-
-    Returns
-    -------
-    str
-        E.g. ``"re-run `kneepipe trochlea --force --subject S01`"``.
-    """
-    who = f" --subject {subject}" if subject else ""
-    return f"re-run `kneepipe trochlea --force{who}`"
-
-
-def _missing_fix(subject: str | None) -> str:
-    who = f" --subject {subject}" if subject else ""
-    return f"run `kneepipe trochlea{who}`"
-
-
 def read_trochlea_fits(path: Path, subject: str | None = None) -> TrochleaFits:
     """Read and validate a ``fits.json``.
 
@@ -122,7 +100,8 @@ def read_trochlea_fits(path: Path, subject: str | None = None) -> TrochleaFits:
     InputError
         Missing, not JSON, or a field that does not match the schema.
     """
-    return read_artefact(TrochleaFits, path, trochlea_fix(subject), _missing_fix(subject))
+    return read_artefact(TrochleaFits, path, command_fix("trochlea", subject),
+                         command_fix("trochlea", subject, force=False))
 
 
 def write_trochlea_fits(path: Path, fits: TrochleaFits | Mapping[str, Any]) -> Path:
