@@ -534,6 +534,73 @@ PATELLA_BOUNDS = ((-20.0, 16.0), (-30.0, 28.0), (-28.0, 28.0))
 # --------------------------------------------------------------------------------------------
 # Meshing
 # --------------------------------------------------------------------------------------------
+def sdf_on_grid(
+    sdf: SDF, bounds_mm: tuple[tuple[float, float], ...], scale: float, h: float
+) -> tuple[FloatArray, FloatArray]:
+    """``sdf`` in mm on a regular grid of spacing ``h`` covering ``bounds_mm * scale``.
+
+    The grid is padded by two voxels and its faces are set to ``h`` ("outside"), so that every
+    level set below ``h`` closes at the boundary.
+
+    Parameters
+    ----------
+    sdf : callable
+        ``sdf(points_unit_mm (n, 3)) -> (n,)``, negative inside, unit-scale canonical frame.
+    bounds_mm : ((xmin, xmax), (ymin, ymax), (zmin, zmax))
+        Unit-scale box containing the bone.
+    scale : float
+        Subject scale.
+    h : float
+        Voxel size (mm, scaled frame).
+
+    Returns
+    -------
+    volume : (nx, ny, nz) float
+        Field values (mm), scaled canonical frame.
+    origin : (3,) float
+        Position (mm) of voxel (0, 0, 0).
+    """
+    axes = [np.arange(lo * scale - 2 * h, hi * scale + 2.5 * h, h) for lo, hi in bounds_mm]
+    X, Y, Z = np.meshgrid(*axes, indexing="ij")
+    pts = np.stack([X.ravel(), Y.ravel(), Z.ravel()], axis=-1) / scale
+    vol = (sdf(pts) * scale).reshape(X.shape)
+    # pad with "outside" so the iso-surface closes at the grid boundary
+    vol[0, :, :] = vol[-1, :, :] = h
+    vol[:, 0, :] = vol[:, -1, :] = h
+    vol[:, :, 0] = vol[:, :, -1] = h
+    return vol, np.array([a[0] for a in axes])
+
+
+def level_set_mesh(
+    volume: FloatArray, origin: FloatArray, h: float, level: float
+) -> trimesh.Trimesh:
+    """The largest component of the ``level`` set of a gridded field, outward normals.
+
+    Parameters
+    ----------
+    volume : (nx, ny, nz) float
+        Field values (mm) on a grid of spacing ``h`` (mm) whose voxel (0, 0, 0) is at ``origin``
+        (3,) mm, e.g. from :func:`sdf_on_grid`.
+    level : float
+        Iso-value (mm; 0 the surface, negative inside it).
+
+    Returns
+    -------
+    trimesh.Trimesh
+        Marching-cubes mesh in the grid's frame (mm), specks dropped.
+    """
+    from skimage.measure import marching_cubes
+
+    verts, faces, _, _ = marching_cubes(volume, level, spacing=(h, h, h))
+    mesh = trimesh.Trimesh(verts + origin, faces, process=True)
+    parts = mesh.split(only_watertight=False)
+    if len(parts) > 1:  # keep the bone, drop specks
+        mesh = max(parts, key=lambda m: len(m.faces))
+    if mesh.volume < 0:
+        mesh.invert()
+    return mesh
+
+
 def mesh_from_sdf(
     sdf: SDF,
     bounds_mm: tuple[tuple[float, float], ...],
@@ -579,25 +646,8 @@ def mesh_from_sdf(
     """
 
     def run(h: float) -> trimesh.Trimesh:
-        axes = [np.arange(lo * scale - 2 * h, hi * scale + 2.5 * h, h) for lo, hi in bounds_mm]
-        X, Y, Z = np.meshgrid(*axes, indexing="ij")
-        pts = np.stack([X.ravel(), Y.ravel(), Z.ravel()], axis=-1) / scale
-        vol = (sdf(pts) * scale).reshape(X.shape)
-        # pad with "outside" so the iso-surface closes at the grid boundary
-        vol[0, :, :] = vol[-1, :, :] = h
-        vol[:, 0, :] = vol[:, -1, :] = h
-        vol[:, :, 0] = vol[:, :, -1] = h
-        from skimage.measure import marching_cubes
-
-        verts, faces, _, _ = marching_cubes(vol, 0.0, spacing=(h, h, h))
-        verts = verts + np.array([a[0] for a in axes])
-        mesh = trimesh.Trimesh(verts, faces, process=True)
-        parts = mesh.split(only_watertight=False)
-        if len(parts) > 1:  # keep the bone, drop specks
-            mesh = max(parts, key=lambda m: len(m.faces))
-        if mesh.volume < 0:
-            mesh.invert()
-        return mesh
+        volume, origin = sdf_on_grid(sdf, bounds_mm, scale, h)
+        return level_set_mesh(volume, origin, h, 0.0)
 
     if voxel_mm is None:
         coarse = run(3.0)

@@ -113,41 +113,11 @@ def bone_layers(
     }
     out = {}
     for bone, (sdf, bounds) in fields.items():
-        volume, origin = _field_on_grid(sdf, bounds, shape.scale, model.voxel_mm)
-        outer = _level_set(volume, origin, model.voxel_mm, 0.0)
-        inner = _level_set(volume, origin, model.voxel_mm, -model.cortex_mm)
+        volume, origin = anatomy.sdf_on_grid(sdf, bounds, shape.scale, model.voxel_mm)
+        outer = anatomy.level_set_mesh(volume, origin, model.voxel_mm, 0.0)
+        inner = anatomy.level_set_mesh(volume, origin, model.voxel_mm, -model.cortex_mm)
         out[bone] = BoneLayers(outer, inner)
     return out
-
-
-def _field_on_grid(
-    sdf: object, bounds: tuple[tuple[float, float], ...], scale: float, h: float
-) -> tuple[FloatArray, FloatArray]:
-    """``sdf`` (unit-scale) in mm on a grid of spacing ``h`` covering ``bounds * scale``."""
-    axes = [np.arange(lo * scale - 2 * h, hi * scale + 2.5 * h, h) for lo, hi in bounds]
-    X, Y, Z = np.meshgrid(*axes, indexing="ij")
-    pts = np.stack([X.ravel(), Y.ravel(), Z.ravel()], axis=-1) / scale
-    volume = (sdf(pts) * scale).reshape(X.shape)  # type: ignore[operator]
-    for axis in range(3):  # close every level set at the grid's faces
-        index = [slice(None)] * 3
-        for end in (0, -1):
-            index[axis] = end
-            volume[tuple(index)] = h
-    return volume, np.array([a[0] for a in axes])
-
-
-def _level_set(volume: FloatArray, origin: FloatArray, h: float, level: float) -> trimesh.Trimesh:
-    """The largest closed component of ``volume == level``, outward normals."""
-    from skimage.measure import marching_cubes
-
-    verts, faces, _, _ = marching_cubes(volume, level, spacing=(h, h, h))
-    mesh = trimesh.Trimesh(verts + origin, faces, process=True)
-    parts = mesh.split(only_watertight=False)
-    if len(parts) > 1:
-        mesh = max(parts, key=lambda m: len(m.faces))
-    if mesh.volume < 0:
-        mesh.invert()
-    return mesh
 
 
 #: Voxel of the soft tissue's marching cubes (mm): the limb is smooth (radius ~ 50-60 mm), so
@@ -199,7 +169,7 @@ def soft_tissue_mesh(
         _capsule_distance(p, *shank),
         np.linalg.norm(p - knee, axis=1) - model.knee_radius_mm,
     ]).reshape(X.shape)
-    return _level_set(np.pad(field, 1, constant_values=h), lo - h, h, 0.0)
+    return anatomy.level_set_mesh(np.pad(field, 1, constant_values=h), lo - h, h, 0.0)
 
 
 def _capsule_distance(p: FloatArray, a: FloatArray, b: FloatArray, r: float) -> FloatArray:
